@@ -1,0 +1,5 @@
+"""Allow ``python -m carctl``."""
+
+from carctl.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,172 @@
+"""Static configuration: device addresses, car constants, simulator physics, paths.
+
+Loaded once from TOML and validated by pydantic; unknown keys, wrong types and values out
+of range stop the start with the file, the key and the reason. Live (tunable) parameters
+are in :mod:`carctl.params`, not here.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from carctl.errors import ConfigError
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CarConfig(_Section):
+    """Constants of the car (ALGORITHMS.md section 1); shared by the controller and the sim."""
+
+    wheelbase: float = Field(0.325, gt=0.05, le=2.0, description="m, front to rear axle")
+    mass: float = Field(3.5, gt=0.1, le=100.0, description="kg")
+    length: float = Field(0.55, gt=0.05, le=3.0, description="m, footprint incl. mounts")
+    width: float = Field(0.30, gt=0.05, le=2.0, description="m, footprint incl. mounts")
+    cg_to_front_axle: float = Field(0.15, gt=0.0, le=2.0, description="m")
+    max_steering_angle_deg: float = Field(30.0, gt=1.0, le=60.0, description="mechanical limit")
+    speed_to_erpm_gain: float = Field(3465.0, gt=0.0, description="ERPM per m/s")
+    max_erpm: float = Field(35000.0, gt=0.0, description="VESC speed limit, sets top speed")
+    servo_center: float = Field(0.5, ge=0.0, le=1.0, description="servo position, straight")
+    servo_gain: float = Field(-0.9549, description="servo position per radian (sign = wiring)")
+    servo_min: float = Field(0.0, ge=0.0, le=1.0)
+    servo_max: float = Field(1.0, ge=0.0, le=1.0)
+    max_brake_current: float = Field(20.0, gt=0.0, le=200.0, description="A")
+
+    @model_validator(mode="after")
+    def _check(self) -> CarConfig:
+        if self.servo_min >= self.servo_max:
+            raise ValueError("servo_min must be below servo_max")
+        if self.cg_to_front_axle >= self.wheelbase:
+            raise ValueError("cg_to_front_axle must be shorter than the wheelbase")
+        if self.servo_gain == 0:
+            raise ValueError("servo_gain must not be 0")
+        return self
+
+    @property
+    def max_steering_angle(self) -> float:
+        return math.radians(self.max_steering_angle_deg)
+
+    @property
+    def top_speed(self) -> float:
+        return self.max_erpm / self.speed_to_erpm_gain
+
+    def speed_to_erpm(self, speed: float) -> float:
+        return max(-self.max_erpm, min(self.max_erpm, speed * self.speed_to_erpm_gain))
+
+    def erpm_to_speed(self, erpm: float) -> float:
+        return erpm / self.speed_to_erpm_gain
+
+    def steering_to_servo(self, angle: float) -> float:
+        servo = self.servo_center + self.servo_gain * angle
+        return max(self.servo_min, min(self.servo_max, servo))
+
+    def servo_to_steering(self, servo: float) -> float:
+        angle = (servo - self.servo_center) / self.servo_gain
+        limit = self.max_steering_angle
+        return max(-limit, min(limit, angle))
+
+
+class LidarConfig(_Section):
+    """Where the Hokuyo is on the network and on the car."""
+
+    host: str = "192.168.0.10"
+    port: int = Field(10940, ge=1, le=65535)
+    mount_x: float = Field(0.20, ge=-2.0, le=2.0, description="m ahead of the centre of mass")
+
+
+class VescConfig(_Section):
+    """The FOCBOX's serial port."""
+
+    port: str = "/dev/vesc"
+    baudrate: int = Field(115200, gt=0)
+
+
+class TyreConfig(_Section):
+    """Simulated tyres and body (single-track model)."""
+
+    cornering_stiffness_front: float = Field(
+        4.718, gt=0.0, description="lateral force per normal force per rad of slip"
+    )
+    cornering_stiffness_rear: float = Field(5.456, gt=0.0)
+    yaw_inertia: float = Field(0.047, gt=0.0, description="kg m^2")
+    kinematic_below: float = Field(0.6, ge=0.05, le=5.0, description="m/s, blend to kinematic")
+
+
+class SimConfig(_Section):
+    """The built-in simulator's physics and sensors."""
+
+    mu: float = Field(0.9, gt=0.0, le=2.0, description="tyre/floor friction coefficient")
+    physics_dt: float = Field(0.002, gt=0.0, le=0.01, description="s, integration step")
+    motor_accel_max: float = Field(7.0, gt=0.0, le=50.0, description="m/s^2 the motor can give")
+    brake_decel_per_amp: float = Field(0.5, gt=0.0, description="m/s^2 per A of brake current")
+    speed_loop_gain: float = Field(12.0, gt=0.0, description="1/s, VESC ERPM loop stiffness")
+    drag: float = Field(0.02, ge=0.0, description="1/m, aerodynamic drag per mass (a = c v^2)")
+    rolling_resistance: float = Field(0.2, ge=0.0, description="m/s^2")
+    servo_rate: float = Field(6.0, gt=0.0, description="rad/s steering slew rate")
+    actuation_delay: float = Field(0.02, ge=0.0, le=0.5, description="s, command to actuator")
+    lidar_rate: float = Field(40.0, gt=0.0, le=200.0, description="Hz")
+    lidar_noise: float = Field(0.01, ge=0.0, le=1.0, description="m, Gaussian range noise (1σ)")
+    lidar_dropout: float = Field(0.0, ge=0.0, le=1.0, description="fraction of invalid returns")
+    tyres: TyreConfig = TyreConfig()
+
+
+class PathsConfig(_Section):
+    """Where carctl keeps what it records and the live parameters it persists."""
+
+    data_dir: Path = Path("~/.local/share/carctl")
+    params_file: Path = Path("params.json")
+
+    def resolved_data_dir(self) -> Path:
+        return self.data_dir.expanduser()
+
+    def resolved_params_file(self) -> Path:
+        p = self.params_file.expanduser()
+        return p if p.is_absolute() else self.resolved_data_dir() / p
+
+
+class Config(_Section):
+    """The whole static configuration (config.toml)."""
+
+    car: CarConfig = CarConfig()
+    lidar: LidarConfig = LidarConfig()
+    vesc: VescConfig = VescConfig()
+    sim: SimConfig = SimConfig()
+    paths: PathsConfig = PathsConfig()
+
+
+def _format_loc(loc: tuple[int | str, ...]) -> str:
+    return ".".join(str(part) for part in loc) or "(top level)"
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
+    """Validate a configuration mapping; the first error names the key and the reason."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        reason = err["msg"]
+        if err["type"] == "extra_forbidden":
+            reason = "unknown key"
+        extra = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        raise ConfigError(source, _format_loc(tuple(err["loc"])), reason + extra) from None
+
+
+def load_config(path: Path | None) -> Config:
+    """Read and validate a TOML file; ``None`` gives the built-in defaults."""
+    if path is None:
+        return Config()
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(str(path), "", f"cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), "", f"not valid TOML: {exc}") from None
+    return parse_config(data, str(path))

@@ -1,0 +1,69 @@
+"""Values that flow between the devices, the pipeline and the control loop.
+
+Each is an immutable snapshot with the time it was taken, so consumers can judge its age.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One LiDAR revolution in the car frame (x forward, y left, angles CCW).
+
+    Invalid returns are ``inf`` (no echo or beyond range) or ``nan`` (corrupt).
+    """
+
+    ranges: FloatArray
+    angle_min: float
+    angle_increment: float
+    stamp: float
+    range_min: float = 0.02
+    range_max: float = 30.0
+    sensor_stamp: float | None = None
+
+    @cached_property
+    def angles(self) -> FloatArray:
+        n = self.ranges.shape[0]
+        return self.angle_min + self.angle_increment * np.arange(n, dtype=np.float64)
+
+    @property
+    def angle_max(self) -> float:
+        return self.angle_min + self.angle_increment * (self.ranges.shape[0] - 1)
+
+
+@dataclass(frozen=True)
+class DriveRequest:
+    """What a driver wants: a speed and a steering angle, plus why (for the HUD)."""
+
+    speed: float
+    steering: float
+    stamp: float
+    speed_limit: float = float("inf")
+    limited_by: str = ""
+    debug: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MotorCommand:
+    """Exactly what the VESC receives in one control tick.
+
+    Either ``erpm`` (speed control) or ``brake_current`` (amperes, >= 0) is set; the servo
+    position is always sent (0..1).
+    """
+
+    servo: float
+    erpm: float | None = None
+    brake_current: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.erpm is None) == (self.brake_current is None):
+            raise ValueError("exactly one of erpm and brake_current must be set")

@@ -1,0 +1,302 @@
+"""Live parameters: the dynamic-reconfigure set.
+
+Each parameter is a pydantic field with default, range, step, unit, description and group;
+the schema the HUD renders is generated from these models. :class:`ParamStore` holds one
+immutable, validated snapshot; the pipeline reads ``store.current`` once per cycle, so a
+change applies atomically within one cycle and an invalid change applies nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from carctl.errors import UsageError
+
+DriverName = Literal["disparity"]
+
+
+def param(
+    default: Any,
+    description: str,
+    *,
+    ge: float | None = None,
+    le: float | None = None,
+    step: float | None = None,
+    unit: str = "",
+) -> Any:
+    """A live parameter field; ``step`` and ``unit`` travel in the JSON schema for the HUD."""
+    extra: dict[str, Any] = {"unit": unit}
+    if step is not None:
+        extra["step"] = step
+    return Field(default, ge=ge, le=le, description=description, json_schema_extra=extra)
+
+
+class ParamGroup(BaseModel):
+    """Base of every parameter group: immutable, strict about unknown keys."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GeneralParams(ParamGroup):
+    """Which driver runs, and the physics every driver shares."""
+
+    driver: DriverName = param("disparity", "Driving algorithm that runs on every scan")
+    dynamic_friction: float = param(
+        0.5,
+        "Friction coefficient μ the driver assumes for corner speeds, braking and the "
+        "steering limit",
+        ge=0.0,
+        le=1.5,
+        step=0.01,
+    )
+
+
+class DisparityParams(ParamGroup):
+    """The disparity extender (ALGORITHMS.md section 6), the 2019 F1/10 winner."""
+
+    disparity_threshold: float = param(
+        0.25, "Range jump between beams that counts as an edge", ge=0.05, le=2.0, step=0.01, unit="m"
+    )
+    car_half_width: float = param(
+        0.25, "Half the car width plus margin, extended over each edge", ge=0.05, le=1.0, step=0.01,
+        unit="m",
+    )
+    side_clearance: float = param(
+        0.3, "Do not turn toward a side closer than this", ge=0.0, le=2.0, step=0.01, unit="m"
+    )
+    disparity_max_speed: float = param(
+        6.0, "Speed with free distance ahead", ge=0.0, le=20.0, step=0.1, unit="m/s"
+    )
+    disparity_min_speed: float = param(
+        1.5, "Speed when the free distance ahead is short", ge=0.0, le=10.0, step=0.1, unit="m/s"
+    )
+    speed_distance_gain: float = param(
+        0.9, "Speed per metre of free distance ahead (times sqrt of μ)", ge=0.0, le=10.0,
+        step=0.05, unit="1/s",
+    )
+
+
+class LiveParams(ParamGroup):
+    """The whole live parameter set, one field per group."""
+
+    general: GeneralParams = GeneralParams()
+    disparity: DisparityParams = DisparityParams()
+
+
+class ParamError(UsageError):
+    """A parameter change was refused; nothing was applied."""
+
+
+def _groups() -> dict[str, type[ParamGroup]]:
+    out: dict[str, type[ParamGroup]] = {}
+    for gname, finfo in LiveParams.model_fields.items():
+        ann = finfo.annotation
+        assert isinstance(ann, type) and issubclass(ann, ParamGroup)
+        out[gname] = ann
+    return out
+
+
+GROUPS: dict[str, type[ParamGroup]] = _groups()
+
+
+def _name_index() -> dict[str, list[str]]:
+    index: dict[str, list[str]] = {}
+    for gname, model in GROUPS.items():
+        for pname in model.model_fields:
+            index.setdefault(pname, []).append(gname)
+    return index
+
+
+_BY_NAME = _name_index()
+
+
+def resolve(name: str, source: str = "--set") -> tuple[str, str]:
+    """Map ``name`` or ``group.name`` to (group, name), or explain why not."""
+    if "." in name:
+        gname, _, pname = name.partition(".")
+        if gname not in GROUPS:
+            raise ParamError(source, name, f"unknown group {gname!r}")
+        if pname not in GROUPS[gname].model_fields:
+            raise ParamError(source, name, f"group {gname!r} has no parameter {pname!r}")
+        return gname, pname
+    groups = _BY_NAME.get(name)
+    if not groups:
+        raise ParamError(source, name, "unknown parameter")
+    if len(groups) > 1:
+        options = ", ".join(f"{g}.{name}" for g in groups)
+        raise ParamError(source, name, f"ambiguous, use one of {options}")
+    return groups[0], name
+
+
+def parse_value(text: str) -> Any:
+    """Turn a command-line value into JSON-like data: ``true``, ``2.5``, ``wf5``."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def schema() -> list[dict[str, Any]]:
+    """Every parameter with its metadata, in group order, for the HUD's generated panel."""
+    out: list[dict[str, Any]] = []
+    for gname, model in GROUPS.items():
+        props = model.model_json_schema()["properties"]
+        for pname, finfo in model.model_fields.items():
+            prop = props[pname]
+            entry: dict[str, Any] = {
+                "group": gname,
+                "name": pname,
+                "description": finfo.description or "",
+                "default": finfo.default,
+                "unit": prop.get("unit", ""),
+            }
+            ann = finfo.annotation
+            choices = get_args(ann) if getattr(ann, "__origin__", None) is Literal else ()
+            if choices:
+                entry["type"] = "enum"
+                entry["choices"] = list(choices)
+            elif ann is bool:
+                entry["type"] = "bool"
+            else:
+                entry["type"] = "int" if ann is int else "float"
+                entry["min"] = prop.get("minimum")
+                entry["max"] = prop.get("maximum")
+                entry["step"] = prop.get("step", 1 if ann is int else None)
+            out.append(entry)
+    return out
+
+
+def _apply(base: LiveParams, changes: Mapping[tuple[str, str], Any], source: str) -> LiveParams:
+    data = base.model_dump()
+    for (gname, pname), value in changes.items():
+        data[gname][pname] = value
+    try:
+        return LiveParams.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        raise ParamError(source, key, err["msg"]) from None
+
+
+def diff_from_defaults(values: LiveParams) -> dict[str, dict[str, Any]]:
+    """Only what the user changed, so new releases' better defaults reach untouched values."""
+    defaults = LiveParams().model_dump()
+    out: dict[str, dict[str, Any]] = {}
+    for gname, group in values.model_dump().items():
+        changed = {k: v for k, v in group.items() if defaults[gname][k] != v}
+        if changed:
+            out[gname] = changed
+    return out
+
+
+def read_params_file(path: Path, base: LiveParams | None = None) -> LiveParams:
+    """Load a parameter file (``{"group": {"name": value}}`` or flat names) over ``base``."""
+    source = str(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ParamError(source, "", f"cannot read: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ParamError(source, "", f"not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ParamError(source, "", "expected a JSON object of parameters")
+    changes: dict[tuple[str, str], Any] = {}
+    for key, value in data.items():
+        if key in GROUPS and isinstance(value, dict):
+            for pname, pval in value.items():
+                changes[resolve(f"{key}.{pname}", source)] = pval
+        else:
+            changes[resolve(key, source)] = value
+    return _apply(base or LiveParams(), changes, source)
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """Write via a temporary file, fsync and rename: a kill mid-write never corrupts ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+Listener = Callable[[LiveParams, dict[str, Any]], None]
+
+
+class ParamStore:
+    """The one place live parameters change; readers take ``current`` once per cycle.
+
+    With ``persist_to`` set, every accepted change is written atomically, so a restart keeps
+    it. Listeners hear each accepted change (the HUD echoes it to every client).
+    """
+
+    def __init__(self, values: LiveParams | None = None, persist_to: Path | None = None) -> None:
+        self._current = values or LiveParams()
+        self._persist_to = persist_to
+        self._listeners: list[Listener] = []
+
+    @property
+    def current(self) -> LiveParams:
+        return self._current
+
+    def get(self, name: str) -> Any:
+        gname, pname = resolve(name, "param")
+        return getattr(getattr(self._current, gname), pname)
+
+    def subscribe(self, listener: Listener) -> Callable[[], None]:
+        self._listeners.append(listener)
+        return lambda: self._listeners.remove(listener)
+
+    def update(self, changes: Mapping[str, Any], source: str = "param") -> dict[str, Any]:
+        """Apply several changes at once, all or nothing; returns the accepted values."""
+        resolved = {resolve(name, source): value for name, value in changes.items()}
+        new = _apply(self._current, resolved, source)
+        self._commit(new)
+        return {f"{g}.{p}": getattr(getattr(new, g), p) for g, p in resolved}
+
+    def set(self, name: str, value: Any, source: str = "param") -> Any:
+        return next(iter(self.update({name: value}, source).values()))
+
+    def reset(self, names: Iterable[str] | None = None) -> None:
+        """Back to defaults: everything, or the named parameters or whole groups."""
+        if names is None:
+            self._commit(LiveParams())
+            return
+        defaults = LiveParams()
+        changes: dict[tuple[str, str], Any] = {}
+        for name in names:
+            if name in GROUPS:
+                for pname in GROUPS[name].model_fields:
+                    changes[(name, pname)] = getattr(getattr(defaults, name), pname)
+            else:
+                g, p = resolve(name, "reset")
+                changes[(g, p)] = getattr(getattr(defaults, g), p)
+        self._commit(_apply(self._current, changes, "reset"))
+
+    def _commit(self, new: LiveParams) -> None:
+        if self._persist_to is not None:
+            payload = json.dumps(diff_from_defaults(new), indent=2, sort_keys=True) + "\n"
+            write_atomically(self._persist_to, payload)
+        self._current = new
+        flat = {
+            f"{g}.{k}": v for g, group in new.model_dump().items() for k, v in group.items()
+        }
+        for listener in list(self._listeners):
+            listener(new, flat)

@@ -1,0 +1,1 @@
+"""Per-scan driving stages: pure, synchronous numpy code with no I/O and no asyncio."""

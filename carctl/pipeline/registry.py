@@ -1,0 +1,21 @@
+"""Driver names as the command line and the live parameter ``driver`` know them."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from carctl.config import CarConfig
+from carctl.pipeline.base import Driver
+from carctl.pipeline.disparity import DisparityDriver
+
+DRIVERS: dict[str, Callable[[CarConfig], Driver]] = {
+    "disparity": DisparityDriver,
+}
+
+
+def make_driver(name: str, car: CarConfig) -> Driver:
+    try:
+        factory = DRIVERS[name]
+    except KeyError:
+        raise ValueError(f"unknown driver {name!r} (known: {', '.join(DRIVERS)})") from None
+    return factory(car)
