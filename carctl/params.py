@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from carctl.errors import UsageError
 
-DriverName = Literal["disparity"]
+DriverName = Literal["wf5", "wf2", "disparity"]
 
 
 def param(
@@ -47,7 +47,7 @@ class ParamGroup(BaseModel):
 class GeneralParams(ParamGroup):
     """Which driver runs, and the physics every driver shares."""
 
-    driver: DriverName = param("disparity", "Driving algorithm that runs on every scan")
+    driver: DriverName = param("wf5", "Driving algorithm that runs on every scan")
     dynamic_friction: float = param(
         0.5,
         "Friction coefficient μ the driver assumes for corner speeds, braking and the "
@@ -62,10 +62,19 @@ class DisparityParams(ParamGroup):
     """The disparity extender (ALGORITHMS.md section 6), the 2019 F1/10 winner."""
 
     disparity_threshold: float = param(
-        0.25, "Range jump between beams that counts as an edge", ge=0.05, le=2.0, step=0.01, unit="m"
+        0.25,
+        "Range jump between beams that counts as an edge",
+        ge=0.05,
+        le=2.0,
+        step=0.01,
+        unit="m",
     )
     car_half_width: float = param(
-        0.25, "Half the car width plus margin, extended over each edge", ge=0.05, le=1.0, step=0.01,
+        0.25,
+        "Half the car width plus margin, extended over each edge",
+        ge=0.05,
+        le=1.0,
+        step=0.01,
         unit="m",
     )
     side_clearance: float = param(
@@ -78,8 +87,158 @@ class DisparityParams(ParamGroup):
         1.5, "Speed when the free distance ahead is short", ge=0.0, le=10.0, step=0.1, unit="m/s"
     )
     speed_distance_gain: float = param(
-        0.9, "Speed per metre of free distance ahead (times sqrt of μ)", ge=0.0, le=10.0,
-        step=0.05, unit="1/s",
+        0.9,
+        "Speed per metre of free distance ahead (times sqrt of μ)",
+        ge=0.0,
+        le=10.0,
+        step=0.05,
+        unit="1/s",
+    )
+
+
+class WallFollowingParams(ParamGroup):
+    """Wall following 5 (ALGORITHMS.md sections 4 and 8), the main driver."""
+
+    usable_laser_range: float = param(
+        240.0,
+        "Central field of view the walls are taken from",
+        ge=0.0,
+        le=270.0,
+        step=1.0,
+        unit="°",
+    )
+    usable_laser_range_wall_detection: float = param(
+        200.0,
+        "Central field of view searched for the gap between left and right wall",
+        ge=0.0,
+        le=270.0,
+        step=1.0,
+        unit="°",
+    )
+    max_laser_range: float = param(
+        30.0, "Returns farther than this are dropped", ge=0.0, le=30.0, step=0.1, unit="m"
+    )
+    target_method: int = param(
+        0,
+        "0 = track centre, 1 = tangents to the widened wall circles, 2 = farthest "
+        "straight line to a centre point",
+        ge=0,
+        le=2,
+        step=1,
+    )
+    use_voxel: bool = param(False, "Take the walls from the recognition pipeline (section 7)")
+    use_obstacle_avoidance: bool = param(
+        False, "Replace the wall on the narrower side of an obstacle by a virtual wall"
+    )
+    safety_wall_distance: float = param(
+        0.3,
+        "Clearance to the walls kept by target methods 1 and 2",
+        ge=0.0,
+        le=2.0,
+        step=0.01,
+        unit="m",
+    )
+    max_predicted_distance: float = param(
+        1.0,
+        "Upper bound of the look-ahead d = 0.1 + 0.35 v",
+        ge=0.0,
+        le=10.0,
+        step=0.05,
+        unit="m",
+    )
+    emergency_slowdown: bool = param(
+        True, "Slow down when the target or the free distance ahead is unexpectedly short"
+    )
+    advanced_trajectory: float = param(
+        0.0,
+        "Share of the half track width to move toward the outside before a curve",
+        ge=0.0,
+        le=1.0,
+        step=0.05,
+    )
+    advanced_trajectory_distance: float = param(
+        0.0,
+        "Distance before a curve entry where the outside line begins",
+        ge=0.0,
+        le=20.0,
+        step=0.1,
+        unit="m",
+    )
+    radius_curve_entry_proportion: float = param(
+        1.1,
+        "Ratio of the wall radii above which a curve lies ahead",
+        ge=0.0,
+        le=3.0,
+        step=0.01,
+    )
+    max_speed: float = param(2.5, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
+    min_speed: float = param(
+        1.5,
+        "Speed never undercut while driving (the seed's floor)",
+        ge=0.0,
+        le=5.0,
+        step=0.1,
+        unit="m/s",
+    )
+    min_possible_steering_angle: float = param(
+        0.05,
+        "Share of the maximum steering angle always allowed, whatever the speed",
+        ge=0.0,
+        le=0.99,
+        step=0.01,
+    )
+    max_steering_angle: float = param(
+        30.0,
+        "Steering limit (the car's mechanical limit also applies)",
+        ge=0.0,
+        le=60.0,
+        step=0.5,
+        unit="°",
+    )
+    brake_safety_margin: float = param(
+        0.45,
+        "Safety margin c added to the braking point",
+        ge=0.0,
+        le=2.0,
+        step=0.01,
+        unit="m",
+    )
+    pid_p: float = param(1.0, "Steering PID proportional gain", ge=0.0, le=10.0, step=0.01)
+    pid_i: float = param(0.1, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
+    pid_d: float = param(0.025, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    anti_windup: float = param(
+        0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
+    )
+
+
+class Wf2Params(ParamGroup):
+    """Wall following 2 (ALGORITHMS.md section 5), the predecessor WF5 must beat."""
+
+    wf2_usable_laser_range: float = param(
+        220.0, "Central field of view used", ge=0.0, le=270.0, step=1.0, unit="°"
+    )
+    wf2_corner_cutting: float = param(
+        1.4, "Base look-ahead distance", ge=0.0, le=10.0, step=0.05, unit="m"
+    )
+    wf2_straight_smoothing: float = param(
+        1.0, "Extra look-ahead at full relative speed", ge=0.0, le=10.0, step=0.05, unit="m"
+    )
+    wf2_pid_p: float = param(4.0, "Steering PID proportional gain", ge=0.0, le=20.0, step=0.01)
+    wf2_pid_i: float = param(0.2, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
+    wf2_pid_d: float = param(0.02, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    wf2_anti_windup: float = param(
+        0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
+    )
+    wf2_max_speed: float = param(
+        6.0, "Speed at relative speed 1", ge=0.0, le=20.0, step=0.1, unit="m/s"
+    )
+    wf2_min_speed: float = param(
+        1.0,
+        "Floor of the speed, so the tightest curves do not stop the car",
+        ge=0.0,
+        le=5.0,
+        step=0.1,
+        unit="m/s",
     )
 
 
@@ -87,6 +246,8 @@ class LiveParams(ParamGroup):
     """The whole live parameter set, one field per group."""
 
     general: GeneralParams = GeneralParams()
+    wall_following: WallFollowingParams = WallFollowingParams()
+    wf2: Wf2Params = Wf2Params()
     disparity: DisparityParams = DisparityParams()
 
 
@@ -295,8 +456,6 @@ class ParamStore:
             payload = json.dumps(diff_from_defaults(new), indent=2, sort_keys=True) + "\n"
             write_atomically(self._persist_to, payload)
         self._current = new
-        flat = {
-            f"{g}.{k}": v for g, group in new.model_dump().items() for k, v in group.items()
-        }
+        flat = {f"{g}.{k}": v for g, group in new.model_dump().items() for k, v in group.items()}
         for listener in list(self._listeners):
             listener(new, flat)

@@ -7,8 +7,12 @@ from collections.abc import Callable
 from carctl.config import CarConfig
 from carctl.pipeline.base import Driver
 from carctl.pipeline.disparity import DisparityDriver
+from carctl.pipeline.wf2 import Wf2Driver
+from carctl.pipeline.wf5 import Wf5Driver
 
 DRIVERS: dict[str, Callable[[CarConfig], Driver]] = {
+    "wf5": Wf5Driver,
+    "wf2": Wf2Driver,
     "disparity": DisparityDriver,
 }
 

@@ -1,0 +1,120 @@
+"""Robust algebraic circle fit (the "Hyper" fit of Al-Sharadqah & Chernov, 2009).
+
+Walls are arcs seen from one side, where geometric fits converge slowly and the plain
+Kasa fit shrinks radii. Hyper is non-iterative over the points (a few moments plus a
+Newton solve of a cubic on scalars) and has no essential bias. Straight walls make the
+problem degenerate; they come back as a huge-radius circle whose centre lies on the far
+side of the wall from the car, so later stages never see NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from carctl.messages import FloatArray
+
+HUGE_RADIUS = 1.0e4
+"""Radius reported for a straight wall: corner speed and curvature are then negligible."""
+
+
+@dataclass(frozen=True)
+class Circle:
+    """A wall model in the car frame; ``valid`` is False when too few points backed it."""
+
+    cx: float
+    cy: float
+    r: float
+    valid: bool = True
+
+    def closest_point(self, px: float, py: float) -> tuple[float, float]:
+        """The point of the circle nearest to (px, py)."""
+        dx, dy = px - self.cx, py - self.cy
+        d = math.hypot(dx, dy)
+        if d < 1e-12:
+            return self.cx + self.r, self.cy
+        k = self.r / d
+        return self.cx + dx * k, self.cy + dy * k
+
+    def distance(self, px: float, py: float) -> float:
+        """Distance from (px, py) to the circle line (not its disc)."""
+        return abs(math.hypot(px - self.cx, py - self.cy) - self.r)
+
+    def as_dict(self) -> dict[str, float]:
+        return {"cx": self.cx, "cy": self.cy, "r": self.r}
+
+
+INVALID_CIRCLE = Circle(0.0, 0.0, HUGE_RADIUS, valid=False)
+
+
+def _line_fallback(x: FloatArray, y: FloatArray, mx: float, my: float) -> Circle:
+    """A straight wall: principal axis through the centroid, centre far behind the wall."""
+    dx, dy = x - mx, y - my
+    sxx, syy, sxy = float(dx @ dx), float(dy @ dy), float(dx @ dy)
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    nx, ny = -math.sin(theta), math.cos(theta)
+    if nx * (0.0 - mx) + ny * (0.0 - my) > 0.0:  # normal must point away from the car
+        nx, ny = -nx, -ny
+    return Circle(mx + nx * HUGE_RADIUS, my + ny * HUGE_RADIUS, HUGE_RADIUS)
+
+
+def fit_circle(x: FloatArray, y: FloatArray) -> Circle:
+    """Hyper fit of a circle to the points; invalid below 3 points, huge radius if straight."""
+    n = int(x.shape[0])
+    if n < 3:
+        return INVALID_CIRCLE
+    mx, my = float(x.mean()), float(y.mean())
+    xi, yi = x - mx, y - my
+    zi = xi * xi + yi * yi
+    mxx = float(xi @ xi) / n
+    myy = float(yi @ yi) / n
+    mxy = float(xi @ yi) / n
+    mxz = float(xi @ zi) / n
+    myz = float(yi @ zi) / n
+    mzz = float(zi @ zi) / n
+    mz = mxx + myy
+    if mz < 1e-12:  # all points coincide
+        return Circle(mx, my, HUGE_RADIUS, valid=False)
+    cov_xy = mxx * myy - mxy * mxy
+    var_z = mzz - mz * mz
+    a2 = 4.0 * cov_xy - 3.0 * mz * mz - mzz
+    a1 = var_z * mz + 4.0 * cov_xy * mz - mxz * mxz - myz * myz
+    a0 = mxz * (mxz * myy - myz * mxy) + myz * (myz * mxx - mxz * mxy) - var_z * cov_xy
+    # Newton from 0 toward the smallest non-negative root of the characteristic cubic.
+    root = 0.0
+    value = a0
+    for _ in range(30):
+        slope = a1 + root * (2.0 * a2 + 12.0 * root * root)
+        if slope == 0.0 or not math.isfinite(slope):
+            break
+        step_to = root - value / slope
+        new_value = a0 + step_to * (a1 + step_to * (a2 + 4.0 * step_to * step_to))
+        if not math.isfinite(new_value) or abs(new_value) > abs(value):
+            break
+        done = abs(step_to - root) <= 1e-12 * max(1.0, abs(step_to))
+        root, value = step_to, new_value
+        if done:
+            break
+    if root < 0.0:
+        root = 0.0
+    det = root * root - root * mz + cov_xy
+    scale = math.sqrt(mz)
+    # Relative to the spread of the points, a tiny determinant means (nearly) collinear.
+    if abs(det) < 1e-9 * scale**4:
+        return _line_fallback(x, y, mx, my)
+    ux = (mxz * (myy - root) - myz * mxy) / (2.0 * det)
+    uy = (myz * (mxx - root) - mxz * mxy) / (2.0 * det)
+    r2 = ux * ux + uy * uy + mz - 2.0 * root
+    if not (math.isfinite(ux) and math.isfinite(uy) and r2 > 0.0):
+        return _line_fallback(x, y, mx, my)
+    r = math.sqrt(r2)
+    if r > HUGE_RADIUS:
+        return _line_fallback(x, y, mx, my)
+    return Circle(ux + mx, uy + my, r)
+
+
+def fit_points(xy: tuple[FloatArray, FloatArray]) -> Circle:
+    """Convenience wrapper for an (x, y) pair of arrays."""
+    return fit_circle(np.asarray(xy[0]), np.asarray(xy[1]))

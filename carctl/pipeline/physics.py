@@ -1,0 +1,60 @@
+"""The seed's driving physics (ALGORITHMS.md section 2) as plain formulas.
+
+Kept apart from the drivers so tests can hold each against a hand-computed value.
+"""
+
+from __future__ import annotations
+
+import math
+
+G = 9.81
+
+
+def corner_speed(mu: float, radius: float) -> float:
+    """Fastest speed through a curve of ``radius`` before the tyres slide: sqrt(μ g r)."""
+    return math.sqrt(max(0.0, mu) * G * max(0.0, radius))
+
+
+def braking_point(s: float, v0: float, vt: float, a: float, margin: float) -> float:
+    """s_b = s/2 + (v0² − vt²)/(4a) + c: braking distance after accelerating to the peak."""
+    return s / 2.0 + (v0 * v0 - vt * vt) / (4.0 * a) + margin
+
+
+def peak_speed(s: float, v0: float, vt: float, a: float) -> float:
+    """The highest speed reachable on ``s`` while still braking to ``vt`` at its end."""
+    return math.sqrt(max(0.0, a * s + (v0 * v0 + vt * vt) / 2.0))
+
+
+def braking_speed(s: float, v0: float, vt: float, a: float, margin: float) -> float:
+    """Speed to request toward a curve ``s`` ahead: the peak while s > s_b, else ``vt``."""
+    if a <= 0.0:
+        return vt
+    if s > braking_point(s, v0, vt, a, margin):
+        return peak_speed(s, v0, vt, a)
+    return vt
+
+
+def min_turn_radius(speed: float, mu: float) -> float:
+    """r_min = v²/(μ g), the tightest circle at ``speed`` without sliding."""
+    if mu <= 0.0:
+        return math.inf
+    return speed * speed / (mu * G)
+
+
+def steering_limit(speed: float, mu: float, wheelbase: float) -> float:
+    """ψ_max = atan(d / sqrt(r_min² − (d/2)²)); π/2 when any angle is safe (slow)."""
+    r = min_turn_radius(speed, mu)
+    half = wheelbase / 2.0
+    if not math.isfinite(r):
+        return 0.0
+    if r <= half:
+        return math.pi / 2.0
+    return math.atan(wheelbase / math.sqrt(r * r - half * half))
+
+
+def radius_for_steering(angle: float, wheelbase: float) -> float:
+    """Inverse of the steering limit: the turn radius a steering angle asks for."""
+    t = math.tan(abs(angle))
+    if t < 1e-9:
+        return math.inf
+    return math.sqrt((wheelbase / t) ** 2 + (wheelbase / 2.0) ** 2)

@@ -1,0 +1,108 @@
+"""Per-stage latency of a driver, for ``carctl bench`` and ``bench/bench_drivers.py``.
+
+A driver that wants its stages timed has a ``probe`` attribute and calls
+``self.probe.mark("stage")`` after each stage. In normal driving the probe is
+:data:`NULL_PROBE`, whose ``mark`` does nothing, so the car pays no timing cost.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+
+from carctl.messages import Scan
+from carctl.params import LiveParams
+from carctl.pipeline.base import Driver, VehicleEstimate
+
+
+class Probe(Protocol):
+    def start(self) -> None: ...
+
+    def mark(self, stage: str) -> None: ...
+
+
+class NullProbe:
+    """The probe drivers carry while racing: free."""
+
+    def start(self) -> None:
+        return None
+
+    def mark(self, stage: str) -> None:
+        return None
+
+
+NULL_PROBE = NullProbe()
+
+
+class RecordingProbe:
+    """Records the time from the previous mark (or ``start``) to each mark, per stage."""
+
+    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
+        self._clock = clock
+        self._last = clock()
+        self.samples: dict[str, list[float]] = {}
+
+    def start(self) -> None:
+        self._last = self._clock()
+
+    def mark(self, stage: str) -> None:
+        now = self._clock()
+        self.samples.setdefault(stage, []).append(now - self._last)
+        self._last = now
+
+
+def _percentiles_ms(values: list[float]) -> dict[str, float]:
+    arr = np.asarray(values, dtype=np.float64) * 1e3
+    return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
+
+
+def stage_timings(
+    driver: Driver,
+    scan: Scan,
+    params: LiveParams,
+    n: int = 1000,
+    state: VehicleEstimate | None = None,
+    warmup: int = 20,
+) -> dict[str, object]:
+    """Run ``driver`` on ``scan`` ``n`` times; p50/p99 in ms, total and per stage.
+
+    Returns ``{"p50", "p99", "stages": {STAGE: {"p50", "p99"}}, "n"}`` — the shape of one
+    chain in ``carctl bench --json``. Drivers without a ``probe`` report no stages.
+    """
+    est = state or VehicleEstimate(speed=3.0)
+    probe = RecordingProbe()
+    has_probe = hasattr(driver, "probe")
+    old = getattr(driver, "probe", None)
+    if has_probe:
+        driver.probe = probe  # type: ignore[attr-defined]
+    try:
+        driver.reset()
+        stamp = scan.stamp
+        for _ in range(warmup):
+            driver.step(scan, params, est)
+        probe.samples.clear()
+        totals: list[float] = []
+        clock = time.perf_counter
+        for k in range(n):
+            timed = Scan(
+                scan.ranges,
+                scan.angle_min,
+                scan.angle_increment,
+                stamp + 0.025 * (k + 1),
+                scan.range_min,
+                scan.range_max,
+            )
+            t0 = clock()
+            probe.start()
+            driver.step(timed, params, est)
+            totals.append(clock() - t0)
+    finally:
+        if has_probe:
+            driver.probe = old  # type: ignore[attr-defined]
+    out: dict[str, object] = dict(_percentiles_ms(totals))
+    out["stages"] = {name: _percentiles_ms(v) for name, v in probe.samples.items()}
+    out["n"] = n
+    return out

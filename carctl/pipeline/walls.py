@@ -1,0 +1,74 @@
+"""Left/right wall split at the largest gap between neighbouring points (WF5 step 2).
+
+The scan sweeps from the right wall to the left wall, so one jump separates them. A raw
+"largest gap" is fooled by a long straight: far along a wall the beams graze it and
+neighbouring returns lie metres apart, more than the jump between the walls. A gap is
+therefore scored by how much it exceeds its neighbours (a wall's grazing spacing grows
+smoothly, an occlusion edge does not); when no gap stands out, the walls meet at the
+vanishing point and the split is at the farthest return.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from carctl.messages import FloatArray
+from carctl.pipeline.points import Points
+
+MAX_TRACK_GAP = 6.0
+"""Gaps wider than a sensible track width are open space, not the space between walls."""
+
+MIN_EDGE = 0.2
+"""How far (m) a gap must exceed its neighbours to count as an edge between walls."""
+
+
+@dataclass(frozen=True)
+class Walls:
+    """Points of the right and left wall, each ordered by beam angle."""
+
+    left_x: FloatArray
+    left_y: FloatArray
+    right_x: FloatArray
+    right_y: FloatArray
+
+
+def split_index(points: Points, detection_range_deg: float) -> int:
+    """Index of the first left-wall point: points before it form the right wall.
+
+    Returns 0 (all left) or ``points.size`` (all right) when one wall alone is visible.
+    """
+    n = points.size
+    if n < 2:
+        return 0 if n and points.angles[0] > 0.0 else n
+    half = math.radians(detection_range_deg) / 2.0
+    gaps = np.hypot(np.diff(points.x), np.diff(points.y))
+    inside = (np.abs(points.angles[:-1]) <= half) & (np.abs(points.angles[1:]) <= half)
+    candidate = inside & (gaps <= MAX_TRACK_GAP)
+    if not candidate.any():
+        return _one_side(points)
+    neighbour = np.zeros_like(gaps)
+    neighbour[1:] = gaps[:-1]
+    np.maximum(neighbour[:-1], gaps[1:], out=neighbour[:-1])
+    score = np.where(candidate, gaps - 2.0 * neighbour, -np.inf)
+    best = int(np.argmax(score))
+    if score[best] >= MIN_EDGE:
+        return best + 1
+    # No edge: the walls meet far ahead; split at the farthest return in the window.
+    idx = np.flatnonzero(candidate)
+    window = np.concatenate([idx, idx[-1:] + 1])
+    far = int(window[int(np.argmax(points.ranges[window]))])
+    return far if points.angles[far] > 0.0 else far + 1
+
+
+def _one_side(points: Points) -> int:
+    """With no usable gap, all points belong to the wall on the side most of them are."""
+    return 0 if float(np.median(points.angles)) > 0.0 else points.size
+
+
+def split_walls(points: Points, detection_range_deg: float) -> Walls:
+    """Right wall = points before the split, left wall = the rest."""
+    k = split_index(points, detection_range_deg)
+    return Walls(points.x[k:], points.y[k:], points.x[:k], points.y[:k])

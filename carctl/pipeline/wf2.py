@@ -1,0 +1,124 @@
+"""Wall following 2 (ALGORITHMS.md section 5): the seed's predecessor, kept to beat.
+
+Two circles from a plain largest-gap split, aim at the centre between them at a
+speed-dependent look-ahead, PID on the lateral error, and a heuristic relative speed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from carctl.config import CarConfig
+from carctl.messages import DriveRequest, Scan
+from carctl.params import LiveParams
+from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.circle import fit_circle
+from carctl.pipeline.pid import Pid
+from carctl.pipeline.points import Points, scan_to_points
+from carctl.pipeline.profile import NULL_PROBE, Probe
+from carctl.pipeline.target import centre_near
+
+SUBSAMPLE = 4
+"""WF2 searches the gap on every 4th point."""
+
+EDGE_SHARE = 0.1
+"""Share of the points at each end excluded from the gap search."""
+
+MAX_LASER_RANGE = 30.0
+
+RAMP_PER_S = 0.4
+"""Largest rise of the relative speed per second."""
+
+
+def map_clamped(value: float, lo: float, hi: float) -> float:
+    """Linear map of [lo, hi] onto [0, 1], clamped."""
+    if hi <= lo:
+        return 1.0 if value >= hi else 0.0
+    return max(0.0, min(1.0, (value - lo) / (hi - lo)))
+
+
+def wf2_split(points: Points) -> int:
+    """First left-wall index: the largest gap between every 4th point, ends excluded."""
+    n = points.size
+    idx = np.arange(0, n, SUBSAMPLE)
+    if idx.shape[0] < 3:
+        return n // 2
+    gaps = np.hypot(np.diff(points.x[idx]), np.diff(points.y[idx]))
+    skip = int(gaps.shape[0] * EDGE_SHARE)
+    inner = gaps[skip : gaps.shape[0] - skip] if gaps.shape[0] - 2 * skip > 0 else gaps
+    best = int(np.argmax(inner)) + (skip if inner is not gaps else 0)
+    return int(idx[best + 1])
+
+
+class Wf2Driver:
+    """WF2: centre between two wall circles, relative-speed heuristic."""
+
+    name = "wf2"
+
+    def __init__(self, car: CarConfig) -> None:
+        self._car = car
+        self._pid = Pid()
+        self._relative = 0.0
+        self._last_stamp: float | None = None
+        self.probe: Probe = NULL_PROBE
+
+    def reset(self) -> None:
+        self._pid.reset()
+        self._relative = 0.0
+        self._last_stamp = None
+
+    def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
+        p = params.wf2
+        probe = self.probe
+        points = scan_to_points(scan, p.wf2_usable_laser_range, MAX_LASER_RANGE)
+        probe.mark("points")
+        k = wf2_split(points)
+        probe.mark("walls")
+        left = fit_circle(points.x[k:], points.y[k:])
+        right = fit_circle(points.x[:k], points.y[:k])
+        probe.mark("circles")
+        if not (left.valid or right.valid):
+            self.reset()
+            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls")
+        look_ahead = p.wf2_corner_cutting + p.wf2_straight_smoothing * self._relative
+        tx, ty = centre_near(left, right, look_ahead, 0.0)
+        error = ty
+        raw = self._pid.step(
+            error, scan.stamp, p.wf2_pid_p, p.wf2_pid_i, p.wf2_pid_d, p.wf2_anti_windup
+        )
+        relative_steering = max(-1.0, min(1.0, raw))
+        steering = relative_steering * self._car.max_steering_angle
+        probe.mark("steering")
+        dt = 0.0 if self._last_stamp is None else max(0.0, scan.stamp - self._last_stamp)
+        self._last_stamp = scan.stamp
+        ahead = np.abs(points.angles) <= math.radians(2.0)
+        free = float(points.ranges[ahead].min()) if ahead.any() else MAX_LASER_RANGE
+        terms = {
+            "radius": map_clamped(min(left.r, right.r), 2.0, 30.0),
+            "error": max(0.0, 1.2 - 4.0 * abs(error)),
+            "ramp": self._relative + RAMP_PER_S * dt,
+            "free_distance": map_clamped(free, 1.0, 15.0) ** 1.4,
+        }
+        limited_by = min(terms, key=terms.__getitem__)
+        self._relative = max(0.0, min(1.0, terms[limited_by]))
+        speed = self._relative * p.wf2_max_speed
+        if speed < p.wf2_min_speed:
+            speed, limited_by = min(p.wf2_min_speed, p.wf2_max_speed), "min_speed"
+        probe.mark("speed")
+        return DriveRequest(
+            speed,
+            steering,
+            scan.stamp,
+            speed,
+            limited_by,
+            {
+                "left_circle": left.as_dict() if left.valid else None,
+                "right_circle": right.as_dict() if right.valid else None,
+                "predicted": [look_ahead, 0.0],
+                "target": [tx, ty],
+                "error": error,
+                "relative_speed": self._relative,
+            },
+        )

@@ -1,0 +1,246 @@
+"""Wall following 5 (ALGORITHMS.md section 4, seed section 7.3): the main driver.
+
+Stateless per scan apart from the steering PID: points, walls, circles, curve ahead,
+predicted point, target, steering, and the physical speed law (corner speed, braking point,
+free distance). Each speed term has a name; the one that binds is reported so the HUD can
+show why the car goes as fast as it does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from carctl.config import CarConfig
+from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.params import LiveParams, WallFollowingParams
+from carctl.pipeline import physics
+from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.circle import Circle, fit_circle
+from carctl.pipeline.curve import CurveInfo, analyse_curve
+from carctl.pipeline.pid import Pid
+from carctl.pipeline.points import Points, scan_to_points
+from carctl.pipeline.profile import NULL_PROBE, Probe
+from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
+from carctl.pipeline.walls import Walls, split_walls
+
+DEBUG_POINTS = 60
+"""Wall points per wall sent to the HUD: enough to draw the wall, cheap to serialise."""
+
+EMERGENCY_RATIO = 0.8
+"""Target closer than this share of the predicted distance: an unexpected sharp curve."""
+
+FREE_DISTANCE_MARGIN = 0.2
+"""Metres kept to a wall straight ahead on top of the braking margin."""
+
+MIN_PATH_RADIUS = 0.3
+"""Smallest path radius (m) a corner speed is computed for."""
+
+
+def predicted_distance(speed: float, max_distance: float) -> float:
+    """Look-ahead d = min(0.1 + 0.35 v, max_predicted_distance), never zero."""
+    return max(0.05, min(0.1 + 0.35 * max(0.0, speed), max_distance))
+
+
+def path_radius(circle: Circle, half_width: float) -> float:
+    """Radius of the track centre along a wall circle: inside it (outer wall) or outside."""
+    if not circle.valid:
+        return math.inf
+    inside = math.hypot(circle.cx, circle.cy) < circle.r
+    r = circle.r - half_width if inside else circle.r + half_width
+    return max(MIN_PATH_RADIUS, r)
+
+
+def half_track_width(left: Circle, right: Circle) -> float:
+    """Half the track width at the car, from its distances to both wall circles."""
+    if left.valid and right.valid:
+        return (left.distance(0.0, 0.0) + right.distance(0.0, 0.0)) / 2.0
+    wall = left if left.valid else right
+    return wall.distance(0.0, 0.0) if wall.valid else 0.0
+
+
+def free_distance(points: Points, half_width: float) -> float:
+    """Distance to the nearest return in the car-wide corridor straight ahead."""
+    ahead = (points.x > 0.0) & (np.abs(points.y) < half_width)
+    if not ahead.any():
+        return math.inf
+    return float(points.x[ahead].min())
+
+
+def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: float) -> float:
+    """The steering magnitude allowed at ``speed``: the §2 limit, floored, hardware-capped."""
+    hardware = min(math.radians(p.max_steering_angle), car.max_steering_angle)
+    floor = p.min_possible_steering_angle * hardware
+    return min(hardware, max(floor, physics.steering_limit(speed, mu, car.wheelbase)))
+
+
+def _thin(x: FloatArray, y: FloatArray) -> list[list[float]]:
+    step = max(1, x.shape[0] // DEBUG_POINTS)
+    return np.column_stack((x[::step], y[::step])).tolist()  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class SpeedDecision:
+    speed: float
+    limited_by: str
+    terms: dict[str, float]
+
+
+class Wf5Driver:
+    """WF5: aim at the track centre, steer by PID, drive as fast as friction allows."""
+
+    name = "wf5"
+
+    def __init__(self, car: CarConfig) -> None:
+        self._car = car
+        self._pid = Pid()
+        self.probe: Probe = NULL_PROBE
+
+    def reset(self) -> None:
+        self._pid.reset()
+
+    def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
+        p = params.wall_following
+        mu = params.general.dynamic_friction
+        probe = self.probe
+        points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
+        probe.mark("points")
+        walls = split_walls(points, p.usable_laser_range_wall_detection)
+        probe.mark("walls")
+        left = fit_circle(walls.left_x, walls.left_y)
+        right = fit_circle(walls.right_x, walls.right_y)
+        probe.mark("circles")
+        curve = analyse_curve(walls, left, right, p.radius_curve_entry_proportion)
+        probe.mark("curve")
+        if not (curve.left.valid or curve.right.valid):
+            self._pid.reset()
+            return DriveRequest(
+                0.0, 0.0, scan.stamp, 0.0, "no walls", {"curve": "none", "points": points.size}
+            )
+        speed_now = max(0.0, state.speed)
+        distance = predicted_distance(speed_now, p.max_predicted_distance)
+        tx, ty = self._target(p, curve, points, distance)
+        probe.mark("target")
+        target_distance = math.hypot(tx, ty)
+        error = ty / target_distance if target_distance > 1e-9 else 0.0
+        raw = self._pid.step(error, scan.stamp, p.pid_p, p.pid_i, p.pid_d, p.anti_windup)
+        bound = steering_bound(p, self._car, speed_now, mu)
+        steering = max(-bound, min(bound, raw))
+        probe.mark("steering")
+        decision = self._speed(p, mu, speed_now, curve, points, distance, target_distance, raw)
+        probe.mark("speed")
+        debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
+        probe.mark("debug")
+        return DriveRequest(
+            decision.speed, steering, scan.stamp, decision.speed, decision.limited_by, debug
+        )
+
+    def _target(
+        self, p: WallFollowingParams, curve: CurveInfo, points: Points, distance: float
+    ) -> tuple[float, float]:
+        """The chosen target method, then the outside line before a curve if asked for."""
+        if p.target_method == 1:
+            tx, ty = tangent_target(curve, distance, p.safety_wall_distance)
+        elif p.target_method == 2:
+            tx, ty = farthest_target(
+                curve, points, distance, p.safety_wall_distance, max(distance, p.max_laser_range)
+            )
+        else:
+            tx, ty = centre_target(curve, distance)
+        if (
+            p.advanced_trajectory > 0.0
+            and curve.entry is not None
+            and 0.0 < curve.entry[0] <= p.advanced_trajectory_distance
+        ):
+            tx, ty = self._outside_line(p, curve, tx, ty)
+        return tx, ty
+
+    @staticmethod
+    def _outside_line(
+        p: WallFollowingParams, curve: CurveInfo, tx: float, ty: float
+    ) -> tuple[float, float]:
+        """Move the target toward the outer wall, keeping the safety distance to it."""
+        left, right = walls_at(curve, -math.inf)
+        outer = right if curve.direction.value == "left" else left
+        if not outer.valid:
+            return tx, ty
+        ox, oy = outer.closest_point(tx, ty)
+        gap = math.hypot(ox - tx, oy - ty)
+        room = max(0.0, gap - p.safety_wall_distance)
+        if gap < 1e-9 or room <= 0.0:
+            return tx, ty
+        k = p.advanced_trajectory * room / gap
+        return tx + (ox - tx) * k, ty + (oy - ty) * k
+
+    def _speed(
+        self,
+        p: WallFollowingParams,
+        mu: float,
+        v0: float,
+        curve: CurveInfo,
+        points: Points,
+        distance: float,
+        target_distance: float,
+        raw_steering: float,
+    ) -> SpeedDecision:
+        """The lowest of the named speed terms, floored by ``min_speed``."""
+        a = max(mu, 1e-3) * physics.G
+        half = half_track_width(curve.left, curve.right)
+        terms: dict[str, float] = {"max_speed": p.max_speed}
+        radius = min(path_radius(curve.left, half), path_radius(curve.right, half))
+        terms["corner"] = physics.corner_speed(mu, radius)
+        if curve.entry is not None and curve.upper.valid:
+            vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - half))
+            s = max(0.0, curve.entry[0])
+            terms["braking"] = physics.braking_speed(s, v0, vt, a, p.brake_safety_margin)
+        wheelbase = self._car.wheelbase
+        if abs(raw_steering) > physics.steering_limit(v0, mu, wheelbase):
+            terms["steering"] = physics.corner_speed(
+                mu, physics.radius_for_steering(raw_steering, wheelbase)
+            )
+        if p.emergency_slowdown:
+            ratio = target_distance / distance
+            if ratio < EMERGENCY_RATIO:
+                terms["emergency"] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
+            free = free_distance(points, self._car.width / 2.0)
+            if math.isfinite(free):
+                room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
+                terms["free_distance"] = math.sqrt(2.0 * a * room)
+        limited_by = min(terms, key=terms.__getitem__)
+        speed = terms[limited_by]
+        floor = min(p.min_speed, p.max_speed)
+        if speed < floor:
+            speed, limited_by = floor, "min_speed"
+        return SpeedDecision(speed, limited_by, terms)
+
+    @staticmethod
+    def _debug(
+        walls: Walls,
+        curve: CurveInfo,
+        distance: float,
+        target: tuple[float, float],
+        decision: SpeedDecision,
+        error: float,
+        bound: float,
+    ) -> dict[str, Any]:
+        """What the HUD draws to show why the car decided as it did."""
+        return {
+            "left_points": _thin(walls.left_x, walls.left_y),
+            "right_points": _thin(walls.right_x, walls.right_y),
+            "upper_points": _thin(curve.upper_x, curve.upper_y),
+            "left_circle": curve.left.as_dict() if curve.left.valid else None,
+            "right_circle": curve.right.as_dict() if curve.right.valid else None,
+            "upper_circle": curve.upper.as_dict() if curve.upper.valid else None,
+            "curve": curve.direction.value,
+            "curve_entry": list(curve.entry) if curve.entry is not None else None,
+            "predicted": [distance, 0.0],
+            "target": [target[0], target[1]],
+            "error": error,
+            "steering_limit": bound,
+            "speed_limit": decision.speed,
+            "limited_by": decision.limited_by,
+            "speed_terms": decision.terms,
+        }
