@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -78,6 +78,12 @@ class LidarConfig(_Section):
     host: str = "192.168.0.10"
     port: int = Field(10940, ge=1, le=65535)
     mount_x: float = Field(0.20, ge=-2.0, le=2.0, description="m ahead of the centre of mass")
+    scan_timeout: float = Field(
+        0.5, gt=0.05, le=10.0, description="s without data before the link counts as lost"
+    )
+    reconnect_max: float = Field(
+        5.0, gt=0.0, le=60.0, description="s, longest wait between reconnection attempts"
+    )
 
 
 class VescConfig(_Section):
@@ -85,6 +91,27 @@ class VescConfig(_Section):
 
     port: str = "/dev/vesc"
     baudrate: int = Field(115200, gt=0)
+    poll_rate: float = Field(50.0, ge=20.0, le=500.0, description="Hz, GET_VALUES requests")
+    reply_timeout: float = Field(
+        0.5, gt=0.01, le=10.0, description="s without a reply before the link counts as lost"
+    )
+    reconnect_max: float = Field(
+        2.0, gt=0.0, le=60.0, description="s, longest wait between attempts to reopen the port"
+    )
+
+
+class GamepadConfig(_Section):
+    """Which evdev device is the gamepad and how its axes map (PROTOCOLS.md)."""
+
+    name: str = Field("", description="substring of the device name; empty = any gamepad")
+    uniq: str = Field("", description="exact uniq (Bluetooth MAC); empty = any")
+    profile: Literal["auto", "xpadneo", "xpad", "bluetooth"] = Field(
+        "auto", description="axis/button mapping; auto picks it from the capabilities"
+    )
+    dead_zone: float = Field(0.08, ge=0.0, le=0.5, description="stick fraction read as 0")
+    rescan_interval: float = Field(
+        1.0, gt=0.0, le=60.0, description="s between searches while no pad is connected"
+    )
 
 
 class TyreConfig(_Section):
@@ -96,6 +123,10 @@ class TyreConfig(_Section):
     cornering_stiffness_rear: float = Field(5.456, gt=0.0)
     yaw_inertia: float = Field(0.047, gt=0.0, description="kg m^2")
     kinematic_below: float = Field(0.6, ge=0.05, le=5.0, description="m/s, blend to kinematic")
+    rear_grip: float = Field(
+        1.2, ge=0.5, le=2.0, description="rear/front friction ratio; > 1 is a stable setup"
+    )
+    cg_height: float = Field(0.05, ge=0.0, le=0.5, description="m, for load transfer")
 
 
 class SimConfig(_Section):
@@ -136,6 +167,7 @@ class Config(_Section):
     car: CarConfig = CarConfig()
     lidar: LidarConfig = LidarConfig()
     vesc: VescConfig = VescConfig()
+    gamepad: GamepadConfig = GamepadConfig()
     sim: SimConfig = SimConfig()
     paths: PathsConfig = PathsConfig()
 
