@@ -1,0 +1,1 @@
+"""The built-in simulator: tracks, vehicle dynamics, LiDAR, lap timing and fake devices."""

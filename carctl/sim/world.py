@@ -1,0 +1,117 @@
+"""The simulated world: one car on one track with static obstacles.
+
+It owns the vehicle, the LiDAR and the referee (collisions, laps). Time moves only through
+``advance``, so the same world runs stepped in fast mode and paced in real time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from carctl.config import Config
+from carctl.messages import MotorCommand, Scan
+from carctl.sim.collision import SegmentGrid, rectangle_hits
+from carctl.sim.laptimer import LapEvent, LapTimer
+from carctl.sim.lidar import LidarGeometry, LidarNoise, RayCaster
+from carctl.sim.obstacles import Box
+from carctl.sim.track import Track
+from carctl.sim.vehicle import Vehicle, VehicleState
+
+
+@dataclass(frozen=True)
+class Crash:
+    time: float
+    x: float
+    y: float
+    speed: float
+
+    def describe(self) -> str:
+        return f"crash at t={self.time:.2f} s, x={self.x:.2f} y={self.y:.2f}, {self.speed:.2f} m/s"
+
+
+class World:
+    """Track, obstacles, car, LiDAR and referee, advanced in fixed physics steps."""
+
+    def __init__(
+        self,
+        track: Track,
+        config: Config,
+        obstacles: list[Box] | None = None,
+        mu: float | None = None,
+        seed: int = 0,
+        geometry: LidarGeometry | None = None,
+    ) -> None:
+        self.track = track
+        self.config = config
+        self.obstacles = list(obstacles or [])
+        segs = [track.wall_segments] + [b.segments() for b in self.obstacles]
+        self.segments = np.vstack(segs)
+        self.lidar = RayCaster(self.segments, geometry)
+        self.grid = SegmentGrid(self.segments)
+        self.rng = np.random.default_rng(seed)
+        sim = config.sim
+        self.noise = LidarNoise(self.rng, sim.lidar_noise, sim.lidar_dropout)
+        self.vehicle = Vehicle(config.car, sim, mu)
+        self.timer = LapTimer(track.gates())
+        self.time = 0.0
+        self.distance = 0.0
+        self.crash: Crash | None = None
+        self.v_max = 0.0
+        pose = track.start_pose()
+        self.vehicle.reset(pose.x, pose.y, pose.yaw)
+        self.timer.update(pose.x, pose.y, 0.0)
+        self._half_len = config.car.length / 2
+        self._half_wid = config.car.width / 2
+
+    @property
+    def state(self) -> VehicleState:
+        return self.vehicle.state
+
+    def command(self, cmd: MotorCommand) -> None:
+        self.vehicle.command(cmd)
+
+    def advance(self, dt: float) -> list[LapEvent]:
+        """Step physics for ``dt`` seconds; check collisions and laps once at the end."""
+        if self.crash is not None:
+            return []
+        v = self.vehicle
+        n = max(1, round(dt / self.config.sim.physics_dt))
+        h = dt / n
+        x0, y0 = v.state.x, v.state.y
+        for _ in range(n):
+            v.step(h)
+        self.time += dt
+        s = v.state
+        self.distance += math.hypot(s.x - x0, s.y - y0)
+        self.v_max = max(self.v_max, abs(s.speed))
+        near = self.grid.near(s.x, s.y)
+        if rectangle_hits(near, s.x, s.y, s.yaw, self._half_len, self._half_wid):
+            self.crash = Crash(self.time, s.x, s.y, s.speed)
+            return []
+        event = self.timer.update(s.x, s.y, self.time)
+        return [event] if event else []
+
+    def lidar_pose(self) -> tuple[float, float, float]:
+        s = self.vehicle.state
+        mx = self.config.lidar.mount_x
+        return s.x + mx * math.cos(s.yaw), s.y + mx * math.sin(s.yaw), s.yaw
+
+    def scan_ranges(self) -> np.ndarray:
+        """One noisy revolution in metres (``inf`` = no echo), as the sensor would measure."""
+        x, y, yaw = self.lidar_pose()
+        return self.noise.apply(self.lidar.cast(x, y, yaw), self.lidar.geometry)
+
+    def scan(self) -> Scan:
+        g = self.lidar.geometry
+        return Scan(
+            ranges=self.scan_ranges(),
+            angle_min=g.angle_min,
+            angle_increment=g.angle_increment,
+            stamp=self.time,
+            range_min=g.range_min,
+            range_max=g.range_max,
+            sensor_stamp=self.time,
+        )
