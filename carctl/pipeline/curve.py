@@ -22,8 +22,10 @@ from carctl.pipeline.walls import Walls
 UPPER_WALL_REACH = 1.5
 """How far (m) before the entry the outer wall's points already belong to the upper wall."""
 
-STRAIGHT_RADIUS = 50.0
-"""Outer circles wider than this are straights: their centre side is noise, not a curve."""
+STRAIGHT_RADIUS = 300.0
+"""Outer circles wider than this are straights: their centre side is noise, not a curve.
+
+A noisy 10 m straight fits radii above 1 km; a 90° corner 20 m ahead still fits ~200 m."""
 
 
 class CurveDirection(Enum):

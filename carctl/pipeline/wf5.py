@@ -62,12 +62,24 @@ def half_track_width(left: Circle, right: Circle) -> float:
     return wall.distance(0.0, 0.0) if wall.valid else 0.0
 
 
-def free_distance(points: Points, half_width: float) -> float:
-    """Distance to the nearest return in the car-wide corridor straight ahead."""
-    ahead = (points.x > 0.0) & (np.abs(points.y) < half_width)
-    if not ahead.any():
+def free_distance(points: Points, curvature: float, half_width: float) -> float:
+    """Path length to the nearest return in the car-wide band along the steered arc.
+
+    In a curve the car does not drive straight, so a wall straight ahead is no threat; a
+    wall on the arc it is actually steering is.
+    """
+    if points.size == 0:
         return math.inf
-    return float(points.x[ahead].min())
+    x, y = points.x, points.y
+    if abs(curvature) < 1e-3:
+        hit = (x > 0.0) & (np.abs(y) < half_width)
+        return float(x[hit].min()) if hit.any() else math.inf
+    radius = 1.0 / curvature
+    side = 1.0 if radius > 0.0 else -1.0
+    off = np.abs(np.hypot(x, y - radius) - abs(radius))
+    phi = np.arctan2(x, side * (radius - y))
+    hit = (off < half_width) & (phi > 0.0)
+    return float(abs(radius) * phi[hit].min()) if hit.any() else math.inf
 
 
 def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: float) -> float:
@@ -130,7 +142,9 @@ class Wf5Driver:
         bound = steering_bound(p, self._car, speed_now, mu)
         steering = max(-bound, min(bound, raw))
         probe.mark("steering")
-        decision = self._speed(p, mu, speed_now, curve, points, distance, target_distance, raw)
+        decision = self._speed(
+            p, mu, speed_now, curve, points, distance, target_distance, raw, steering
+        )
         probe.mark("speed")
         debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
         probe.mark("debug")
@@ -185,6 +199,7 @@ class Wf5Driver:
         distance: float,
         target_distance: float,
         raw_steering: float,
+        steering: float,
     ) -> SpeedDecision:
         """The lowest of the named speed terms, floored by ``min_speed``."""
         a = max(mu, 1e-3) * physics.G
@@ -205,7 +220,8 @@ class Wf5Driver:
             ratio = target_distance / distance
             if ratio < EMERGENCY_RATIO:
                 terms["emergency"] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
-            free = free_distance(points, self._car.width / 2.0)
+            curvature = math.tan(steering) / wheelbase
+            free = free_distance(points, curvature, self._car.width / 2.0)
             if math.isfinite(free):
                 room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
                 terms["free_distance"] = math.sqrt(2.0 * a * room)

@@ -1,0 +1,302 @@
+"""WF5 stage by stage on constructed scans with known geometry, and the whole driver."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carctl.config import CarConfig
+from carctl.messages import Scan
+from carctl.params import LiveParams, WallFollowingParams
+from carctl.pipeline import physics
+from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.circle import Circle, fit_circle
+from carctl.pipeline.curve import CurveDirection, analyse_curve, detect_curve
+from carctl.pipeline.points import scan_to_points
+from carctl.pipeline.registry import make_driver
+from carctl.pipeline.target import centre_target, farthest_target, tangent_target
+from carctl.pipeline.walls import split_walls
+from carctl.pipeline.wf5 import Wf5Driver, predicted_distance, steering_bound
+from tests import scangen as g
+
+P = WallFollowingParams()
+
+
+def _analyse(scan: Scan, params: WallFollowingParams = P):  # type: ignore[no-untyped-def]
+    pts = scan_to_points(scan, params.usable_laser_range, params.max_laser_range)
+    walls = split_walls(pts, params.usable_laser_range_wall_detection)
+    left = fit_circle(walls.left_x, walls.left_y)
+    right = fit_circle(walls.right_x, walls.right_y)
+    return pts, walls, analyse_curve(walls, left, right, params.radius_curve_entry_proportion)
+
+
+def _step(scan: Scan, speed: float = 3.0, params: LiveParams | None = None):  # type: ignore[no-untyped-def]
+    driver = Wf5Driver(CarConfig())
+    return driver.step(scan, params or LiveParams(), VehicleEstimate(speed=speed))
+
+
+# --- points -------------------------------------------------------------------------
+
+
+def test_points_keep_usable_field_of_view_and_range() -> None:
+    scan = g.cast(g.corridor())
+    pts = scan_to_points(scan, 240.0, 30.0)
+    assert pts.size > 0
+    assert np.all(np.abs(pts.angles) <= math.radians(120.0) + 1e-12)
+    assert np.all(np.isfinite(pts.x)) and np.all(pts.ranges <= 30.0)
+    near = scan_to_points(scan, 240.0, 5.0)
+    assert near.size < pts.size and np.all(near.ranges <= 5.0)
+
+
+def test_points_of_all_invalid_and_empty_scans_are_empty() -> None:
+    bad = Scan(np.full(1081, np.inf), -2.35, 0.00436, 0.0)
+    nan = Scan(np.full(1081, np.nan), -2.35, 0.00436, 0.0)
+    empty = Scan(np.empty(0), -2.35, 0.00436, 0.0)
+    for scan in (bad, nan, empty):
+        assert scan_to_points(scan, 240.0, 30.0).size == 0
+
+
+# --- walls and circles ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_straight_corridor_splits_into_two_straight_walls(noise: float) -> None:
+    _, walls, curve = _analyse(g.cast(g.corridor(), noise=noise))
+    assert np.all(walls.left_y > 0.6) and np.all(walls.right_y < -0.6)
+    assert curve.left.r > 1000 and curve.right.r > 1000
+    assert math.isclose(curve.left.distance(0, 0), 0.7, abs_tol=0.02)
+    assert math.isclose(curve.right.distance(0, 0), 0.7, abs_tol=0.02)
+    assert curve.direction is CurveDirection.NONE
+
+
+@pytest.mark.parametrize("left", [True, False])
+@pytest.mark.parametrize("radius", [3.0, 8.0])
+def test_curve_of_known_radius_fits_both_walls(left: bool, radius: float) -> None:
+    _, _walls, curve = _analyse(g.cast(g.curve(radius, left=left), noise=0.01))
+    sign = 1.0 if left else -1.0
+    inner, outer = (curve.left, curve.right) if left else (curve.right, curve.left)
+    assert math.isclose(inner.r, radius - 0.7, rel_tol=0.03)
+    assert math.isclose(outer.r, radius + 0.7, rel_tol=0.03)
+    for c in (inner, outer):
+        assert math.isclose(c.cy, sign * radius, rel_tol=0.03)
+        assert abs(c.cx) < 0.1
+    # Inside a curve no curve lies ahead.
+    assert curve.direction is CurveDirection.NONE
+
+
+@pytest.mark.parametrize("left", [True, False])
+def test_90_degree_corner_gives_curve_entry_and_upper_wall(left: bool) -> None:
+    _, _walls, curve = _analyse(g.cast(g.corner90(6.0, left=left), noise=0.01))
+    assert curve.direction is (CurveDirection.LEFT if left else CurveDirection.RIGHT)
+    assert curve.entry is not None
+    sign = 1.0 if left else -1.0
+    assert math.isclose(curve.entry[0], 6.0, abs_tol=0.15)
+    assert math.isclose(curve.entry[1], sign * 0.7, abs_tol=0.05)
+    assert curve.upper.valid and curve.upper.r < 3.0
+    assert np.all(curve.upper_x > curve.entry[0] - 1.5)
+    # The walls before the entry were refitted: the outer one is straight again.
+    outer = curve.right if left else curve.left
+    assert outer.r > 100 and math.isclose(outer.distance(0, 0), 0.7, abs_tol=0.03)
+
+
+def test_single_wall_leaves_the_other_side_empty() -> None:
+    for y in (0.8, -0.8):
+        _, walls, curve = _analyse(g.cast(g.single_wall(y)))
+        present, absent = (walls.left_y, walls.right_y) if y > 0 else (walls.right_y, walls.left_y)
+        assert present.shape[0] > 100 and absent.shape[0] == 0
+        assert (curve.left.valid, curve.right.valid) == (y > 0, y < 0)
+
+
+def test_curve_detection_rules() -> None:
+    straight_left = Circle(0.0, 1e4, 1e4)
+    bending_right_wall = Circle(2.0, 3.0, 4.0)  # right wall's centre on the left
+    assert detect_curve(straight_left, bending_right_wall, 1.1) is CurveDirection.LEFT
+    mirrored = detect_curve(Circle(2.0, -3.0, 4.0), Circle(0.0, -1e4, 1e4), 1.1)
+    assert mirrored is CurveDirection.RIGHT
+    # Concentric walls of a curve the car is in: no curve ahead.
+    assert detect_curve(Circle(0, 5, 4.3), Circle(0, 5, 5.7), 1.1) is CurveDirection.NONE
+
+
+# --- predicted point and targets --------------------------------------------------------
+
+
+def test_predicted_distance_grows_with_speed_up_to_the_cap() -> None:
+    assert math.isclose(predicted_distance(0.0, 1.0), 0.1)
+    assert math.isclose(predicted_distance(2.0, 1.0), 0.8)
+    assert math.isclose(predicted_distance(10.0, 1.0), 1.0)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.3, -0.3])
+def test_all_target_methods_aim_back_to_the_centre_of_a_corridor(offset: float) -> None:
+    pts, _, curve = _analyse(g.cast(g.corridor(offset=offset)))
+    for tx, ty in (
+        centre_target(curve, 1.0),
+        tangent_target(curve, 1.0, 0.3),
+        farthest_target(curve, pts, 1.0, 0.3, 30.0),
+    ):
+        assert tx > 0.5
+        if offset == 0.0:
+            assert abs(ty) < 0.02
+        else:
+            assert ty * offset < 0  # toward the centre, away from the near wall
+    tx, ty = centre_target(curve, 1.0)
+    assert math.isclose(ty, -offset, abs_tol=0.02)
+
+
+def test_farthest_target_reaches_far_in_a_straight_and_short_before_a_corner() -> None:
+    pts, _, curve = _analyse(g.cast(g.corridor()))
+    far_x, _ = farthest_target(curve, pts, 1.0, 0.3, 30.0)
+    pts_c, _, curve_c = _analyse(g.cast(g.corner90(6.0)))
+    corner_x, _ = farthest_target(curve_c, pts_c, 1.0, 0.3, 30.0)
+    assert far_x > 15.0
+    assert corner_x < 8.0
+
+
+def test_targets_turn_into_a_curve() -> None:
+    for left in (True, False):
+        _pts, _, curve = _analyse(g.cast(g.curve(4.0, left=left)))
+        sign = 1.0 if left else -1.0
+        for _, ty in (centre_target(curve, 1.5), tangent_target(curve, 1.5, 0.3)):
+            assert ty * sign > 0.05
+
+
+# --- physics ------------------------------------------------------------------------
+
+
+def test_braking_point_matches_hand_computation() -> None:
+    # s = 10 m, v0 = 6, vt = 3, a = 0.9 * 9.81 = 8.829, c = 0.45:
+    # s_b = 5 + (36 - 9) / 35.316 + 0.45 = 5 + 0.76453 + 0.45 = 6.21453
+    a = 0.9 * 9.81
+    assert math.isclose(physics.braking_point(10.0, 6.0, 3.0, a, 0.45), 6.21453, abs_tol=1e-4)
+    # Peak speed: sqrt(8.829 * 10 + (36 + 9) / 2) = sqrt(110.79) = 10.5257
+    assert math.isclose(physics.peak_speed(10.0, 6.0, 3.0, a), 10.5257, abs_tol=1e-3)
+    # Far away: accelerate toward the peak; close: brake toward vt.
+    assert physics.braking_speed(10.0, 6.0, 3.0, a, 0.45) > 6.0
+    assert physics.braking_speed(2.0, 6.0, 3.0, a, 0.45) == 3.0
+
+
+def test_corner_speed_is_sqrt_mu_g_r() -> None:
+    assert math.isclose(physics.corner_speed(0.5, 2.0), math.sqrt(9.81))
+
+
+def test_steering_limit_matches_hand_computation() -> None:
+    # v = 4, μ = 0.5: r_min = 16 / 4.905 = 3.26198; psi = atan(0.325 / sqrt(3.26198² - 0.1625²))
+    # = atan(0.325 / 3.25793) = 0.099425 rad
+    assert math.isclose(physics.steering_limit(4.0, 0.5, 0.325), 0.099425, abs_tol=1e-5)
+    assert physics.steering_limit(0.0, 0.5, 0.325) == math.pi / 2
+    r = physics.radius_for_steering(0.099425, 0.325)
+    assert math.isclose(r, 3.26198, rel_tol=1e-4)
+
+
+def test_steering_limit_binds_above_the_floor() -> None:
+    car = CarConfig()
+    p = WallFollowingParams(min_possible_steering_angle=0.05)
+    slow = steering_bound(p, car, 0.5, 0.5)
+    fast = steering_bound(p, car, 6.0, 0.5)
+    assert slow == car.max_steering_angle  # slow: the hardware limit
+    assert fast < 0.1 < slow  # fast: the friction limit binds
+    floor = steering_bound(p, car, 50.0, 0.5)
+    assert math.isclose(floor, 0.05 * car.max_steering_angle)
+
+
+# --- the whole driver -------------------------------------------------------------------
+
+
+def test_driver_is_registered_and_default() -> None:
+    assert LiveParams().general.driver == "wf5"
+    assert make_driver("wf5", CarConfig()).name == "wf5"
+
+
+def test_corridor_drives_straight_at_max_speed() -> None:
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=8.0))
+    req = _step(g.cast(g.corridor(), noise=0.01), speed=5.0, params=params)
+    assert abs(req.steering) < 0.02
+    assert req.speed == 8.0 and req.limited_by == "max_speed"
+    assert req.debug["curve"] == "none"
+
+
+def test_offset_car_steers_back_within_the_speed_limit() -> None:
+    req = _step(g.cast(g.corridor(offset=0.3)), speed=4.0)
+    mu = LiveParams().general.dynamic_friction
+    assert req.steering < 0
+    assert abs(req.steering) <= physics.steering_limit(4.0, mu, 0.325) + 1e-12
+
+
+def test_curve_speed_is_the_corner_speed_of_its_radius() -> None:
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0))
+    req = _step(g.cast(g.curve(5.0)), speed=2.0, params=params)
+    mu = params.general.dynamic_friction
+    assert req.limited_by == "corner"
+    assert math.isclose(req.speed, physics.corner_speed(mu, 5.0), rel_tol=0.03)
+    assert req.steering > 0
+
+
+def test_corner_ahead_brakes_when_too_fast() -> None:
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0))
+    far = _step(g.cast(g.corner90(12.0)), speed=3.0, params=params)
+    near = _step(g.cast(g.corner90(2.0)), speed=6.0, params=params)
+    assert far.debug["curve"] == "left" and near.debug["curve"] == "left"
+    assert far.speed > 3.0  # still room to accelerate
+    assert near.speed < 6.0 and near.limited_by in ("braking", "free_distance")
+
+
+def test_debug_carries_what_the_hud_draws() -> None:
+    req = _step(g.cast(g.corner90(5.0), noise=0.01))
+    d = req.debug
+    for key in (
+        "left_points",
+        "right_points",
+        "upper_points",
+        "left_circle",
+        "right_circle",
+        "upper_circle",
+        "curve_entry",
+        "predicted",
+        "target",
+        "speed_limit",
+        "limited_by",
+    ):
+        assert key in d
+    assert d["upper_circle"] is not None and d["curve_entry"] is not None
+    assert 0 < len(d["left_points"]) <= 2 * 60 and len(d["left_points"][0]) == 2
+    assert d["limited_by"] == req.limited_by and d["speed_limit"] == req.speed_limit
+
+
+@pytest.mark.parametrize(
+    "scan",
+    [
+        Scan(np.full(1081, np.inf), -2.35, 0.00436, 0.0),
+        Scan(np.empty(0), -2.35, 0.00436, 0.0),
+    ],
+)
+def test_no_walls_stops(scan: Scan) -> None:
+    req = _step(scan)
+    assert req.speed == 0.0 and req.steering == 0.0 and req.limited_by == "no walls"
+
+
+def test_single_wall_keeps_its_distance() -> None:
+    req = _step(g.cast(g.single_wall(0.8)), speed=2.0)
+    assert math.isfinite(req.steering) and abs(req.steering) < 0.05
+    assert req.speed > 0
+
+
+@pytest.mark.parametrize("method", [0, 1, 2])
+def test_every_target_method_drives_a_curve(method: int) -> None:
+    params = LiveParams(wall_following=WallFollowingParams(target_method=method))
+    req = _step(g.cast(g.curve(4.0), noise=0.01), speed=2.0, params=params)
+    assert req.steering > 0 and req.speed > 0
+
+
+def test_advanced_trajectory_moves_the_target_outside_before_a_curve() -> None:
+    base = LiveParams()
+    adv = LiveParams(
+        wall_following=WallFollowingParams(
+            advanced_trajectory=1.0, advanced_trajectory_distance=10.0
+        )
+    )
+    scan = g.cast(g.corner90(6.0))
+    plain = _step(scan, params=base).debug["target"]
+    outside = _step(scan, params=adv).debug["target"]
+    assert outside[1] < plain[1] - 0.2  # left curve: the outside is to the right
