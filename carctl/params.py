@@ -49,7 +49,7 @@ class GeneralParams(ParamGroup):
 
     driver: DriverName = param("wf5", "Driving algorithm that runs on every scan")
     dynamic_friction: float = param(
-        0.5,
+        0.9,
         "Friction coefficient μ the driver assumes for corner speeds, braking and the "
         "steering limit",
         ge=0.0,
@@ -171,7 +171,7 @@ class WallFollowingParams(ParamGroup):
         le=3.0,
         step=0.01,
     )
-    max_speed: float = param(2.5, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
+    max_speed: float = param(7.0, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
     min_speed: float = param(
         1.5,
         "Speed never undercut while driving (the seed's floor)",
@@ -205,7 +205,7 @@ class WallFollowingParams(ParamGroup):
     )
     pid_p: float = param(1.0, "Steering PID proportional gain", ge=0.0, le=10.0, step=0.01)
     pid_i: float = param(0.1, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
-    pid_d: float = param(0.025, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    pid_d: float = param(0.005, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
     anti_windup: float = param(
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )

@@ -18,7 +18,7 @@ from carctl.pipeline.points import scan_to_points
 from carctl.pipeline.registry import make_driver
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target
 from carctl.pipeline.walls import split_walls
-from carctl.pipeline.wf5 import Wf5Driver, predicted_distance, steering_bound
+from carctl.pipeline.wf5 import Wf5Driver, free_distance, predicted_distance, steering_bound
 from tests import scangen as g
 
 P = WallFollowingParams()
@@ -239,7 +239,8 @@ def test_corner_ahead_brakes_when_too_fast() -> None:
     near = _step(g.cast(g.corner90(2.0)), speed=6.0, params=params)
     assert far.debug["curve"] == "left" and near.debug["curve"] == "left"
     assert far.speed > 3.0  # still room to accelerate
-    assert near.speed < 6.0 and near.limited_by in ("braking", "free_distance")
+    assert near.speed < 6.0 and near.debug["speed_terms"]["braking"] < 6.0
+    assert near.limited_by in ("braking", "free_distance", "min_speed")
 
 
 def test_debug_carries_what_the_hud_draws() -> None:
@@ -274,6 +275,14 @@ def test_debug_carries_what_the_hud_draws() -> None:
 def test_no_walls_stops(scan: Scan) -> None:
     req = _step(scan)
     assert req.speed == 0.0 and req.steering == 0.0 and req.limited_by == "no walls"
+
+
+def test_free_distance_follows_the_steered_arc() -> None:
+    pts = scan_to_points(g.cast(g.curve(5.0)), 240.0, 30.0)
+    straight = free_distance(pts, 0.0, 0.15)
+    along = free_distance(pts, 1.0 / 5.0, 0.15)
+    assert 2.0 < straight < 3.5  # the outer wall of the curve straight ahead
+    assert along > 2.0 * straight  # the arc of the curve itself stays clear
 
 
 def test_single_wall_keeps_its_distance() -> None:

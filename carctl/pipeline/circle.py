@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from carctl.messages import FloatArray
 
 HUGE_RADIUS = 1.0e4
 """Radius reported for a straight wall: corner speed and curvature are then negligible."""
+
+MIN_POINTS = 3
+"""A circle needs three points; fewer make the wall unknown."""
 
 
 @dataclass(frozen=True)
@@ -60,10 +61,10 @@ def _line_fallback(x: FloatArray, y: FloatArray, mx: float, my: float) -> Circle
     return Circle(mx + nx * HUGE_RADIUS, my + ny * HUGE_RADIUS, HUGE_RADIUS)
 
 
-def fit_circle(x: FloatArray, y: FloatArray) -> Circle:
-    """Hyper fit of a circle to the points; invalid below 3 points, huge radius if straight."""
+def fit_circle(x: FloatArray, y: FloatArray, min_points: int = MIN_POINTS) -> Circle:
+    """Hyper fit of a circle to the points; invalid below ``min_points``, huge if straight."""
     n = int(x.shape[0])
-    if n < 3:
+    if n < max(3, min_points):
         return INVALID_CIRCLE
     mx, my = float(x.mean()), float(y.mean())
     xi, yi = x - mx, y - my
@@ -113,8 +114,3 @@ def fit_circle(x: FloatArray, y: FloatArray) -> Circle:
     if r > HUGE_RADIUS:
         return _line_fallback(x, y, mx, my)
     return Circle(ux + mx, uy + my, r)
-
-
-def fit_points(xy: tuple[FloatArray, FloatArray]) -> Circle:
-    """Convenience wrapper for an (x, y) pair of arrays."""
-    return fit_circle(np.asarray(xy[0]), np.asarray(xy[1]))

@@ -19,7 +19,7 @@ from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
 from carctl.pipeline.base import VehicleEstimate
-from carctl.pipeline.circle import Circle, fit_circle
+from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.curve import CurveInfo, analyse_curve
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
@@ -37,6 +37,39 @@ FREE_DISTANCE_MARGIN = 0.2
 """Metres kept to a wall straight ahead on top of the braking margin."""
 
 MIN_PATH_RADIUS = 0.3
+
+UPPER_OFFSET = 2.0
+"""The upper circle spans the bend and the straights around it, so it is wider than the
+bend; its path radius is taken a whole track width inside it."""
+
+WALL_MIN_POINTS = 8
+"""Fewer returns than this are a post or a corner, not a wall to follow."""
+
+MIN_WALL_RADIUS = 0.25
+"""Smaller circles come from a clump of points, not from a wall the car could follow."""
+
+
+MIN_TARGET_AHEAD = 0.2
+"""A target less far ahead than this share of the look-ahead means the circles no longer
+describe the track (a hairpin seen from inside): aim at the deepest free direction."""
+
+
+def deepest_direction(points: Points, distance: float) -> tuple[float, float]:
+    """A point at ``distance`` toward the farthest return in front of the car."""
+    ahead = np.abs(points.angles) <= math.pi / 2.0
+    if not ahead.any():
+        return distance, 0.0
+    k = int(np.argmax(np.where(ahead, points.ranges, -1.0)))
+    a = float(points.angles[k])
+    return distance * math.cos(a), distance * math.sin(a)
+
+
+def wall_circle(x: FloatArray, y: FloatArray) -> Circle:
+    """The circle of one wall, or invalid when the points cannot describe a wall."""
+    c = fit_circle(x, y, WALL_MIN_POINTS)
+    return c if c.r >= MIN_WALL_RADIUS else INVALID_CIRCLE
+
+
 """Smallest path radius (m) a corner speed is computed for."""
 
 
@@ -122,8 +155,8 @@ class Wf5Driver:
         probe.mark("points")
         walls = split_walls(points, p.usable_laser_range_wall_detection)
         probe.mark("walls")
-        left = fit_circle(walls.left_x, walls.left_y)
-        right = fit_circle(walls.right_x, walls.right_y)
+        left = wall_circle(walls.left_x, walls.left_y)
+        right = wall_circle(walls.right_x, walls.right_y)
         probe.mark("circles")
         curve = analyse_curve(walls, left, right, p.radius_curve_entry_proportion)
         probe.mark("curve")
@@ -164,6 +197,8 @@ class Wf5Driver:
             )
         else:
             tx, ty = centre_target(curve, distance)
+        if tx < MIN_TARGET_AHEAD * distance:
+            tx, ty = deepest_direction(points, distance)
         if (
             p.advanced_trajectory > 0.0
             and curve.entry is not None
@@ -208,7 +243,7 @@ class Wf5Driver:
         radius = min(path_radius(curve.left, half), path_radius(curve.right, half))
         terms["corner"] = physics.corner_speed(mu, radius)
         if curve.entry is not None and curve.upper.valid:
-            vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - half))
+            vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
             s = max(0.0, curve.entry[0])
             terms["braking"] = physics.braking_speed(s, v0, vt, a, p.brake_safety_margin)
         wheelbase = self._car.wheelbase
