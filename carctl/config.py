@@ -18,7 +18,8 @@ from carctl.errors import ConfigError
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # Strict: TOML ``true`` is not a wheelbase and "3" is not a port.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 class CarConfig(_Section):
@@ -150,14 +151,14 @@ class SimConfig(_Section):
 class PathsConfig(_Section):
     """Where carctl keeps what it records and the live parameters it persists."""
 
-    data_dir: Path = Path("~/.local/share/carctl")
-    params_file: Path = Path("params.json")
+    data_dir: str = "~/.local/share/carctl"
+    params_file: str = "params.json"
 
     def resolved_data_dir(self) -> Path:
-        return self.data_dir.expanduser()
+        return Path(self.data_dir).expanduser()
 
     def resolved_params_file(self) -> Path:
-        p = self.params_file.expanduser()
+        p = Path(self.params_file).expanduser()
         return p if p.is_absolute() else self.resolved_data_dir() / p
 
 
@@ -181,12 +182,17 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        reason = err["msg"]
-        if err["type"] == "extra_forbidden":
-            reason = "unknown key"
-        extra = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-        raise ConfigError(source, _format_loc(tuple(err["loc"])), reason + extra) from None
+        problems = [
+            (
+                _format_loc(tuple(e["loc"])),
+                "unknown key" if e["type"] == "extra_forbidden" else e["msg"],
+            )
+            for e in exc.errors()
+        ]
+        key, reason = problems[0]
+        for other_key, other_reason in problems[1:]:
+            reason += f"; {other_key}: {other_reason}"
+        raise ConfigError(source, key, reason) from None
 
 
 def load_config(path: Path | None) -> Config:

@@ -41,8 +41,12 @@ class Controller:
         cmd = MotorCommand(servo=self.car.servo_center, brake_current=self.car.max_brake_current)
         return ControlOutput(cmd, 0.0, 0.0)
 
-    def tick(self, request: DriveRequest | None, mu: float, dt: float = CONTROL_DT) -> ControlOutput:
-        if request is None or not (math.isfinite(request.speed) and math.isfinite(request.steering)):
+    def tick(
+        self, request: DriveRequest | None, mu: float, dt: float = CONTROL_DT
+    ) -> ControlOutput:
+        if request is None or not (
+            math.isfinite(request.speed) and math.isfinite(request.steering)
+        ):
             return self.brake()
         limit = self.car.max_steering_angle
         steering = max(-limit, min(limit, request.steering))
@@ -54,5 +58,6 @@ class Controller:
             self.accel.reset()
             cmd = MotorCommand(servo=servo, brake_current=self.car.max_brake_current)
             return ControlOutput(cmd, 0.0, steering)
-        return ControlOutput(MotorCommand(servo=servo, erpm=self.car.speed_to_erpm(speed)), speed,
-                             steering)
+        return ControlOutput(
+            MotorCommand(servo=servo, erpm=self.car.speed_to_erpm(speed)), speed, steering
+        )

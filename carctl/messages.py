@@ -37,7 +37,7 @@ class Scan:
 
     @property
     def angle_max(self) -> float:
-        return self.angle_min + self.angle_increment * (self.ranges.shape[0] - 1)
+        return float(self.angle_min + self.angle_increment * (self.ranges.shape[0] - 1))
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from carctl.config import CarConfig
 from carctl.messages import DriveRequest, Scan
 from carctl.params import LiveParams
 

@@ -37,7 +37,7 @@ def extend_disparities(
         near = min(a, b)
         if near <= 0.0 or not math.isfinite(near):
             continue
-        count = int(math.ceil(half_width / max(near * angle_increment, 1e-6)))
+        count = math.ceil(half_width / max(near * angle_increment, 1e-6))
         if b > a:  # far side is to the left (higher index)
             stop = min(n, i + 1 + count)
             seg = out[i + 1 : stop]
@@ -66,8 +66,9 @@ class DisparityDriver:
         ranges = np.where(np.isfinite(scan.ranges), scan.ranges, scan.range_max)
         ranges = np.clip(ranges, 0.0, scan.range_max)
         angles = scan.angles
-        extended = extend_disparities(ranges, scan.angle_increment, p.disparity_threshold,
-                                      p.car_half_width)
+        extended = extend_disparities(
+            ranges, scan.angle_increment, p.disparity_threshold, p.car_half_width
+        )
         front = np.abs(angles) <= math.pi / 2
         if not front.any():
             return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no field of view")

@@ -7,7 +7,6 @@ time order, exactly as in real time.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -17,6 +16,7 @@ from carctl.control import CONTROL_DT, Controller
 from carctl.messages import DriveRequest, MotorCommand
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
+from carctl.pipeline.registry import make_driver
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.world import World
 
@@ -44,6 +44,8 @@ class StackPilot:
 
     def on_scan(self, world: World) -> None:
         params = self.store.current
+        if params.general.driver != self.driver.name:
+            self.driver = make_driver(params.general.driver, self.controller.car)
         est = VehicleEstimate(speed=self.commanded_speed, steering=world.state.steering)
         self.request = self.driver.step(world.scan(), params, est)
 
@@ -88,6 +90,98 @@ class RunResult:
         return out
 
 
+class SimSession:
+    """One simulated run, advanced event by event (scans, control ticks) in time order.
+
+    Fast mode calls :meth:`step` in a tight loop; real-time mode paces the same calls to
+    the wall clock, so both produce the same laps.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        pilot: Pilot,
+        laps: int,
+        *,
+        track_name: str,
+        driver_name: str,
+        max_sim_time: float | None = None,
+    ) -> None:
+        self.world = world
+        self.pilot = pilot
+        self.laps = laps
+        self.track_name = track_name
+        self.driver_name = driver_name
+        self.cap = max_sim_time if max_sim_time is not None else 60.0 + laps * world.track.length
+        self.ended = ""
+        self._scan_dt = 1.0 / world.config.sim.lidar_rate
+        self._next_scan = 0.0
+        self._next_tick = 0.0
+        self._progress_t = 0.0
+        self._window_t = 0.0
+        self._s_prev, _ = world.track.progress(world.state.x, world.state.y)
+        self._travelled = 0.0
+        self._wall0 = time.perf_counter()
+
+    @property
+    def done(self) -> bool:
+        return bool(self.ended)
+
+    def step(self) -> list[LapEvent]:
+        """Handle the events due now, then advance the world to the next one."""
+        world = self.world
+        eps = 1e-9
+        now = world.time
+        if self._next_scan <= now + eps:
+            self.pilot.on_scan(world)
+            self._next_scan += self._scan_dt
+        if self._next_tick <= now + eps:
+            world.command(self.pilot.on_tick(world, CONTROL_DT))
+            self._next_tick += CONTROL_DT
+        dt = max(min(self._next_scan, self._next_tick) - world.time, eps)
+        events = world.advance(dt)
+        if len(world.timer.laps) >= self.laps:
+            self.ended = "laps"
+        elif world.crash is not None:
+            self.ended = "crash"
+        elif world.time >= self.cap:
+            self.ended = "time limit"
+        elif world.time - self._progress_t >= 1.0:
+            self._check_progress()
+        return events
+
+    def _check_progress(self) -> None:
+        world = self.world
+        length = world.track.length
+        s_now, _ = world.track.progress(world.state.x, world.state.y)
+        self._travelled += (s_now - self._s_prev + length / 2) % length - length / 2
+        self._s_prev = s_now
+        self._progress_t = world.time
+        if world.time - self._window_t >= STUCK_WINDOW_S:
+            if self._travelled < STUCK_PROGRESS_M:
+                self.ended = "stuck"
+            self._travelled, self._window_t = 0.0, world.time
+
+    def result(self) -> RunResult:
+        world = self.world
+        crash = world.crash
+        laps_done = list(world.timer.laps)
+        return RunResult(
+            track=self.track_name,
+            driver=self.driver_name,
+            laps=laps_done,
+            crashes=1 if crash else 0,
+            completed=len(laps_done),
+            distance_m=world.distance,
+            v_max=world.v_max,
+            v_avg=world.distance / world.time if world.time > 0 else 0.0,
+            sim_time_s=world.time,
+            wall_time_s=time.perf_counter() - self._wall0,
+            ended=self.ended,
+            crash=None if crash is None else {k: round(v, 3) for k, v in asdict(crash).items()},
+        )
+
+
 def run_fast(
     world: World,
     pilot: Pilot,
@@ -98,63 +192,17 @@ def run_fast(
     on_lap: Callable[[str], None] | None = None,
     max_sim_time: float | None = None,
 ) -> RunResult:
-    """Drive until ``laps`` laps are done, the car crashes or gets stuck."""
-    wall0 = time.perf_counter()
-    scan_dt = 1.0 / world.config.sim.lidar_rate
-    next_scan = 0.0
-    next_tick = 0.0
-    cap = max_sim_time if max_sim_time is not None else 60.0 + laps * world.track.length / 0.5
-    progress_t, progress_s = 0.0, 0.0
-    s_prev, _ = world.track.progress(world.state.x, world.state.y)
-    travelled = 0.0
-    ended = "laps"
-    eps = 1e-9
-    while len(world.timer.laps) < laps:
-        now = world.time
-        if next_scan <= now + eps:
-            pilot.on_scan(world)
-            next_scan += scan_dt
-        if next_tick <= now + eps:
-            world.command(pilot.on_tick(world, CONTROL_DT))
-            next_tick += CONTROL_DT
-        step = min(next_scan, next_tick) - world.time
-        for event in world.advance(max(step, eps)):
+    """Drive as fast as the CPU allows until ``laps`` laps, a crash, or the car is stuck."""
+    session = SimSession(
+        world,
+        pilot,
+        laps,
+        track_name=track_name,
+        driver_name=driver_name,
+        max_sim_time=max_sim_time,
+    )
+    while not session.done:
+        for event in session.step():
             if on_lap is not None:
                 on_lap(lap_line(event, world.timer.laps))
-        if world.crash is not None:
-            ended = "crash"
-            break
-        if world.time - progress_t >= 1.0:
-            s_now, _ = world.track.progress(world.state.x, world.state.y)
-            ds = (s_now - s_prev + world.track.length / 2) % world.track.length
-            travelled += ds - world.track.length / 2
-            s_prev = s_now
-            if world.time - progress_s >= STUCK_WINDOW_S:
-                if travelled < STUCK_PROGRESS_M:
-                    ended = "stuck"
-                    break
-                travelled, progress_s = 0.0, world.time
-            progress_t = world.time
-        if world.time >= cap:
-            ended = "time limit"
-            break
-    laps_done = list(world.timer.laps)
-    crash = world.crash
-    return RunResult(
-        track=track_name,
-        driver=driver_name,
-        laps=laps_done,
-        crashes=1 if crash else 0,
-        completed=len(laps_done),
-        distance_m=world.distance,
-        v_max=world.v_max,
-        v_avg=world.distance / world.time if world.time > 0 else 0.0,
-        sim_time_s=world.time,
-        wall_time_s=time.perf_counter() - wall0,
-        ended=ended,
-        crash=None if crash is None else {k: round(v, 3) for k, v in asdict(crash).items()},
-    )
-
-
-def finite_or_zero(x: float) -> float:
-    return x if math.isfinite(x) else 0.0
+    return session.result()

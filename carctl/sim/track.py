@@ -218,7 +218,9 @@ def _from_centerline_csv(text: str, source: str, name: str) -> Track:
             continue
         parts = [p.strip() for p in line.replace(";", ",").split(",")]
         if len(parts) < 4:
-            raise TrackError(source, f"line {lineno}", "expected x_m, y_m, w_tr_right_m, w_tr_left_m")
+            raise TrackError(
+                source, f"line {lineno}", "expected x_m, y_m, w_tr_right_m, w_tr_left_m"
+            )
         try:
             rows.append([float(p) for p in parts[:4]])
         except ValueError:
@@ -249,8 +251,15 @@ def _from_centerline_csv(text: str, source: str, name: str) -> Track:
     except ValueError as exc:
         raise TrackError(source, "", str(exc)) from None
     wl2, wr2 = _widths_to_walls(center, left, right)
-    return Track(name=name, centerline=center, left_wall=left, right_wall=right,
-                 width_left=wl2, width_right=wr2, source=source)
+    return Track(
+        name=name,
+        centerline=center,
+        left_wall=left,
+        right_wall=right,
+        width_left=wl2,
+        width_right=wr2,
+        source=source,
+    )
 
 
 def load_track(spec: str | Path | None) -> Track:

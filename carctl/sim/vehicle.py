@@ -152,9 +152,7 @@ class Vehicle:
         s.yaw = (s.yaw + s.yaw_rate * dt + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _lateral_force(
-    stiffness: float, alpha: float, cap: float, fx: float
-) -> tuple[float, bool]:
+def _lateral_force(stiffness: float, alpha: float, cap: float, fx: float) -> tuple[float, bool]:
     """Tyre lateral force: linear in slip until close to what the friction circle leaves
     after the longitudinal force, then flat (sliding); also whether the tyre slides.
 

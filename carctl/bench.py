@@ -1,0 +1,134 @@
+"""``carctl bench``: pipeline latency per stage, LiDAR ray-casting throughput, fast-mode
+closed-loop speed and memory — the numbers in the README's tables."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carctl.config import Config
+from carctl.control import Controller
+from carctl.params import LiveParams, ParamStore
+from carctl.pipeline.profile import stage_timings
+from carctl.pipeline.registry import DRIVERS, make_driver
+from carctl.sim.lidar import RayCaster
+from carctl.sim.runner import StackPilot, run_fast
+from carctl.sim.track import Track, load_track
+from carctl.sim.world import World
+
+SHARED_TRACKS = Path(__file__).resolve().parents[2] / "shared" / "tracks" / "f1tenth_racetracks"
+
+
+def shared_tracks_dir() -> Path | None:
+    """The f1tenth tracks beside the checkout (``../shared``), or ``$CARCTL_TRACKS``."""
+    env = os.environ.get("CARCTL_TRACKS")
+    path = Path(env) if env else SHARED_TRACKS
+    return path if path.is_dir() else None
+
+
+def _bench_tracks() -> list[Track]:
+    tracks = [load_track("seed")]
+    shared = shared_tracks_dir()
+    if shared is not None and (shared / "Spielberg_centerline.csv").exists():
+        tracks.append(load_track(shared / "Spielberg_centerline.csv"))
+    return tracks
+
+
+def lidar_throughput(track: Track, n: int) -> float:
+    """Scans per second of 1081 beams, cast from poses spread along the centerline."""
+    caster = RayCaster(track.wall_segments)
+    idx = np.linspace(0, len(track.centerline) - 1, n).astype(int)
+    pts = track.centerline[idx]
+    nxt = track.centerline[(idx + 5) % len(track.centerline)]
+    yaws = np.arctan2(nxt[:, 1] - pts[:, 1], nxt[:, 0] - pts[:, 0])
+    t0 = time.perf_counter()
+    for (x, y), yaw in zip(pts, yaws, strict=True):
+        caster.cast(float(x), float(y), float(yaw))
+    return n / (time.perf_counter() - t0)
+
+
+def _sample_scan(config: Config) -> Any:
+    """A scan from the seed track at the entry of its first curve: walls, a curve, noise."""
+    world = World(load_track("seed"), config, seed=0)
+    s, _ = world.track.progress(world.state.x, world.state.y)
+    p, t = world.track.point_at(s + 8.0)
+    world.vehicle.reset(float(p[0]), float(p[1]), float(np.arctan2(t[1], t[0])))
+    return world.scan()
+
+
+def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
+    track = load_track("seed")
+    world = World(track, config, seed=0)
+    store = ParamStore(LiveParams().model_copy())
+    store.set("general.driver", driver)
+    pilot = StackPilot(make_driver(driver, config.car), store, Controller(config.car))
+    result = run_fast(world, pilot, laps, track_name=track.name, driver_name=driver)
+    return {
+        "realtime_factor": result.sim_time_s / result.wall_time_s,
+        "sim_time_s": result.sim_time_s,
+        "completed": result.completed,
+    }
+
+
+def headless_rss_mb(laps: int) -> float:
+    """Peak RSS of a whole ``carctl sim --headless`` run in a child process."""
+    cmd = [sys.executable, "-m", "carctl", "sim", "--headless", "--laps", str(laps), "--json"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    subprocess.run(cmd, check=True, capture_output=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(before, after) / 1024.0
+
+
+def run_benchmarks(quick: bool = False) -> dict[str, Any]:
+    config = Config()
+    params = LiveParams()
+    scan = _sample_scan(config)
+    n = 200 if quick else 2000
+    latency = {}
+    for name in DRIVERS:
+        latency[name] = stage_timings(make_driver(name, config.car), scan, params, n=n)
+    by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
+    loops = {
+        name: closed_loop(config, name, 1 if quick else 3)
+        for name in ("disparity", "wf5")
+        if name in DRIVERS
+    }
+    report: dict[str, Any] = {
+        "latency_ms": latency,
+        "lidar_scans_per_s": min(by_track.values()),
+        "lidar_scans_per_s_by_track": by_track,
+        "realtime_factor": loops["disparity"]["realtime_factor"],
+        "closed_loop": loops,
+    }
+    if not quick:
+        report["headless_10_laps_rss_mb"] = headless_rss_mb(10)
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = ["Pipeline latency (ms)            p50      p99"]
+    for chain, data in report["latency_ms"].items():
+        lines.append(f"  {chain:<28} {data['p50']:7.3f}  {data['p99']:7.3f}")
+        for stage, st in data.get("stages", {}).items():
+            lines.append(f"    {stage:<26} {st['p50']:7.3f}  {st['p99']:7.3f}")
+    lines.append("LiDAR ray casting (1081 beams)")
+    for name, v in report["lidar_scans_per_s_by_track"].items():
+        lines.append(f"  {name:<28} {v:9.0f} scans/s")
+    lines.append("Fast-mode closed loop (seed track)")
+    for name, data in report["closed_loop"].items():
+        lines.append(f"  {name:<28} {data['realtime_factor']:7.1f}x real time")
+    if "headless_10_laps_rss_mb" in report:
+        lines.append(f"Headless 10-lap run peak RSS     {report['headless_10_laps_rss_mb']:.0f} MB")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(json.dumps(run_benchmarks(quick="--quick" in sys.argv)))

@@ -1,0 +1,204 @@
+"""The ``carctl`` command line (DESIGN.md "Command-line contract").
+
+Exit codes: 0 ok, 2 bad usage or invalid configuration (file, key and reason on stderr),
+1 runtime failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from carctl.config import Config, load_config
+from carctl.control import Controller
+from carctl.errors import UsageError
+from carctl.params import LiveParams, ParamStore, parse_value, read_params_file
+from carctl.pipeline.registry import DRIVERS, make_driver
+from carctl.sim.obstacles import parse_obstacles
+from carctl.sim.runner import SimSession, StackPilot, run_fast
+from carctl.sim.track import load_track
+from carctl.sim.world import World
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="configuration file (TOML)")
+    p.add_argument("--params", type=Path, help="live parameter file (JSON) to start from")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a live parameter (repeatable), e.g. --set max_speed=6",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="carctl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("sim", help="run the simulator with the full driving stack")
+    _add_common(sim)
+    sim.add_argument("--headless", action="store_true", help="fast mode: stepped clock, no HUD")
+    sim.add_argument("--laps", type=int, default=None, help="laps to drive (headless: 10)")
+    sim.add_argument("--track", default=None, help="built-in track name or a .json/.csv file")
+    sim.add_argument("--driver", choices=sorted(DRIVERS), help="driver (live parameter)")
+    sim.add_argument("--mu", type=float, default=None, help="simulated friction coefficient")
+    sim.add_argument("--obstacles", default=None, help="boxes: JSON file or auto:N[:SEED]")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (noise, placement)")
+    sim.add_argument("--json", action="store_true", help="print one JSON result at the end")
+    sim.add_argument(
+        "--autodrive", action="store_true", help="drive without a dead-man (simulation only)"
+    )
+
+    track = sub.add_parser("track", help="track tools")
+    tsub = track.add_subparsers(dest="track_command", required=True)
+    info = tsub.add_parser("info", help="track figures and the physical lap-time limit")
+    info.add_argument("track", help="built-in track name or a .json/.csv file")
+    info.add_argument("--config", type=Path, help="configuration file (TOML)")
+    info.add_argument("--mu", type=float, default=None, help="friction coefficient")
+    info.add_argument("--json", action="store_true", help="JSON output (with the profile)")
+
+    bench = sub.add_parser("bench", help="latency and throughput benchmarks")
+    bench.add_argument("--json", action="store_true", help="JSON output")
+    bench.add_argument("--quick", action="store_true", help="fewer repetitions")
+    return parser
+
+
+def build_store(args: argparse.Namespace) -> ParamStore:
+    values = LiveParams()
+    if args.params is not None:
+        values = read_params_file(args.params, values)
+    store = ParamStore(values)
+    changes: dict[str, Any] = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError("--set", item, "expected NAME=VALUE")
+        changes[name.strip()] = parse_value(value.strip())
+    if getattr(args, "driver", None):
+        changes["general.driver"] = args.driver
+    if changes:
+        store.update(changes, "--set")
+    return store
+
+
+def _mu(args: argparse.Namespace, config: Config) -> float:
+    mu = config.sim.mu if args.mu is None else args.mu
+    if not 0.0 < mu <= 2.0:
+        raise UsageError("--mu", str(mu), "must be in (0, 2]")
+    return float(mu)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    store = build_store(args)
+    track = load_track(args.track)
+    obstacles = parse_obstacles(args.obstacles, track)
+    mu = _mu(args, config)
+    laps = args.laps if args.laps is not None else (10 if args.headless else 1000)
+    if laps < 1:
+        raise UsageError("--laps", str(laps), "must be at least 1")
+    world = World(track, config, obstacles, mu=mu, seed=args.seed)
+    driver_name = store.current.general.driver
+    pilot = StackPilot(make_driver(driver_name, config.car), store, Controller(config.car))
+    if args.headless:
+        out = sys.stderr if args.json else sys.stdout
+        result = run_fast(
+            world,
+            pilot,
+            laps,
+            track_name=track.name,
+            driver_name=driver_name,
+            on_lap=lambda line: print(line, file=out, flush=True),
+        )
+        if result.crash:
+            c = result.crash
+            print(
+                f"Crash at t={c['time']:.2f} s, x={c['x']:.2f} y={c['y']:.2f}, "
+                f"{c['speed']:.2f} m/s",
+                file=out,
+            )
+        if args.json:
+            print(json.dumps(result.to_json()))
+        return 0
+    if not args.autodrive:
+        print(
+            "carctl sim: no dead-man source is held, so the car stays LOCKED; "
+            "pass --autodrive to let the simulator drive without one",
+            file=sys.stderr,
+        )
+        return 2
+    from carctl.sim.realtime import run_realtime
+
+    print(
+        f"Simulating {track.name} ({track.length:.1f} m) with {driver_name}, mu={mu}; Ctrl-C stops",
+        flush=True,
+    )
+    session = SimSession(world, pilot, laps, track_name=track.name, driver_name=driver_name)
+    try:
+        result = asyncio.run(run_realtime(session))
+    except KeyboardInterrupt:
+        result = session.result()
+    print(json.dumps(result.to_json()) if args.json else _summary(result), flush=True)
+    return 0
+
+
+def _summary(result: Any) -> str:
+    laps = result.laps
+    best = f", best {min(laps):.2f} s" if laps else ""
+    return (
+        f"{result.completed} laps{best}, {result.distance_m:.1f} m, v_max {result.v_max:.2f} m/s, "
+        f"v_avg {result.v_avg:.2f} m/s, ended: {result.ended or 'stopped'}"
+    )
+
+
+def cmd_track_info(args: argparse.Namespace) -> int:
+    from carctl.sim.profile import track_figures
+
+    config = load_config(args.config)
+    track = load_track(args.track)
+    mu = _mu(args, config)
+    figures = track_figures(track, mu, config.car, config.sim)
+    if args.json:
+        print(json.dumps(figures))
+        return 0
+    for key, value in figures.items():
+        if key != "profile":
+            print(f"{key:>30}: {value}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from carctl.bench import run_benchmarks
+
+    report = run_benchmarks(quick=args.quick)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        from carctl.bench import format_report
+
+        print(format_report(report))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "sim":
+            return cmd_sim(args)
+        if args.command == "track":
+            return cmd_track_info(args)
+        if args.command == "bench":
+            return cmd_bench(args)
+    except UsageError as exc:
+        print(f"carctl: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    parser.error(f"unknown command {args.command!r}")
+    return 2

@@ -1,0 +1,151 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from carctl.cli import main
+from carctl.sim.obstacles import auto_obstacles, parse_obstacles
+from carctl.sim.track import load_track
+
+KEYS = {
+    "track",
+    "driver",
+    "laps",
+    "crashes",
+    "completed",
+    "distance_m",
+    "v_max",
+    "v_avg",
+    "sim_time_s",
+    "wall_time_s",
+}
+
+
+def _headless(capsys: pytest.CaptureFixture[str], *extra: str) -> dict[str, object]:
+    rc = main(["sim", "--headless", "--laps", "1", "--driver", "disparity", "--json", *extra])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    result: dict[str, object] = json.loads(out.out)
+    return result
+
+
+def test_headless_json_contract_and_lap_lines(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["sim", "--headless", "--laps", "1", "--driver", "disparity", "--json"])
+    out = capsys.readouterr()
+    assert rc == 0
+    result = json.loads(out.out)
+    assert set(result) >= KEYS
+    assert result["completed"] == 1 and result["crashes"] == 0
+    assert result["track"] == "seed-racetrack" and result["driver"] == "disparity"
+    assert out.err.startswith("Lap 1: 0:")
+    assert ", average: 0:" in out.err
+
+
+def test_fast_mode_is_deterministic_for_a_seed(capsys: pytest.CaptureFixture[str]) -> None:
+    a = _headless(capsys, "--seed", "3")
+    b = _headless(capsys, "--seed", "3")
+    c = _headless(capsys, "--seed", "4")
+    for r in (a, b, c):
+        r.pop("wall_time_s")
+    assert a == b
+    assert a != c
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--set", "nope=1"], "nope: unknown parameter"),
+        (["--set", "dynamic_friction=9"], "less than or equal to 1.5"),
+        (["--set", "dynamic_friction"], "expected NAME=VALUE"),
+        (["--obstacles", "auto:x"], "auto:N"),
+        (["--mu", "0"], "--mu"),
+        (["--track", "missing.json"], "no such file"),
+        (["--laps", "0"], "at least 1"),
+    ],
+)
+def test_bad_usage_exits_2(
+    capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    assert main(["sim", "--headless", *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_params_file_and_group_names(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    params = tmp_path / "p.json"
+    params.write_text(json.dumps({"general": {"driver": "disparity"}}))
+    rc = main(
+        [
+            "sim",
+            "--headless",
+            "--laps",
+            "1",
+            "--params",
+            str(params),
+            "--json",
+            "--set",
+            "disparity.disparity_max_speed=4.0",
+        ]
+    )
+    out = capsys.readouterr()
+    assert rc == 0
+    result = json.loads(out.out)
+    assert result["driver"] == "disparity"
+    assert result["v_max"] <= 4.0 + 0.2
+
+
+def test_track_info_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["track", "info", "seed", "--mu", "0.5", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["mu"] == 0.5
+    assert 15.0 < info["limit_lap_s"] < 40.0
+    assert info["min_radius_m"] > 0.5
+    assert len(info["profile"]["s_m"]) == len(info["profile"]["v_mps"])
+    assert main(["track", "info", "seed", "--mu", "0.9", "--json"]) == 0
+    faster = json.loads(capsys.readouterr().out)
+    assert faster["limit_lap_s"] < info["limit_lap_s"]
+
+
+def test_auto_obstacles_leave_the_gap() -> None:
+    track = load_track("seed")
+    boxes = auto_obstacles(track, 6, seed=2)
+    assert len(boxes) == 6
+    for k, box in enumerate(boxes):
+        s, lateral = track.progress(box.x, box.y)
+        i = round(s / track.length * len(track.centerline)) % len(track.centerline)
+        if k % 2 == 0:
+            gap = track.width_right[i] + lateral - box.width / 2  # free space to the right
+        else:
+            gap = track.width_left[i] - lateral - box.width / 2
+        assert gap >= 0.6 - 0.02
+    assert auto_obstacles(track, 6, seed=2) == boxes
+
+
+def test_obstacle_file_and_errors(tmp_path: Path) -> None:
+    track = load_track("seed")
+    good = tmp_path / "o.json"
+    good.write_text(json.dumps([{"x": 1.0, "y": 2.0, "length": 0.5, "width": 0.3, "yaw": 0.1}]))
+    (box,) = parse_obstacles(str(good), track)
+    assert (box.x, box.y, box.yaw) == (1.0, 2.0, 0.1)
+    bad = tmp_path / "b.json"
+    bad.write_text(json.dumps([{"x": 1.0, "y": 2.0, "length": -1, "width": 0.3}]))
+    with pytest.raises(Exception, match="positive"):
+        parse_obstacles(str(bad), track)
+    bad.write_text(json.dumps([{"x": 1.0, "y": 2.0, "length": 1, "width": 0.3, "z": 1}]))
+    with pytest.raises(Exception, match="unknown key"):
+        parse_obstacles(str(bad), track)
+
+
+def test_an_obstacle_in_the_way_is_a_crash(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    track = load_track("seed")
+    s, _ = track.progress(track.start_pose().x, track.start_pose().y)
+    p, _ = track.point_at(s + 4.0)
+    wall = tmp_path / "block.json"
+    wall.write_text(
+        json.dumps([{"x": float(p[0]), "y": float(p[1]), "length": 0.3, "width": 3.0, "yaw": 0.0}])
+    )
+    result = _headless(capsys, "--obstacles", str(wall))
+    assert result["crashes"] == 1 and result["completed"] == 0
