@@ -84,7 +84,7 @@ def test_params_file_errors(tmp_path: Path) -> None:
 
 def test_schema_has_metadata_for_every_parameter() -> None:
     entries = schema()
-    assert len(entries) == sum(len(g.model_fields) for g in LiveParams().__dict__.values())
+    assert len(entries) == sum(len(type(g).model_fields) for g in LiveParams().__dict__.values())
     for e in entries:
         assert e["description"], e
         if e["type"] in ("float", "int"):
