@@ -149,3 +149,24 @@ def test_an_obstacle_in_the_way_is_a_crash(
     )
     result = _headless(capsys, "--obstacles", str(wall))
     assert result["crashes"] == 1 and result["completed"] == 0
+
+
+def test_a_car_driving_the_wrong_way_ends_the_run() -> None:
+    from carctl.config import Config
+    from carctl.messages import MotorCommand
+    from carctl.sim.runner import SimSession
+    from carctl.sim.world import World
+
+    class Reverse:
+        def on_scan(self, world: World) -> None:
+            """Needs no scan."""
+
+        def on_tick(self, world: World, dt: float) -> MotorCommand:
+            return MotorCommand(servo=0.5, erpm=-0.5 * world.config.car.speed_to_erpm_gain)
+
+    world = World(load_track("seed"), Config())
+    session = SimSession(world, Reverse(), 1, track_name="seed", driver_name="reverse")
+    while not session.done:
+        session.step()
+    assert session.ended == "wrong way"
+    assert session.result().completed == 0

@@ -158,7 +158,9 @@ class SimSession:
         self._s_prev = s_now
         self._progress_t = world.time
         if world.time - self._window_t >= STUCK_WINDOW_S:
-            if self._travelled < STUCK_PROGRESS_M:
+            if self._travelled <= -STUCK_PROGRESS_M:
+                self.ended = "wrong way"  # turned around: laps can no longer count
+            elif self._travelled < STUCK_PROGRESS_M:
                 self.ended = "stuck"
             self._travelled, self._window_t = 0.0, world.time
 
