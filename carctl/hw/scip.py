@@ -418,8 +418,10 @@ class ScipParser:
 
     def _parse_reply(self, lines: list[bytes], i: int) -> Reply | None:
         request = parse_request(lines[i])
-        if request is None or request.command not in KNOWN_COMMANDS:
+        if request is None:
             return None
+        if request.command not in KNOWN_COMMANDS and len(lines) != i + 2:
+            return None  # an unknown command's reply (0E) has no payload
         status_line = lines[i + 1]
         if len(status_line) != 3 or not _line_ok(status_line):
             return None
@@ -441,10 +443,12 @@ class ScipParser:
             return Reply(lines[i], status, tuple(line[:-2] for line in body))
         if not all(_line_ok(line) for line in body):
             return None
-        if command == b"%ST" and (len(body) != 1 or not body[0][:3].isdigit()):
-            return None
-        if command == b"TM" and len(body) != (1 if request.params == b"1" else 0):
-            return None
+        if status == b"00" and command == b"%ST":
+            if len(body) != 1 or not body[0][:3].isdigit():
+                return None
+        if status == b"00" and command == b"TM":
+            if len(body) != (1 if request.params == b"1" else 0):
+                return None
         return Reply(lines[i], status, tuple(line[:-1] for line in body))
 
     def _parse_scan(

@@ -38,6 +38,7 @@ ScanProvider = Callable[[], npt.NDArray[np.float64]]
 ``inf`` (or anything beyond DMAX) for no echo, ``nan`` for a failed measurement."""
 
 _MAX_BACKLOG = 256 * 1024
+_MAX_COMMAND = 1024
 _NO_ECHO_MM = 0
 _ERROR_MM = 1
 
@@ -166,12 +167,13 @@ class FakeHokuyo:
             server.close()
         for session in list(self._sessions):
             self._drop(session)
+        # Closed transports end the handlers by EOF; cancelling them would make asyncio's
+        # start_server callback log the cancellation as an error.
         handlers = list(self._handlers)
-        for task in handlers:
-            task.cancel()
-        for task in handlers:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        if handlers:
+            _, pending = await asyncio.wait(handlers, timeout=1.0)
+            for task in pending:
+                task.cancel()
         if server is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(server.wait_closed(), 1.0)
@@ -272,13 +274,26 @@ class FakeHokuyo:
         session = _Session(writer)
         self._sessions.add(session)
         self.stats.clients += 1
+        buf = bytearray()
+        skipping = False  # inside an over-long line, which is ignored up to its LF
         try:
             while not session.closed:
-                line = await reader.readline()
-                if not line.endswith(b"\n"):
+                chunk = await reader.read(4096)
+                if not chunk:
                     break
-                self._on_line(session, line[:-1].rstrip(b"\r"))
-        except (ConnectionError, asyncio.LimitOverrunError, ValueError):
+                buf += chunk
+                while (nl := buf.find(b"\n")) >= 0:
+                    line = bytes(buf[:nl]).rstrip(b"\r")
+                    del buf[: nl + 1]
+                    if skipping:
+                        skipping = False
+                        self.stats.bad_commands += 1
+                    else:
+                        self._on_line(session, line)
+                if len(buf) > _MAX_COMMAND:
+                    buf.clear()
+                    skipping = True
+        except ConnectionError:
             self.stats.dropped_clients += 1
         finally:
             self._drop(session)
