@@ -343,6 +343,17 @@ def _kv_line_ok(line: bytes) -> bool:
     return len(line) >= 3 and line[-2] == 0x3B and line[-1] == (sum(line[:-2]) & 0x3F) + 0x30
 
 
+def _bad_shape(command: bytes, params: bytes, status: bytes, body: list[bytes]) -> bool:
+    """Replies of known fixed shape (%ST: one code line, TM1: one time line) that differ."""
+    if status != b"00":
+        return False
+    if command == b"%ST":
+        return len(body) != 1 or not body[0][:3].isdigit()
+    if command == b"TM":
+        return len(body) != (1 if params == b"1" else 0)
+    return False
+
+
 def scan_geometry(request: Request) -> tuple[int, int, int, int] | None:
     """(start, end, cluster, characters per step) of a scan request, if well formed."""
     width = SCAN_COMMANDS.get(request.command)
@@ -443,12 +454,8 @@ class ScipParser:
             return Reply(lines[i], status, tuple(line[:-2] for line in body))
         if not all(_line_ok(line) for line in body):
             return None
-        if status == b"00" and command == b"%ST":
-            if len(body) != 1 or not body[0][:3].isdigit():
-                return None
-        if status == b"00" and command == b"TM":
-            if len(body) != (1 if request.params == b"1" else 0):
-                return None
+        if _bad_shape(command, request.params, status, body):
+            return None
         return Reply(lines[i], status, tuple(line[:-1] for line in body))
 
     def _parse_scan(
