@@ -441,8 +441,12 @@ class ScipParser:
             return None
         body = lines[i + 2 :]
         command = request.command
-        if command in SCAN_COMMANDS and body:
-            return self._parse_scan(lines[i], request, status, body)
+        if command in SCAN_COMMANDS:
+            carries_scan = status == b"99" or (status == b"00" and command[:1] == b"G")
+            if carries_scan != bool(body):
+                return None
+            if body:
+                return self._parse_scan(lines[i], request, status, body)
         if not all(_TEXT_RE.match(line) for line in body):
             return None
         # The 6-bit checksum misses some flips; the known shape of each reply catches more.
