@@ -138,8 +138,10 @@ class HokuyoClient:
             except asyncio.CancelledError:
                 raise
             except Exception as exc:  # any failure of the link is a reason to reconnect
-                self.last_error = f"{type(exc).__name__}: {exc}"
-                log.warning("LiDAR tcp://%s:%d: %s", self.host, self.port, self.last_error)
+                error = f"{type(exc).__name__}: {exc}"
+                if error != self.last_error:  # one line per new problem, not per retry
+                    log.warning("LiDAR tcp://%s:%d: %s", self.host, self.port, error)
+                self.last_error = error
             await self._close()
             if self._session_scans:
                 delay = self._backoff_initial

@@ -1,0 +1,512 @@
+"""VESC codec (PROTOCOLS.md frames, round trips, resync) and the client against the fake."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from carctl.clock import MonotonicClock
+from carctl.config import CarConfig
+from carctl.hw import vesc_codec as codec
+from carctl.hw.vesc import VescClient, VescState
+from carctl.messages import MotorCommand
+from carctl.sim.fake_vesc import Battery, FakeVesc, MotorDemand, PlantReadings, SimplePlant
+
+FW5 = codec.FirmwareVersion(5, 3, "FOCBOX")
+
+# --- PROTOCOLS.md examples ------------------------------------------------------------------
+
+
+def test_crc_check_value() -> None:
+    assert codec.crc16(b"123456789") == 0x31C3
+
+
+@pytest.mark.parametrize(
+    ("payload", "frame"),
+    [
+        (codec.get_values(), "02 01 04 40 84 03"),
+        (codec.fw_version(), "02 01 00 00 00 03"),
+        (codec.alive(), "02 01 1E F3 FF 03"),
+        (codec.set_servo_pos(0.5), "02 03 0C 01 F4 E9 CB 03"),
+        (codec.set_rpm(4614), "02 05 08 00 00 12 06 07 FA 03"),
+    ],
+)
+def test_example_frames(payload: bytes, frame: str) -> None:
+    raw = bytes.fromhex(frame)
+    assert codec.encode_frame(payload) == raw
+    assert codec.FrameDecoder().feed(raw) == [payload]
+
+
+def test_current_commands_scale_by_1000() -> None:
+    assert codec.set_current(1.5) == bytes((6,)) + (1500).to_bytes(4, "big", signed=True)
+    assert codec.set_current_brake(20.0) == bytes((7,)) + (20000).to_bytes(4, "big")
+
+
+def test_long_frame_layout() -> None:
+    payload = bytes(300)
+    raw = codec.encode_frame(payload)
+    assert raw[:3] == b"\x03\x01\x2c" and raw[-1] == 3
+    assert codec.FrameDecoder().feed(raw) == [payload]
+
+
+# --- firmware families ----------------------------------------------------------------------
+
+
+def test_command_ids_by_firmware() -> None:
+    legacy = codec.command_ids(codec.FirmwareVersion(2, 18))
+    assert (legacy.set_servo_pos, legacy.alive, legacy.set_rpm) == (11, 29, 8)
+    modern = codec.command_ids(codec.FirmwareVersion(3, 7))
+    assert (modern.set_servo_pos, modern.alive) == (12, 30)
+    assert codec.command_ids(codec.FirmwareVersion(6, 5)) == modern
+    assert codec.set_servo_pos(0.5, legacy)[0] == 11
+
+
+@pytest.mark.parametrize("version", [(3, 2), (1, 0), (0, 0)])
+def test_unknown_old_firmware_is_refused(version: tuple[int, int]) -> None:
+    fw = codec.FirmwareVersion(*version)
+    with pytest.raises(codec.UnsupportedFirmware):
+        codec.command_ids(fw)
+    with pytest.raises(codec.UnsupportedFirmware):
+        codec.values_length(fw)
+
+
+@pytest.mark.parametrize(
+    ("version", "length"),
+    [
+        ((2, 18), 56),
+        ((3, 40), 59),
+        ((3, 48), 65),
+        ((3, 59), 65),
+        ((3, 60), 73),
+        ((5, 2), 73),
+        ((5, 3), 74),
+        ((6, 2), 74),
+    ],
+)
+def test_values_layout_lengths(version: tuple[int, int], length: int) -> None:
+    fw = codec.FirmwareVersion(*version)
+    assert codec.values_length(fw) == length
+    assert len(codec.encode_values(sample_values(), fw)) == length
+
+
+def test_fw_version_reply() -> None:
+    fw = codec.FirmwareVersion(5, 3, "FOCBOX", bytes(range(12)))
+    assert codec.decode_fw_version(codec.encode_fw_version(fw)) == fw
+    assert codec.decode_fw_version(bytes((0, 2, 18))) == codec.FirmwareVersion(2, 18)
+    assert str(fw) == "5.03 FOCBOX"
+    with pytest.raises(ValueError):
+        codec.decode_fw_version(b"\x04\x01")
+
+
+def sample_values(**kw: float) -> codec.Values:
+    base = dict(
+        temp_fet=31.5,
+        temp_motor=40.1,
+        motor_current=12.34,
+        input_current=3.21,
+        id_current=0.5,
+        iq_current=12.0,
+        duty=0.456,
+        erpm=-12345.0,
+        v_in=11.9,
+        amp_hours=0.1234,
+        amp_hours_charged=0.01,
+        watt_hours=1.5,
+        watt_hours_charged=0.1,
+        tachometer=-98765,
+        tachometer_abs=123456,
+        fault=0,
+        pid_pos=12.5,
+        controller_id=3,
+        temp_mos=(31.0, 32.0, 33.0),
+        vd=1.25,
+        vq=-2.5,
+        status=1,
+    )
+    base.update(kw)
+    return codec.Values(**base)  # type: ignore[arg-type]
+
+
+def test_values_offsets_match_protocols() -> None:
+    payload = codec.encode_values(sample_values(), FW5)
+    assert payload[0] == 4
+    assert int.from_bytes(payload[23:27], "big", signed=True) == -12345
+    assert int.from_bytes(payload[27:29], "big", signed=True) == 119
+    assert int.from_bytes(payload[45:49], "big", signed=True) == -98765
+    assert payload[53] == 0 and payload[58] == 3 and payload[73] == 1
+
+
+@pytest.mark.parametrize("version", [(3, 40), (3, 50), (4, 1), (5, 3)])
+def test_values_round_trip(version: tuple[int, int]) -> None:
+    fw = codec.FirmwareVersion(*version)
+    v = codec.decode_values(codec.encode_values(sample_values(), fw), fw)
+    assert v.erpm == -12345 and v.v_in == pytest.approx(11.9)
+    assert v.motor_current == pytest.approx(12.34) and v.duty == pytest.approx(0.456)
+    assert v.tachometer == -98765 and v.controller_id == 3
+    assert (v.temp_mos is not None) == (version >= (3, 48))
+    assert math.isnan(v.vd) == (version < (3, 60))
+    assert (v.status is not None) == (version >= (5, 3))
+
+
+def test_legacy_values_round_trip() -> None:
+    fw = codec.FirmwareVersion(2, 18)
+    v = codec.decode_values(codec.encode_values(sample_values(), fw), fw)
+    assert v.erpm == -12345 and v.v_in == pytest.approx(11.9)
+    assert v.temp_fet == pytest.approx(31.5) and math.isnan(v.temp_motor)
+
+
+def test_longer_replies_are_accepted_and_short_ones_refused() -> None:
+    future = codec.FirmwareVersion(7, 1)
+    payload = codec.encode_values(sample_values(), future) + bytes(40)
+    assert codec.decode_values(payload, future).erpm == -12345
+    with pytest.raises(ValueError):
+        codec.decode_values(payload[:60], FW5)
+
+
+@given(
+    st.floats(-1e5, 1e5, allow_nan=False),
+    st.floats(0, 60, allow_nan=False),
+    st.floats(-1, 1, allow_nan=False),
+    st.integers(-(2**31), 2**31 - 1),
+)
+def test_values_round_trip_property(erpm: float, v_in: float, duty: float, tacho: int) -> None:
+    v = sample_values(erpm=erpm, v_in=v_in, duty=duty, tachometer=tacho)
+    out = codec.decode_values(codec.encode_values(v, FW5), FW5)
+    assert out.erpm == round(erpm)
+    assert out.v_in == pytest.approx(v_in, abs=0.051)
+    assert out.duty == pytest.approx(duty, abs=0.00051)
+    assert out.tachometer == tacho
+
+
+@given(st.floats(-1e6, 1e6, allow_nan=False), st.floats(0, 1, allow_nan=False))
+def test_command_round_trips(value: float, servo: float) -> None:
+    assert codec.decode_command(codec.set_rpm(value)) == codec.Command("set_rpm", round(value))
+    cur = codec.decode_command(codec.set_current(value / 1000))
+    assert cur is not None and cur.value == pytest.approx(value / 1000, abs=0.0006)
+    brake = codec.decode_command(codec.set_current_brake(abs(value) / 1000))
+    assert brake is not None and brake.name == "set_current_brake"
+    pos = codec.decode_command(codec.set_servo_pos(servo))
+    assert pos is not None and pos.value == pytest.approx(servo, abs=0.0006)
+    assert codec.decode_command(b"") is None
+    assert codec.decode_command(b"\x08\x01") is None
+
+
+# --- the frame decoder ----------------------------------------------------------------------
+
+payloads = st.binary(min_size=1, max_size=600)
+
+
+@given(st.lists(payloads, min_size=1, max_size=6), st.lists(st.integers(1, 300), max_size=40))
+def test_round_trip_any_chunking(items: list[bytes], cuts: list[int]) -> None:
+    stream = b"".join(codec.encode_frame(p) for p in items)
+    dec = codec.FrameDecoder()
+    got: list[bytes] = []
+    pos = 0
+    for n in cuts:
+        got += dec.feed(stream[pos : pos + n])
+        pos += n
+    got += dec.feed(stream[pos:])
+    assert got == items
+    assert dec.stats.crc_errors == 0 and dec.stats.garbage_bytes == 0
+
+
+RESYNC_PAD = bytes(codec.DEFAULT_MAX_PAYLOAD + 8)  # completes any bogus header, holds no start
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=2000), payloads)
+def test_garbage_then_resync(garbage: bytes, payload: bytes) -> None:
+    dec = codec.FrameDecoder()
+    got = dec.feed(garbage + codec.encode_frame(payload) + RESYNC_PAD)
+    assert got[-1] == payload
+    for p in got:
+        assert 0 < len(p) <= codec.DEFAULT_MAX_PAYLOAD
+
+
+@settings(max_examples=300)
+@given(st.lists(payloads, min_size=1, max_size=4), st.data())
+def test_bit_flips_never_yield_a_wrong_frame(items: list[bytes], data: st.DataObject) -> None:
+    stream = bytearray(b"".join(codec.encode_frame(p) for p in items))
+    flips = data.draw(st.lists(st.integers(0, len(stream) * 8 - 1), min_size=1, max_size=8))
+    for bit in flips:
+        stream[bit // 8] ^= 1 << (bit % 8)
+    tail = b"\x04tail"
+    got = codec.FrameDecoder().feed(bytes(stream) + codec.encode_frame(tail) + RESYNC_PAD)
+    assert got[-1] == tail
+    for p in got[:-1]:
+        assert p in items
+
+
+@settings(max_examples=200)
+@given(st.lists(payloads, min_size=1, max_size=4), st.data())
+def test_truncation_then_resync(items: list[bytes], data: st.DataObject) -> None:
+    stream = b"".join(codec.encode_frame(p) for p in items)
+    cut = data.draw(st.integers(0, len(stream)))
+    got = codec.FrameDecoder().feed(stream[:cut] + codec.encode_frame(b"\x00ok") + RESYNC_PAD)
+    assert got[-1] == b"\x00ok"
+    for p in got[:-1]:
+        assert p in items
+
+
+def test_oversized_length_is_skipped() -> None:
+    dec = codec.FrameDecoder(max_payload=64)
+    frame = codec.encode_frame(b"\x04abc")
+    assert dec.feed(b"\x03\xff\xff" + frame) == [b"\x04abc"]
+    assert dec.stats.garbage_bytes == 3
+
+
+# --- the fake's battery and plant -----------------------------------------------------------
+
+
+def test_battery_sags_under_load_and_falls_with_use() -> None:
+    b = Battery(cells=3, capacity_ah=2.0, internal_resistance=0.05)
+    assert b.voltage(0.0) == pytest.approx(12.6)
+    assert b.voltage(40.0) == pytest.approx(12.6 - 2.0)
+    for _ in range(60):
+        b.draw(60.0, 1.0)  # one minute at 60 A = 1 Ah of 2
+    assert b.soc == pytest.approx(0.5)
+    assert 10.5 < b.voltage(0.0) < 12.0
+    assert b.amp_hours == pytest.approx(1.0)
+
+
+class RecordingPlant:
+    """A plant that remembers every demand (for command and timeout tests)."""
+
+    def __init__(self) -> None:
+        self.demands: list[MotorDemand] = []
+        self.servos: list[float] = []
+        self.erpm = 0.0
+        self.current = 0.0
+
+    def apply(self, demand: MotorDemand) -> None:
+        self.demands.append(demand)
+
+    def set_servo(self, position: float) -> None:
+        self.servos.append(position)
+
+    def readings(self) -> PlantReadings:
+        return PlantReadings(self.erpm, self.current)
+
+
+# --- client against the fake ----------------------------------------------------------------
+
+
+def make_client(port: str, **kw: float) -> VescClient:
+    return VescClient(
+        port, MonotonicClock(), CarConfig(), backoff_initial=0.02, backoff_max=0.1, **kw
+    )
+
+
+async def first_state(client: VescClient, within: float = 1.5) -> VescState:
+    async with asyncio.timeout(within):
+        return await client.state.next()
+
+
+@pytest.fixture
+async def plant_and_fake() -> AsyncIterator[tuple[RecordingPlant, FakeVesc]]:
+    plant = RecordingPlant()
+    fake = FakeVesc(plant, MonotonicClock(), timeout_msec=150, timeout_brake_current=3.0)
+    await fake.start()
+    yield plant, fake
+    await fake.stop()
+
+
+async def test_state_and_commands(plant_and_fake: tuple[RecordingPlant, FakeVesc]) -> None:
+    plant, fake = plant_and_fake
+    plant.erpm, plant.current = 6930.0, 10.0
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        state = await first_state(client)
+        assert client.firmware == fake.firmware
+        assert state.erpm == 6930 and state.speed == pytest.approx(2.0)
+        assert state.motor_current == pytest.approx(10.0)
+        assert 10.0 < state.v_in <= 12.6 and state.fault == 0
+        assert client.send(MotorCommand(servo=0.25, erpm=4614))
+        assert client.send(MotorCommand(servo=0.75, brake_current=12.5))
+        await asyncio.sleep(0.05)
+    finally:
+        await client.close()
+        await client.close()
+    assert plant.demands[-2:] == [MotorDemand("rpm", 4614), MotorDemand("brake", 12.5)]
+    assert plant.servos[-2:] == [0.25, 0.75]
+
+
+async def test_polls_at_least_20_hz(plant_and_fake: tuple[RecordingPlant, FakeVesc]) -> None:
+    _, fake = plant_and_fake
+    client = make_client(fake.port, poll_rate=50.0)
+    await client.start()
+    try:
+        s0 = await first_state(client)
+        await asyncio.sleep(0.3)
+        assert client.latest is not None
+        n = client.stats.states
+        elapsed = client.latest.stamp - s0.stamp
+    finally:
+        await client.close()
+    assert (n - 1) / elapsed >= 20.0
+
+
+async def test_firmware_timeout_brakes_and_alive_resets_it(
+    plant_and_fake: tuple[RecordingPlant, FakeVesc],
+) -> None:
+    plant, fake = plant_and_fake
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        await first_state(client)
+        client.send(MotorCommand(servo=0.5, erpm=3000))
+        for _ in range(5):  # ALIVE keeps the demand beyond the timeout
+            await asyncio.sleep(0.05)
+            assert client.send_alive()
+        assert not fake.timed_out and plant.demands[-1] == MotorDemand("rpm", 3000)
+        await asyncio.sleep(0.25)  # silence (GET_VALUES and servo don't count)
+        assert fake.timed_out
+        assert plant.demands[-1] == MotorDemand("brake", 3.0)
+        client.send(MotorCommand(servo=0.5, erpm=1000))
+        await asyncio.sleep(0.03)
+        assert not fake.timed_out
+    finally:
+        await client.close()
+
+
+async def test_timeout_without_brake_current_coasts() -> None:
+    plant = RecordingPlant()
+    fake = FakeVesc(plant, MonotonicClock(), timeout_msec=50)
+    await fake.start()
+    try:
+        await asyncio.sleep(0.1)
+        assert fake.timed_out and plant.demands[-1] == MotorDemand("coast")
+    finally:
+        await fake.stop()
+
+
+async def test_battery_sags_in_get_values() -> None:
+    clock = MonotonicClock()
+    plant = SimplePlant(clock)
+    fake = FakeVesc(plant, clock, battery=Battery(internal_resistance=0.2))
+    await fake.start()
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        rest = await first_state(client)
+        for _ in range(10):
+            client.send(MotorCommand(servo=0.5, erpm=30000))
+            await asyncio.sleep(0.02)
+        loaded = client.latest
+    finally:
+        await client.close()
+        await fake.stop()
+    assert loaded is not None
+    assert loaded.input_current > 1.0
+    assert loaded.v_in < rest.v_in - 0.1
+    assert loaded.tachometer > 0 and loaded.amp_hours > 0
+
+
+async def test_legacy_firmware_uses_its_ids() -> None:
+    plant = RecordingPlant()
+    fake = FakeVesc(plant, MonotonicClock(), firmware=codec.FirmwareVersion(2, 18))
+    await fake.start()
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        plant.erpm = -500.0
+        state = await first_state(client)
+        assert state.erpm == -500
+        client.send(MotorCommand(servo=0.6, erpm=100))
+        await asyncio.sleep(0.05)
+    finally:
+        await client.close()
+        await fake.stop()
+    assert plant.servos == [0.6]
+    assert fake.stats.unknown == 0
+
+
+async def test_future_firmware_with_longer_replies() -> None:
+    fake = FakeVesc(
+        RecordingPlant(),
+        MonotonicClock(),
+        firmware=codec.FirmwareVersion(9, 9),
+        extra_value_bytes=30,
+    )
+    await fake.start()
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        assert (await first_state(client)).fault == 0
+        assert client.stats.bad_replies == 0
+    finally:
+        await client.close()
+        await fake.stop()
+
+
+async def test_unsupported_firmware_is_reported_not_driven() -> None:
+    plant = RecordingPlant()
+    fake = FakeVesc(plant, MonotonicClock(), firmware=codec.FirmwareVersion(5, 3))
+    fake.firmware = codec.FirmwareVersion(3, 2)  # claims a firmware we do not know
+    await fake.start()
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        await asyncio.sleep(0.2)
+        assert not client.connected
+        assert "UnsupportedFirmware" in client.last_error
+        assert not client.send(MotorCommand(servo=0.5, erpm=1000))
+    finally:
+        await client.close()
+        await fake.stop()
+    assert all(d.mode == "coast" for d in plant.demands)
+
+
+async def test_garbage_on_the_line_is_skipped(
+    plant_and_fake: tuple[RecordingPlant, FakeVesc],
+) -> None:
+    plant, fake = plant_and_fake
+    plant.erpm = 1234.0
+    client = make_client(fake.port)
+    await client.start()
+    try:
+        await first_state(client)
+        assert fake._master is not None
+        for _ in range(5):
+            os.write(fake._master, b"\x02\x05junk\x03\xffnoise")
+            await asyncio.sleep(0.03)
+        state = await first_state(client)
+        stats = client.decoder_stats
+    finally:
+        await client.close()
+    assert state.erpm == 1234
+    assert stats is not None and stats.garbage_bytes > 0
+
+
+async def test_reconnects_when_the_pty_closes_and_returns(tmp_path: Path) -> None:
+    link = tmp_path / "vesc"
+    clock = MonotonicClock()
+    plant = RecordingPlant()
+    fake = FakeVesc(plant, clock, link=link)
+    await fake.start()
+    client = make_client(str(link), reply_timeout=0.2)
+    await client.start()
+    try:
+        await first_state(client)
+        await fake.stop()
+        await asyncio.sleep(0.1)
+        assert not client.connected
+        assert not client.send(MotorCommand(servo=0.5, erpm=10))
+        plant.erpm = 777.0
+        fake = FakeVesc(plant, clock, link=link)
+        await fake.start()
+        state = await first_state(client, 2.0)
+        assert state.erpm == 777
+        assert client.stats.connects == 2
+    finally:
+        await client.close()
+        await fake.stop()
+    await fake.stop()
