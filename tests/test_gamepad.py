@@ -161,4 +161,3 @@ async def test_fd_source_reads_input_event_records_from_a_pipe() -> None:
     with pytest.raises(OSError):
         await asyncio.wait_for(src.read(), 1.0)
     src.close()
-
