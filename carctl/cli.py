@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--mu", type=float, default=None, help="friction coefficient")
     info.add_argument("--json", action="store_true", help="JSON output (with the profile)")
 
+    doctor = sub.add_parser("doctor", help="check that the LiDAR, VESC and gamepad answer")
+    doctor.add_argument("--config", type=Path, help="configuration file (TOML)")
+
     bench = sub.add_parser("bench", help="latency and throughput benchmarks")
     bench.add_argument("--json", action="store_true", help="JSON output")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions")
@@ -172,6 +175,13 @@ def cmd_track_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from carctl.doctor import run_doctor
+
+    config = load_config(args.config)
+    return asyncio.run(run_doctor(config, sys.stdout))
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from carctl.bench import run_benchmarks
 
@@ -195,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_track_info(args)
         if args.command == "bench":
             return cmd_bench(args)
+        if args.command == "doctor":
+            return cmd_doctor(args)
     except UsageError as exc:
         print(f"carctl: {exc}", file=sys.stderr)
         return 2

@@ -170,3 +170,20 @@ def test_a_car_driving_the_wrong_way_ends_the_run() -> None:
         session.step()
     assert session.ended == "wrong way"
     assert session.result().completed == 0
+
+
+def test_doctor_command_reports_what_to_fix(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import socket
+
+    with socket.socket() as s:  # a loopback port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = tmp_path / "car.toml"
+    cfg.write_text(
+        f'[lidar]\nhost = "127.0.0.1"\nport = {port}\n[vesc]\nport = "{tmp_path / "no-vesc"}"\n'
+    )
+    assert main(["doctor", "--config", str(cfg)]) == 1
+    out = capsys.readouterr().out
+    assert "LiDAR" in out and "VESC" in out
