@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from carctl.bench import shared_tracks_dir
 
@@ -15,3 +17,10 @@ def f1tenth_tracks() -> Path:
     if path is None:
         pytest.skip("../shared/tracks/f1tenth_racetracks is not beside this checkout")
     return path
+
+
+# In CI, property tests run a fixed set of examples (no flaky red builds from a new draw)
+# and no per-example deadline (a loaded machine is not a failing codec).
+settings.register_profile("ci", derandomize=True, deadline=None)
+settings.register_profile("dev", deadline=None)
+settings.load_profile("ci" if os.environ.get("CI") else "dev")

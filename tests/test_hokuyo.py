@@ -233,13 +233,15 @@ async def test_refused_md_is_retried_with_backoff() -> None:
 
 
 async def test_timestamp_wrap_keeps_sensor_time_monotonic() -> None:
-    start = scip.TIMESTAMP_MODULUS - 40
+    # Wrap 0.4 s after start: the first scan comes before it even on a loaded machine,
+    # and 30 scans (0.75 s) cross it.
+    start = scip.TIMESTAMP_MODULUS - 400
     server = FakeHokuyo(lambda: np.full(1081, 1.0), MonotonicClock(), start_time_ms=start)
     await server.start()
     client = client_for(server.port)
     await client.start()
     try:
-        stamps = [(await next_scan(client)).sensor_stamp for _ in range(4)]
+        stamps = [(await next_scan(client)).sensor_stamp for _ in range(30)]
     finally:
         await client.stop()
         await server.stop()

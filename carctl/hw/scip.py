@@ -439,6 +439,8 @@ class ScipParser:
         status = status_line[:2]
         if not _STATUS_RE.match(status):
             return None
+        if request.command not in KNOWN_COMMANDS and status not in (b"0E", b"0F"):
+            return None  # a sensor answers commands it does not know only with 0E/0F
         body = lines[i + 2 :]
         command = request.command
         if command in SCAN_COMMANDS:
