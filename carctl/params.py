@@ -218,7 +218,7 @@ class Wf2Params(ParamGroup):
         220.0, "Central field of view used", ge=0.0, le=270.0, step=1.0, unit="°"
     )
     wf2_corner_cutting: float = param(
-        1.4, "Base look-ahead distance", ge=0.0, le=10.0, step=0.05, unit="m"
+        1.2, "Base look-ahead distance", ge=0.0, le=10.0, step=0.05, unit="m"
     )
     wf2_straight_smoothing: float = param(
         1.0, "Extra look-ahead at full relative speed", ge=0.0, le=10.0, step=0.05, unit="m"
@@ -230,11 +230,11 @@ class Wf2Params(ParamGroup):
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )
     wf2_max_speed: float = param(
-        6.0, "Speed at relative speed 1", ge=0.0, le=20.0, step=0.1, unit="m/s"
+        10.0, "Speed at relative speed 1", ge=0.0, le=20.0, step=0.1, unit="m/s"
     )
     wf2_min_speed: float = param(
-        1.0,
-        "Floor of the speed, so the tightest curves do not stop the car",
+        2.0,
+        "Speed at relative speed 0 (the seed's throttle floor, 0.2 of the top speed)",
         ge=0.0,
         le=5.0,
         step=0.1,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from carctl.config import CarConfig
 from carctl.messages import Scan
@@ -12,7 +13,7 @@ from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.points import scan_to_points
 from carctl.pipeline.registry import make_driver
-from carctl.pipeline.wf2 import Wf2Driver, map_clamped, wf2_split
+from carctl.pipeline.wf2 import Wf2Driver, barrier_distance, map_clamped, wf2_split
 from tests import scangen as g
 
 
@@ -69,3 +70,40 @@ def test_steering_within_hardware_limit_and_no_walls_stop() -> None:
 
 def test_registered() -> None:
     assert make_driver("wf2", CarConfig()).name == "wf2"
+
+
+def test_barrier_is_the_farthest_return_ahead_not_the_nearest() -> None:
+    # A 90° corner 3 m ahead: the straight ahead ends at the outer wall (x = 3 + width),
+    # but the central beams also reach down the corridor; the barrier is the farthest one.
+    scan = g.cast(g.corner90(3.0))
+    pts = scan_to_points(scan, 220.0, 30.0)
+    barrier = barrier_distance(scan, pts)
+    assert 3.0 < barrier < 30.0
+    assert barrier >= float(pts.x[np.abs(pts.angles) < 0.01].max()) - 1e-9
+
+
+def test_error_is_normalised_by_the_look_ahead() -> None:
+    req = _run(g.cast(g.corridor(offset=0.3)))
+    debug = req.debug
+    assert debug["error"] == pytest.approx(debug["target"][1] / debug["predicted"][0])
+
+
+def test_speed_maps_relative_speed_onto_min_max() -> None:
+    params = LiveParams()
+    low, high = params.wf2.wf2_min_speed, params.wf2.wf2_max_speed
+    req = _run(g.cast(g.corridor(), noise=0.01), n=80)
+    rel = req.debug["relative_speed"]
+    assert req.speed == pytest.approx(low + (high - low) * rel)
+    assert _run(g.cast(g.corridor())).speed >= low  # standing start: the throttle floor
+
+
+def test_steering_shrinks_at_high_relative_speed() -> None:
+    scan = g.cast(g.corridor(offset=0.3))
+    slow = Wf2Driver(CarConfig())
+    fast = Wf2Driver(CarConfig())
+    fast._relative = 1.0  # as if at full relative speed
+    s = slow.step(scan, LiveParams(), VehicleEstimate(speed=2.0))
+    f = fast.step(scan, LiveParams(), VehicleEstimate(speed=2.0))
+    assert f.debug["relative_speed"] > s.debug["relative_speed"]
+    # Same error at a longer look-ahead is smaller; the steering shrinks on top of that.
+    assert abs(f.steering) < abs(s.steering) * 0.75

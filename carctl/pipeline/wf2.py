@@ -6,8 +6,6 @@ speed-dependent look-ahead, PID on the lateral error, and a heuristic relative s
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from carctl.config import CarConfig
@@ -21,7 +19,7 @@ from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.target import centre_near
 
 SUBSAMPLE = 4
-"""WF2 searches the gap on every 4th point."""
+"""WF2 fits its circles to every 4th wall point."""
 
 EDGE_SHARE = 0.1
 """Share of the points at each end excluded from the gap search."""
@@ -30,6 +28,27 @@ MAX_LASER_RANGE = 30.0
 
 RAMP_PER_S = 0.4
 """Largest rise of the relative speed per second."""
+
+ERROR_DEAD_ZONE = 0.2
+ERROR_SLOW_DOWN = 4.0
+"""Error term of the relative speed: 1 + 0.2 − 4 |error|, error normalised by the look-ahead."""
+
+BARRIER_SHARE = 0.1
+"""The free distance ahead is the farthest forward return among the central 2 × 10 % of the
+scan's beams: how far the track goes on, not the nearest wall grazed at the side."""
+
+STEERING_DEAD_ZONE = 0.2
+HIGH_SPEED_STEERING = 0.5
+"""Above relative speed 0.2 the steering shrinks linearly to half at full relative speed."""
+
+
+def barrier_distance(scan: Scan, points: Points) -> float:
+    """Farthest forward coordinate among the returns of the central beams (WF2's barrier)."""
+    half = BARRIER_SHARE * abs(scan.angle_increment) * max(0, len(scan.ranges) - 1)
+    ahead = np.abs(points.angles) <= half
+    if not ahead.any():
+        return 0.0
+    return float(points.x[ahead].max())
 
 
 def map_clamped(value: float, lo: float, hi: float) -> float:
@@ -40,16 +59,16 @@ def map_clamped(value: float, lo: float, hi: float) -> float:
 
 
 def wf2_split(points: Points) -> int:
-    """First left-wall index: the largest gap between every 4th point, ends excluded."""
+    """First left-wall index: the largest gap between neighbouring points, 10 % ends excluded."""
     n = points.size
-    idx = np.arange(0, n, SUBSAMPLE)
-    if idx.shape[0] < 3:
+    if n < 3:
         return n // 2
-    gaps = np.hypot(np.diff(points.x[idx]), np.diff(points.y[idx]))
-    skip = int(gaps.shape[0] * EDGE_SHARE)
-    inner = gaps[skip : gaps.shape[0] - skip] if gaps.shape[0] - 2 * skip > 0 else gaps
-    best = int(np.argmax(inner)) + (skip if inner is not gaps else 0)
-    return int(idx[best + 1])
+    gaps = np.hypot(np.diff(points.x), np.diff(points.y))
+    skip = int(n * EDGE_SHARE)
+    if gaps.shape[0] - 2 * skip <= 0:
+        skip = 0
+    inner = gaps[skip : gaps.shape[0] - skip]
+    return int(np.argmax(inner)) + skip + 1
 
 
 class Wf2Driver:
@@ -76,36 +95,36 @@ class Wf2Driver:
         probe.mark("points")
         k = wf2_split(points)
         probe.mark("walls")
-        left = fit_circle(points.x[k:], points.y[k:])
-        right = fit_circle(points.x[:k], points.y[:k])
+        left = fit_circle(points.x[k::SUBSAMPLE], points.y[k::SUBSAMPLE])
+        right = fit_circle(points.x[:k:SUBSAMPLE], points.y[:k:SUBSAMPLE])
         probe.mark("circles")
         if not (left.valid or right.valid):
             self.reset()
             return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls")
         look_ahead = p.wf2_corner_cutting + p.wf2_straight_smoothing * self._relative
         tx, ty = centre_near(left, right, look_ahead, 0.0)
-        error = ty
+        error = ty / look_ahead if look_ahead > 1e-9 else 0.0
         raw = self._pid.step(
             error, scan.stamp, p.wf2_pid_p, p.wf2_pid_i, p.wf2_pid_d, p.wf2_anti_windup
         )
-        relative_steering = max(-1.0, min(1.0, raw))
-        steering = relative_steering * self._car.max_steering_angle
-        probe.mark("steering")
         dt = 0.0 if self._last_stamp is None else max(0.0, scan.stamp - self._last_stamp)
         self._last_stamp = scan.stamp
-        ahead = np.abs(points.angles) <= math.radians(2.0)
-        free = float(points.ranges[ahead].min()) if ahead.any() else MAX_LASER_RANGE
         terms = {
             "radius": map_clamped(min(left.r, right.r), 2.0, 30.0),
-            "error": max(0.0, 1.2 - 4.0 * abs(error)),
+            "error": max(0.0, 1.0 + ERROR_DEAD_ZONE - ERROR_SLOW_DOWN * abs(error)),
             "ramp": self._relative + RAMP_PER_S * dt,
-            "free_distance": map_clamped(free, 1.0, 15.0) ** 1.4,
+            "free_distance": map_clamped(barrier_distance(scan, points), 1.0, 15.0) ** 1.4,
         }
         limited_by = min(terms, key=terms.__getitem__)
         self._relative = max(0.0, min(1.0, terms[limited_by]))
-        speed = self._relative * p.wf2_max_speed
-        if speed < p.wf2_min_speed:
-            speed, limited_by = min(p.wf2_min_speed, p.wf2_max_speed), "min_speed"
+        scale = 1.0 - (1.0 - HIGH_SPEED_STEERING) * map_clamped(
+            self._relative, STEERING_DEAD_ZONE, 1.0
+        )
+        relative_steering = max(-1.0, min(1.0, raw * scale))
+        steering = relative_steering * self._car.max_steering_angle
+        probe.mark("steering")
+        low = min(p.wf2_min_speed, p.wf2_max_speed)
+        speed = low + (p.wf2_max_speed - low) * self._relative
         probe.mark("speed")
         return DriveRequest(
             speed,
