@@ -162,6 +162,45 @@ class PathsConfig(_Section):
         return p if p.is_absolute() else self.resolved_data_dir() / p
 
 
+class TelemetryConfig(_Section):
+    """The run's telemetry CSV (carctl.telemetry): windows, file naming, rotation, disk floor."""
+
+    enabled: bool = Field(True, description="write a CSV per run under paths.data_dir")
+    prefix: str = Field(
+        "telemetry",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        max_length=64,
+        description="file name prefix: {prefix}-{YYYYmmdd-HHMMSS}.csv",
+    )
+    subdir: str = Field(
+        "telemetry",
+        pattern=r"^[A-Za-z0-9_.-]*$",
+        max_length=64,
+        description="folder under paths.data_dir; empty = data_dir itself",
+    )
+    interval: float = Field(0.05, ge=0.01, le=1.0, description="s between samples (seed: 0.05)")
+    length: int = Field(100, ge=1, le=100000, description="samples in the ...Time windows")
+    smooth: int = Field(10, ge=1, le=10000, description="samples in the ...Smooth windows")
+    rotate_mb: float = Field(64.0, ge=0.1, le=4096.0, description="MB per file before -part2")
+    min_free_mb: float = Field(
+        200.0, ge=0.0, le=100000.0, description="MB free below which writing stops"
+    )
+    flush_interval: float = Field(
+        0.5, gt=0.0, le=1.0, description="s between writes to the file (kill -9 loses less)"
+    )
+
+    def resolved_dir(self, paths: PathsConfig) -> Path:
+        return paths.resolved_data_dir() / self.subdir
+
+    @property
+    def rotate_bytes(self) -> int:
+        return int(self.rotate_mb * 1e6)
+
+    @property
+    def min_free_bytes(self) -> int:
+        return int(self.min_free_mb * 1e6)
+
+
 class Config(_Section):
     """The whole static configuration (config.toml)."""
 
@@ -171,6 +210,7 @@ class Config(_Section):
     gamepad: GamepadConfig = GamepadConfig()
     sim: SimConfig = SimConfig()
     paths: PathsConfig = PathsConfig()
+    telemetry: TelemetryConfig = TelemetryConfig()
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
