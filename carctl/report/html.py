@@ -1,0 +1,286 @@
+"""One self-contained HTML report for one or more runs: inline CSS and SVG, nothing fetched.
+
+Per run (the seed's §7.6.4): speed over time t and distance d, speed against the driver's
+speed limit over t and d, acceleration raw and smoothed over t and d, steering over t, the
+trajectory when the simulator logged one, and the summary figures. With several runs a
+comparison table and overlaid plots follow (the seed's appendices O and T).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from datetime import UTC, datetime
+from html import escape
+from pathlib import Path
+
+import numpy as np
+
+from carctl.report.runs import FloatArray, Run, RunSummary, read_run, summarize
+from carctl.report.svg import PALETTE, Series, line_plot
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;color:#222}
+h1{font-size:1.5em}h2{margin-top:2em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:.5em 0}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f4f4f4}
+td.name,th.name{text-align:left}
+svg.plot{display:block;margin:.8em 0;font-size:11px;background:#fff}
+svg .title{font-size:13px;font-weight:600}svg .frame{fill:none;stroke:#888}
+svg .grid{stroke:#e4e4e4}svg text{fill:#333}
+.note{color:#666;font-size:.9em}
+"""
+
+DEFAULT_SMOOTH = 10
+
+
+def _num(value: float | None, digits: int = 2) -> str:
+    if value is None or not math.isfinite(value):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def _clock(seconds: float | None) -> str:
+    if seconds is None or not math.isfinite(seconds):
+        return "–"
+    minutes, rest = divmod(seconds, 60.0)
+    return f"{int(minutes)}:{rest:05.2f}"
+
+
+def moving_average(values: FloatArray, window: int) -> FloatArray:
+    """Trailing mean over ``window`` samples (fewer at the start), NaN-tolerant."""
+    window = max(1, window)
+    finite = np.isfinite(values)
+    sums = np.cumsum(np.where(finite, values, 0.0))
+    counts = np.cumsum(finite)
+    sums[window:] = sums[window:] - sums[:-window]
+    counts[window:] = counts[window:] - counts[:-window]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+
+
+def _smooth_window(run: Run) -> int:
+    values = run.column("AverageSmooth")
+    finite = values[np.isfinite(values)]
+    return int(finite[0]) if finite.size and finite[0] >= 1 else DEFAULT_SMOOTH
+
+
+def summary_rows(summary: RunSummary) -> list[tuple[str, str, str]]:
+    """(key, label, value) for the summary table; the key is the cell's class."""
+    laps = summary.laps
+    rows = [
+        ("v_max", "v<sub>max</sub> (m/s)", _num(summary.v_max)),
+        ("v_avg", "v<sub>avg</sub> (m/s)", _num(summary.v_avg)),
+        ("distance", "distance (m)", _num(summary.distance, 1)),
+        ("duration", "duration", f"{_clock(summary.duration)} ({_num(summary.duration, 1)} s)"),
+        ("a_min", "a<sub>min</sub> (m/s²)", _num(summary.a_min)),
+        ("a_max", "a<sub>max</sub> (m/s²)", _num(summary.a_max)),
+        ("samples", "samples", str(summary.rows)),
+        ("laps", "laps", str(len(laps))),
+    ]
+    if summary.v_max_measured is not None:
+        rows.insert(2, ("v_max_measured", "v<sub>max</sub> measured", _num(summary.v_max_measured)))
+        rows.insert(3, ("v_avg_measured", "v<sub>avg</sub> measured", _num(summary.v_avg_measured)))
+    if laps:
+        rows.append(("best_lap", "best lap", _clock(summary.best_lap)))
+        rows.append(("mean_lap", "mean lap", _clock(summary.mean_lap)))
+        rows.append(("lap_times", "lap times", ", ".join(_clock(t) for t in laps)))
+    return rows
+
+
+def _run_section(index: int, run: Run, summary: RunSummary) -> str:
+    rid = f"run{index + 1}"
+    t = run.column("Time")
+    d = run.column("Distance")
+    speed = run.column("Speed")
+    smooth = _smooth_window(run)
+    table = "".join(
+        f'<tr><th class="name">{label}</th><td class="{key}">{escape(value)}</td></tr>'
+        for key, label, value in summary_rows(summary)
+    )
+    speed_lines = [Series("v commanded", t, speed, PALETTE[0])]
+    if run.has("SpeedMeasured"):
+        speed_lines.append(Series("v measured", t, run.column("SpeedMeasured"), PALETTE[2]))
+    if run.has("SimSpeed"):
+        speed_lines.append(Series("v true (sim)", t, run.column("SimSpeed"), PALETTE[4]))
+
+    def over_d(lines: list[Series]) -> list[Series]:
+        return [Series(s.label, d, s.y, s.color, s.width, s.opacity) for s in lines]
+
+    limit_lines = [
+        Series("v", t, speed, PALETTE[0]),
+        Series("v_max (driver)", t, run.column("Maxspeed"), PALETTE[1]),
+    ]
+    accel_lines = [
+        Series("a", t, run.column("Acceleration"), PALETTE[0], 1.0, 0.45),
+        Series(f"a smoothed ({smooth})", t, run.column("AccelerationSmooth"), PALETTE[3], 1.6),
+    ]
+    plots = [
+        line_plot(
+            f"{rid}-speed-t", "Speed v over time t", "t (s)", "v (m/s)", speed_lines, kind="speed-t"
+        ),
+        line_plot(
+            f"{rid}-speed-d",
+            "Speed v over distance d",
+            "d (m)",
+            "v (m/s)",
+            over_d(speed_lines),
+            kind="speed-d",
+        ),
+        line_plot(
+            f"{rid}-limit-t",
+            "Speed v and the driver's max speed over t",
+            "t (s)",
+            "v (m/s)",
+            limit_lines,
+            kind="limit-t",
+        ),
+        line_plot(
+            f"{rid}-limit-d",
+            "Speed v and the driver's max speed over d",
+            "d (m)",
+            "v (m/s)",
+            over_d(limit_lines),
+            kind="limit-d",
+        ),
+        line_plot(
+            f"{rid}-accel-t",
+            "Acceleration a over t, raw and smoothed",
+            "t (s)",
+            "a (m/s²)",
+            accel_lines,
+            kind="accel-t",
+        ),
+        line_plot(
+            f"{rid}-accel-d",
+            "Acceleration a over d, raw and smoothed",
+            "d (m)",
+            "a (m/s²)",
+            over_d(accel_lines),
+            kind="accel-d",
+        ),
+        line_plot(
+            f"{rid}-steering-t",
+            "Steering angle over t",
+            "t (s)",
+            "angle (°)",
+            [Series("steering", t, run.column("Angle"), PALETTE[5])],
+            kind="steering-t",
+        ),
+    ]
+    if run.has("SimX") and run.has("SimY"):
+        plots.append(
+            line_plot(
+                f"{rid}-path",
+                "Trajectory (simulator)",
+                "x (m)",
+                "y (m)",
+                [Series("path", run.column("SimX"), run.column("SimY"), PALETTE[0])],
+                kind="path",
+                height=500,
+                equal_aspect=True,
+            )
+        )
+    files = ", ".join(escape(p.name) for p in run.paths)
+    return (
+        f'<section class="run" id="{rid}"><h2>{escape(run.name)}</h2>'
+        f'<p class="note">{files}</p><table class="summary">{table}</table>'
+        + "".join(plots)
+        + "</section>"
+    )
+
+
+def _comparison(runs: list[Run], summaries: list[RunSummary]) -> str:
+    keys = [(key, label) for key, label, _ in summary_rows(summaries[0])[:8]]
+    head = '<th class="name">run</th>' + "".join(f"<th>{label}</th>" for _, label in keys)
+    head += "<th>best lap</th><th>mean lap</th>"
+    body = []
+    for run, summary in zip(runs, summaries, strict=True):
+        values = {key: value for key, _, value in summary_rows(summary)}
+        cells = "".join(f'<td class="{k}">{escape(values.get(k, "–"))}</td>' for k, _ in keys)
+        cells += f'<td class="best_lap">{_clock(summary.best_lap)}</td>'
+        cells += f'<td class="mean_lap">{_clock(summary.mean_lap)}</td>'
+        body.append(f'<tr><td class="name">{escape(run.name)}</td>{cells}</tr>')
+
+    def overlay(column: str, x_column: str, smooth: bool) -> list[Series]:
+        out = []
+        for i, run in enumerate(runs):
+            y = run.column(column)
+            if smooth:
+                y = moving_average(y, _smooth_window(run))
+            out.append(Series(run.name, run.column(x_column), y, PALETTE[i % len(PALETTE)]))
+        return out
+
+    specs: list[tuple[str, str, str, str, str, Callable[[], list[Series]]]] = [
+        (
+            "cmp-speed-t",
+            "Comparison: speed v over t",
+            "t (s)",
+            "v (m/s)",
+            "cmp-speed-t",
+            lambda: overlay("Speed", "Time", False),
+        ),
+        (
+            "cmp-speed-d",
+            "Comparison: speed v over d, smoothed",
+            "d (m)",
+            "v (m/s)",
+            "cmp-speed-d",
+            lambda: overlay("Speed", "Distance", True),
+        ),
+        (
+            "cmp-accel-t",
+            "Comparison: acceleration a over t, smoothed",
+            "t (s)",
+            "a (m/s²)",
+            "cmp-accel-t",
+            lambda: overlay("AccelerationSmooth", "Time", False),
+        ),
+        (
+            "cmp-accel-d",
+            "Comparison: acceleration a over d, smoothed",
+            "d (m)",
+            "a (m/s²)",
+            "cmp-accel-d",
+            lambda: overlay("AccelerationSmooth", "Distance", False),
+        ),
+    ]
+    plots = "".join(
+        line_plot(pid, title, xl, yl, make(), kind=kind) for pid, title, xl, yl, kind, make in specs
+    )
+    return (
+        '<section id="comparison"><h2>Comparison</h2><table class="comparison">'
+        f"<tr>{head}</tr>{''.join(body)}</table>{plots}</section>"
+    )
+
+
+def render_report(runs: list[Run], generated: datetime | None = None) -> str:
+    """The whole HTML document as a string."""
+    summaries = [summarize(run) for run in runs]
+    stamp = (generated or datetime.now(UTC)).strftime("%Y-%m-%d %H:%M:%S %Z")
+    sections = [
+        _run_section(i, run, s) for i, (run, s) in enumerate(zip(runs, summaries, strict=True))
+    ]
+    if len(runs) > 1:
+        sections.append(_comparison(runs, summaries))
+    title = "carctl telemetry report: " + ", ".join(run.name for run in runs)
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{escape(title)}</title><style>{_CSS}</style></head><body>"
+        f'<h1>{escape(title)}</h1><p class="note">Generated {escape(stamp)} by carctl report;'
+        " speeds are commanded speeds unless marked measured.</p>"
+        + "".join(sections)
+        + "</body></html>\n"
+    )
+
+
+def generate_report(runs: list[Path], out: Path) -> None:
+    """Read the runs and write the report to ``out`` atomically (temp file, then rename)."""
+    if not runs:
+        raise ValueError("no runs to report")
+    loaded = [read_run(path) for path in runs]
+    document = render_report(loaded)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tmp.write_text(document, encoding="utf-8")
+    tmp.replace(out)
