@@ -9,7 +9,8 @@ follow the seed's report §7.6.3:
 - Speed is the commanded speed; Acceleration = SpeedDelta / TimeDelta. It is undefined
   for the first sample (reported as 0) and for a sample with no time step (the previous
   value is held); such samples do not enter the acceleration minima, maxima and windows,
-  so a run at constant acceleration a reports AccelerationMin = AccelerationMax = a.
+  so a run at constant acceleration a reports AccelerationMin = AccelerationMax = a (and
+  AccelerationDelta is 0 until there are two defined accelerations).
 - DistanceDelta = |Speed| × TimeDelta, Distance its sum.
 - ``…Average`` is over the whole run; ``…Time`` over the last ``length`` samples;
   AccelerationSmooth over the last ``smooth`` samples (windows include the current one).
@@ -158,7 +159,7 @@ class TelemetryStats:
             distance = prev.distance
         if prev is not None and dt > 0:
             accel = speed_delta / dt
-            accel_delta = accel - prev.acceleration
+            accel_delta = accel - prev.acceleration if self._accel_count else 0.0
             accel_stats = (
                 self._accel_smooth.push(accel),
                 accel if self._accel_count == 0 else min(prev.acceleration_min, accel),
