@@ -195,3 +195,14 @@ def test_nice_ticks() -> None:
     assert nice_ticks(0.0, 10.0, 6) == [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]
     ticks = nice_ticks(-5.3, 5.2, 6)
     assert ticks[0] >= -5.3 and ticks[-1] <= 5.2 and 0.0 in ticks
+
+
+def test_a_run_without_rows_still_reports(tmp_path: Path) -> None:
+    """A run stopped at once (or by a full disk) has only its header; the report still opens."""
+    empty = CsvLog(tmp_path, "empty", datetime(2026, 1, 1), min_free_bytes=0)
+    empty.close()
+    out = tmp_path / "empty.html"
+    generate_report([synthetic_run(tmp_path), empty.status.files[0]], out)
+    page = parse(out)
+    assert page.cells["samples"][1] == "0" and page.cells["v_max"][1] == "–"
+    assert "run2-speed-t" in page.svgs and "cmp-speed-t" in page.svgs

@@ -8,8 +8,11 @@ file — are skipped, so a log cut by ``kill -9`` or a full disk still reads.
 
 from __future__ import annotations
 
+import gc
 import math
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,11 +89,28 @@ def _read_lines(path: Path) -> list[str]:
     text = path.read_text(encoding="utf-8", errors="replace")
     lines = text.split("\n")
     # The last element is "" after a final newline, else a line cut short: drop it either way.
-    return [line.rstrip("\r") for line in lines[:-1] if line.strip()]
+    return [line.strip() for line in lines[:-1] if line.strip()]
+
+
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Millions of small strings make the cyclic GC rescan them over and over (3x slower)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def read_run(path: Path, name: str | None = None) -> Run:
     """Read a run (any format carctl or the seed wrote); raises ValueError if unusable."""
+    with _gc_paused():
+        return _read_run(path, name)
+
+
+def _read_run(path: Path, name: str | None) -> Run:
     files = run_parts(path)
     header: list[str] | None = None
     sep: str | None = None
@@ -118,7 +138,7 @@ def read_run(path: Path, name: str | None = None) -> Run:
     if "Time" not in header or "Speed" not in header:
         raise ValueError(f"{path}: no Time and Speed columns; not a telemetry log")
     columns = list(zip(*rows, strict=True)) if rows else [() for _ in header]
-    raw = {h: [c.strip() for c in col] for h, col in zip(header, columns, strict=True)}
+    raw = {h: list(col) for h, col in zip(header, columns, strict=True)}
     return Run(name=name or path.stem, paths=tuple(files), raw=raw)
 
 

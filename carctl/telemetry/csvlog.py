@@ -116,7 +116,7 @@ class CsvLog:
             path=self._files[-1] if self._files else None,
             files=tuple(self._files),
             rows_written=self._rows_written,
-            rows_dropped=self._rows_dropped + self._buffered_rows * (self._fd is None),
+            rows_dropped=self._rows_dropped,
             bytes_written=self._bytes_written,
             problem=self._problem,
         )
