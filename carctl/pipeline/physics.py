@@ -58,3 +58,18 @@ def radius_for_steering(angle: float, wheelbase: float) -> float:
     if t < 1e-9:
         return math.inf
     return math.sqrt((wheelbase / t) ** 2 + (wheelbase / 2.0) ** 2)
+
+
+
+def longitudinal_room(
+    speed: float, steering: float, mu: float, wheelbase: float, floor_share: float = 0.0
+) -> float:
+    """Acceleration (m/s²) the friction circle leaves beside the lateral load of a turn.
+
+    a_lat = v² tan|δ| / d; what remains is sqrt((μ g)² − a_lat²), floored at
+    ``floor_share`` of μ g.
+    """
+    grip = max(0.0, mu) * G
+    lateral = speed * speed * math.tan(min(abs(steering), 1.5)) / wheelbase
+    room = math.sqrt(max(0.0, grip * grip - lateral * lateral))
+    return max(floor_share * grip, room)

@@ -27,6 +27,26 @@ from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
 from carctl.pipeline.walls import Walls, split_walls
 
+TURN_GRIP = 0.85
+"""Share of μ the steering limit lets a turn use: the rest keeps room to brake in the turn."""
+
+STEERING_GRIP = 0.8
+"""Share of the friction the turn the PID asks for may use at the requested speed; the rest
+stays free for the speed change the acceleration controller makes at the same time."""
+
+BRAKE_SHARE = 0.6
+"""Share of μ g the braking point plans with: braking into a bend must leave grip for
+turning in, and the bend's radius is only known roughly until the car is in it."""
+
+ACCEL_FLOOR = 0.1
+BRAKE_FLOOR = 0.3
+"""Shares of μ g always left for speeding up and for braking in a turn, whatever the
+friction circle says: a car at its cornering limit must still be able to slow down for a
+tightening bend rather than run wide; speeding up there can wait."""
+
+SCAN_PERIOD = 1.0 / 40.0
+"""Time one speed request stands before the next scan replaces it (UST-10LX: 40 Hz)."""
+
 DEBUG_POINTS = 60
 """Wall points per wall sent to the HUD: enough to draw the wall, cheap to serialise."""
 
@@ -52,6 +72,39 @@ MIN_WALL_RADIUS = 0.25
 MIN_TARGET_AHEAD = 0.2
 """A target less far ahead than this share of the look-ahead means the circles no longer
 describe the track (a hairpin seen from inside): aim at the deepest free direction."""
+
+
+TARGET_DEVIATION_SHARE = 0.25
+"""Circle target farther than this share of the local track width from the centre of the
+wall points themselves: the circles no longer describe the walls (an S-bend, a kink)."""
+
+
+def points_centre(walls: Walls, px: float, py: float) -> tuple[float, float] | None:
+    """Midpoint of the left and right wall points nearest to (px, py), with the track
+    width there; None when a wall has no points."""
+    if walls.left_x.shape[0] == 0 or walls.right_x.shape[0] == 0:
+        return None
+    kl = int(np.argmin((walls.left_x - px) ** 2 + (walls.left_y - py) ** 2))
+    kr = int(np.argmin((walls.right_x - px) ** 2 + (walls.right_y - py) ** 2))
+    lx, ly = float(walls.left_x[kl]), float(walls.left_y[kl])
+    rx, ry = float(walls.right_x[kr]), float(walls.right_y[kr])
+    return (lx + rx) / 2.0, (ly + ry) / 2.0
+
+
+def checked_target(
+    walls: Walls, target: tuple[float, float], distance: float
+) -> tuple[float, float]:
+    """The circle target, or the wall points' own centre when the circles stray from it."""
+    centre = points_centre(walls, distance, 0.0)
+    if centre is None:
+        return target
+    kl = int(np.argmin((walls.left_x - centre[0]) ** 2 + (walls.left_y - centre[1]) ** 2))
+    kr = int(np.argmin((walls.right_x - centre[0]) ** 2 + (walls.right_y - centre[1]) ** 2))
+    width = math.hypot(
+        float(walls.left_x[kl] - walls.right_x[kr]), float(walls.left_y[kl] - walls.right_y[kr])
+    )
+    deviation = math.hypot(target[0] - centre[0], target[1] - centre[1])
+    return centre if deviation > TARGET_DEVIATION_SHARE * width else target
 
 
 def deepest_direction(points: Points, distance: float) -> tuple[float, float]:
@@ -167,12 +220,12 @@ class Wf5Driver:
             )
         speed_now = max(0.0, state.speed)
         distance = predicted_distance(speed_now, p.max_predicted_distance)
-        tx, ty = self._target(p, curve, points, distance)
+        tx, ty = self._target(p, curve, walls, points, distance)
         probe.mark("target")
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0
         raw = self._pid.step(error, scan.stamp, p.pid_p, p.pid_i, p.pid_d, p.anti_windup)
-        bound = steering_bound(p, self._car, speed_now, mu)
+        bound = steering_bound(p, self._car, speed_now, TURN_GRIP * mu)
         steering = max(-bound, min(bound, raw))
         probe.mark("steering")
         decision = self._speed(
@@ -186,7 +239,12 @@ class Wf5Driver:
         )
 
     def _target(
-        self, p: WallFollowingParams, curve: CurveInfo, points: Points, distance: float
+        self,
+        p: WallFollowingParams,
+        curve: CurveInfo,
+        walls: Walls,
+        points: Points,
+        distance: float,
     ) -> tuple[float, float]:
         """The chosen target method, then the outside line before a curve if asked for."""
         if p.target_method == 1:
@@ -196,7 +254,7 @@ class Wf5Driver:
                 curve, points, distance, p.safety_wall_distance, max(distance, p.max_laser_range)
             )
         else:
-            tx, ty = centre_target(curve, distance)
+            tx, ty = checked_target(walls, centre_target(curve, distance), distance)
         if tx < MIN_TARGET_AHEAD * distance:
             tx, ty = deepest_direction(points, distance)
         if (
@@ -245,12 +303,14 @@ class Wf5Driver:
         if curve.entry is not None and curve.upper.valid:
             vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
             s = max(0.0, curve.entry[0])
-            terms["braking"] = physics.braking_speed(s, v0, vt, a, p.brake_safety_margin)
-        wheelbase = self._car.wheelbase
-        if abs(raw_steering) > physics.steering_limit(v0, mu, wheelbase):
-            terms["steering"] = physics.corner_speed(
-                mu, physics.radius_for_steering(raw_steering, wheelbase)
+            terms["braking"] = physics.braking_speed(
+                s, v0, vt, BRAKE_SHARE * a, p.brake_safety_margin
             )
+        wheelbase = self._car.wheelbase
+        wanted = max(abs(raw_steering), abs(steering))
+        terms["steering"] = physics.corner_speed(
+            STEERING_GRIP * mu, physics.radius_for_steering(wanted, wheelbase)
+        )
         if p.emergency_slowdown:
             ratio = target_distance / distance
             if ratio < EMERGENCY_RATIO:
@@ -262,6 +322,12 @@ class Wf5Driver:
                 terms["free_distance"] = math.sqrt(2.0 * a * room)
         limited_by = min(terms, key=terms.__getitem__)
         speed = terms[limited_by]
+        gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR) * SCAN_PERIOD
+        loss = physics.longitudinal_room(v0, steering, mu, wheelbase, BRAKE_FLOOR) * SCAN_PERIOD
+        if speed < v0 - loss:
+            speed, limited_by = v0 - loss, limited_by + "+grip"
+        elif speed > v0 + gain:
+            speed = v0 + gain
         floor = min(p.min_speed, p.max_speed)
         if speed < floor:
             speed, limited_by = floor, "min_speed"
