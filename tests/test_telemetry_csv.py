@@ -226,13 +226,49 @@ def test_kill_9_leaves_a_parseable_file(tmp_path: Path) -> None:
 
 
 def test_config_section_feeds_the_writer(tmp_path: Path) -> None:
-    cfg = Config().telemetry
-    assert (cfg.length, cfg.smooth, cfg.prefix) == (100, 10, "telemetry")
-    directory = cfg.resolved_dir(Config().paths)
-    assert directory.name == "telemetry"
-    log = CsvLog(
-        tmp_path, cfg.prefix, START, rotate_bytes=cfg.rotate_bytes,
-        min_free_bytes=0, flush_interval=cfg.flush_interval,
-    )  # fmt: skip
+    cfg = Config.model_validate(
+        {"paths": {"data_dir": str(tmp_path)}, "telemetry": {"prefix": "car", "length": 7}}
+    )
+    assert cfg.telemetry.resolved_dir(cfg.paths) == tmp_path / "telemetry"
+    log = CsvLog.for_config(cfg, START, clock=FakeClock())
     log.close()
-    assert log.status.path == tmp_path / "telemetry-20260311-163501.csv"
+    assert log.status.path == tmp_path / "telemetry" / "car-20260311-163501.csv"
+    stats = TelemetryStats.for_config(cfg)
+    row = stats.update(TelemetryFrame(time=0.0, speed=1.0, max_speed=2.0, steering=0.0, erpm=0))
+    assert (row.average_time, row.average_smooth) == (7, 10)
+    assert row.rpm == cfg.car.speed_to_erpm_gain
+    explicit = CsvLog.for_config(cfg, START, path=tmp_path / "given.csv")
+    explicit.close()
+    assert explicit.status.path == tmp_path / "given.csv"
+
+
+def test_to_file_replaces_the_file_and_its_old_parts(tmp_path: Path) -> None:
+    target = tmp_path / "run.csv"
+    clock = FakeClock()
+    first = CsvLog.to_file(target, clock=clock, rotate_bytes=5000, min_free_bytes=0)
+    for i, row in enumerate(rows(100)):
+        clock.t = i * 0.05
+        first.write(row)
+    first.close()
+    assert len(first.status.files) > 2
+    unrelated = tmp_path / "run-partial.csv"
+    unrelated.write_text("keep me")
+    second = CsvLog.to_file(target, clock=clock, min_free_bytes=0)
+    for row in rows(5):
+        second.write(row)
+    second.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run-partial.csv", "run.csv"]
+    assert len(read_run(target)) == 5
+
+
+def test_a_renamed_runs_parts_follow_its_name(tmp_path: Path) -> None:
+    CsvLog(tmp_path, "run", START, min_free_bytes=0).close()
+    clock = FakeClock()
+    log = CsvLog(tmp_path, "run", START, clock=clock, rotate_bytes=5000, min_free_bytes=0)
+    for i, row in enumerate(rows(60)):
+        clock.t = i * 0.05
+        log.write(row)
+    log.close()
+    names = [p.name for p in log.status.files]
+    assert names[:2] == ["run-20260311-163501_2.csv", "run-20260311-163501_2-part2.csv"]
+    assert len(read_run(log.status.files[0])) == 60

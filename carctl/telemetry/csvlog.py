@@ -9,8 +9,9 @@ Why it looks like this:
   ``kill -9`` loses at most the unflushed half second and the file ends on a complete
   line; a power cut may lose what the kernel had not written back yet.
 - A file is named ``{prefix}-{YYYYmmdd-HHMMSS}.csv`` from the start time the caller
-  passes in; past ``rotate_bytes`` it continues in ``…-part2.csv``, ``…-part3.csv`` with
-  the header repeated, so no single file outgrows what a phone can download.
+  passes in (or is the path ``--telemetry FILE`` gives, see :meth:`CsvLog.to_file`).
+  Past ``rotate_bytes`` it continues in ``…-part2.csv``, ``…-part3.csv`` with the header
+  repeated, so no single file outgrows what a phone can download.
 - Before each flush ``shutil.disk_usage`` (one ``statvfs``) checks the free space; below
   ``min_free_bytes``, or on any ``OSError``, logging stops for the rest of the run, the
   reason appears in :attr:`CsvLog.status`, and nothing is raised: a full SD card never
@@ -19,6 +20,7 @@ Why it looks like this:
 
 from __future__ import annotations
 
+import glob
 import math
 import os
 import re
@@ -30,6 +32,7 @@ from datetime import datetime
 from pathlib import Path
 from types import TracebackType
 
+from carctl.config import Config
 from carctl.telemetry.columns import COLUMNS
 from carctl.telemetry.stats import Cell, TelemetryRow
 
@@ -66,7 +69,12 @@ def format_cell(value: Cell, fixed: bool = False) -> str:
 
 
 class CsvLog:
-    """One run's CSV file(s) under ``data_dir``; call :meth:`close` (or use ``with``) at the end."""
+    """One run's CSV file(s); call :meth:`close` (or use ``with``) at the end of the run.
+
+    ``CsvLog(data_dir, prefix, start)`` names the file itself and never overwrites (a second
+    run in the same second gets ``…_2.csv``); :meth:`to_file` writes where ``--telemetry
+    FILE`` says, replacing that file and its old parts.
+    """
 
     def __init__(
         self,
@@ -82,8 +90,75 @@ class CsvLog:
     ) -> None:
         if not _PREFIX_RE.match(prefix):
             raise ValueError(f"telemetry prefix {prefix!r} is not a plain file name")
-        self._dir = data_dir
-        self._stem = f"{prefix}-{start:%Y%m%d-%H%M%S}"
+        self._setup(
+            data_dir / f"{prefix}-{start:%Y%m%d-%H%M%S}.csv",
+            False,
+            columns,
+            rotate_bytes,
+            min_free_bytes,
+            flush_interval,
+            clock,
+        )
+
+    @classmethod
+    def to_file(
+        cls,
+        path: Path,
+        *,
+        columns: Sequence[str] = COLUMNS,
+        rotate_bytes: int = 64 * 1024 * 1024,
+        min_free_bytes: int = 200 * 1024 * 1024,
+        flush_interval: float = 0.5,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> CsvLog:
+        """A log at exactly ``path`` (parts beside it as ``{stem}-part2{suffix}``)."""
+        log = cls.__new__(cls)
+        log._setup(path, True, columns, rotate_bytes, min_free_bytes, flush_interval, clock)
+        return log
+
+    @classmethod
+    def for_config(
+        cls,
+        config: Config,
+        start: datetime,
+        *,
+        path: Path | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> CsvLog:
+        """The run's log as ``[telemetry]`` and ``[paths]`` say; ``path`` = ``--telemetry``."""
+        t = config.telemetry
+        if path is not None:
+            return cls.to_file(
+                path,
+                rotate_bytes=t.rotate_bytes,
+                min_free_bytes=t.min_free_bytes,
+                flush_interval=t.flush_interval,
+                clock=clock,
+            )
+        return cls(
+            t.resolved_dir(config.paths),
+            t.prefix,
+            start,
+            rotate_bytes=t.rotate_bytes,
+            min_free_bytes=t.min_free_bytes,
+            flush_interval=t.flush_interval,
+            clock=clock,
+        )
+
+    def _setup(
+        self,
+        first: Path,
+        overwrite: bool,
+        columns: Sequence[str],
+        rotate_bytes: int,
+        min_free_bytes: int,
+        flush_interval: float,
+        clock: Callable[[], float],
+    ) -> None:
+        self._dir = first.parent
+        self._stem = first.stem
+        self._suffix = first.suffix or ".csv"
+        self._overwrite = overwrite
         self._header = (";".join(columns) + "\n").encode()
         self._fixed = tuple(name in _FIXED_COLUMNS for name in columns)
         self._rotate_bytes = max(rotate_bytes, 2 * len(self._header))
@@ -103,11 +178,13 @@ class CsvLog:
         self._closed = False
         self._last_flush = clock()
         try:
-            data_dir.mkdir(parents=True, exist_ok=True)
+            self._dir.mkdir(parents=True, exist_ok=True)
+            if overwrite:
+                self._remove_old_parts()
             if self._disk_ok():
                 self._open_next()
         except OSError as exc:
-            self._stop(f"cannot write {data_dir}: {exc.strerror or exc}")
+            self._stop(f"cannot write {self._dir}: {exc.strerror or exc}")
 
     @property
     def status(self) -> CsvLogStatus:
@@ -190,19 +267,30 @@ class CsvLog:
             return False
         return True
 
+    def _remove_old_parts(self) -> None:
+        """Parts of an earlier log at the same path would read as part of this run."""
+        pattern = re.compile(rf"^{re.escape(self._stem)}-part\d+{re.escape(self._suffix)}$")
+        for old in self._dir.glob(f"{glob.escape(self._stem)}-part*"):
+            if pattern.match(old.name):
+                old.unlink()
+
     def _open_next(self) -> None:
         self._close_fd()
         part = len(self._files) + 1
         stem = self._stem if part == 1 else f"{self._stem}-part{part}"
-        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND | os.O_CLOEXEC
+        flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_CLOEXEC
+        flags |= os.O_TRUNC if self._overwrite else os.O_EXCL
         suffix = 1
         while True:
-            path = self._dir / (f"{stem}.csv" if suffix == 1 else f"{stem}_{suffix}.csv")
+            name = stem if suffix == 1 else f"{stem}_{suffix}"
+            path = self._dir / f"{name}{self._suffix}"
             try:
                 fd = os.open(path, flags, 0o644)
                 break
             except FileExistsError:
                 suffix += 1
+        if part == 1 and suffix > 1:
+            self._stem = f"{self._stem}_{suffix}"  # its parts follow the name it got
         self._fd = fd
         self._files.append(path)
         self._file_bytes = 0

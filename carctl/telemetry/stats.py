@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from carctl.config import Config
 from carctl.telemetry.columns import COLUMNS
 from carctl.telemetry.frame import TelemetryFrame
 from carctl.telemetry.windows import WindowExtreme, WindowMean
@@ -125,6 +126,16 @@ class TelemetryStats:
         self._t0 = 0.0
         self._speed_sum = 0.0
         self._maxspeed_sum = 0.0
+
+    @classmethod
+    def for_config(cls, config: Config) -> TelemetryStats:
+        """Windows from ``[telemetry]``, steering limit and RPM factor from ``[car]``."""
+        return cls(
+            length=config.telemetry.length,
+            smooth=config.telemetry.smooth,
+            max_steering_angle=config.car.max_steering_angle,
+            rpm_per_mps=config.car.speed_to_erpm_gain,
+        )
 
     @property
     def last(self) -> TelemetryRow | None:
