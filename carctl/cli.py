@@ -11,7 +11,7 @@ import asyncio
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from carctl.config import Config, load_config
 from carctl.control import Controller
@@ -19,7 +19,7 @@ from carctl.errors import UsageError
 from carctl.params import LiveParams, ParamStore, parse_value, read_params_file
 from carctl.pipeline.registry import DRIVERS, make_driver
 from carctl.sim.obstacles import parse_obstacles
-from carctl.sim.runner import SimSession, StackPilot, run_fast
+from carctl.sim.runner import Referee, RunResult, SimSession, StackPilot, run_session
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 
@@ -53,6 +53,17 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--autodrive", action="store_true", help="drive without a dead-man (simulation only)"
     )
+    sim.add_argument(
+        "--protocol",
+        action="store_true",
+        help="with --headless: real time through the car's drivers and the fake devices",
+    )
+    sim.add_argument(
+        "--devices-only",
+        action="store_true",
+        help="only the simulated car and its fake devices, for an outside controller",
+    )
+    sim.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
 
     track = sub.add_parser("track", help="track tools")
     tsub = track.add_subparsers(dest="track_command", required=True)
@@ -108,49 +119,64 @@ def cmd_sim(args: argparse.Namespace) -> int:
     world = World(track, config, obstacles, mu=mu, seed=args.seed)
     driver_name = store.current.general.driver
     pilot = StackPilot(make_driver(driver_name, config.car), store, Controller(config.car))
-    if args.headless:
+    if args.lidar_port and not 0 < args.lidar_port < 65536:
+        raise UsageError("--lidar-port", str(args.lidar_port), "must be a TCP port (1-65535)")
+    referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
+    if args.headless and not args.protocol:
         out = sys.stderr if args.json else sys.stdout
-        result = run_fast(
-            world,
-            pilot,
-            laps,
-            track_name=track.name,
-            driver_name=driver_name,
-            on_lap=lambda line: print(line, file=out, flush=True),
-        )
-        if result.crash:
-            c = result.crash
-            print(
-                f"Crash at t={c['time']:.2f} s, x={c['x']:.2f} y={c['y']:.2f}, "
-                f"{c['speed']:.2f} m/s",
-                file=out,
-            )
-        if args.json:
-            print(json.dumps(result.to_json()))
+        session = SimSession(world, pilot, laps, track_name=track.name, driver_name=driver_name)
+        result = run_session(session, lambda line: print(line, file=out, flush=True))
+        _report(result, args.json, out)
         return 0
-    if not args.autodrive:
+    if not (args.autodrive or args.headless or args.devices_only):
         print(
             "carctl sim: no dead-man source is held, so the car stays LOCKED; "
             "pass --autodrive to let the simulator drive without one",
             file=sys.stderr,
         )
         return 2
-    from carctl.sim.realtime import run_realtime
+    from carctl.sim.protocol import run_protocol
 
-    print(
-        f"Simulating {track.name} ({track.length:.1f} m) with {driver_name}, mu={mu}; Ctrl-C stops",
-        flush=True,
+    out = sys.stderr if args.json else sys.stdout
+    if not args.headless:
+        what = "devices only" if args.devices_only else driver_name
+        print(
+            f"Simulating {track.name} ({track.length:.1f} m), {what}, mu={mu}; Ctrl-C stops",
+            file=out,
+            flush=True,
+        )
+    result = asyncio.run(
+        run_protocol(
+            world,
+            config,
+            store,
+            referee,
+            autodrive=True,  # --headless and --autodrive: the simulator holds the dead-man
+            devices_only=args.devices_only,
+            until_done=args.headless or args.laps is not None,
+            lidar_port=args.lidar_port,
+            status=not args.headless,
+            out=out,
+        )
     )
-    session = SimSession(world, pilot, laps, track_name=track.name, driver_name=driver_name)
-    try:
-        result = asyncio.run(run_realtime(session))
-    except KeyboardInterrupt:
-        result = session.result()
-    print(json.dumps(result.to_json()) if args.json else _summary(result), flush=True)
+    _report(result, args.json, out)
     return 0
 
 
-def _summary(result: Any) -> str:
+def _report(result: RunResult, as_json: bool, out: TextIO) -> None:
+    if result.crash:
+        c = result.crash
+        print(
+            f"Crash at t={c['time']:.2f} s, x={c['x']:.2f} y={c['y']:.2f}, {c['speed']:.2f} m/s",
+            file=out,
+        )
+    if as_json:
+        print(json.dumps(result.to_json()), flush=True)
+    else:
+        print(_summary(result), file=out, flush=True)
+
+
+def _summary(result: RunResult) -> str:
     laps = result.laps
     best = f", best {min(laps):.2f} s" if laps else ""
     return (

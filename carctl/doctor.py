@@ -44,7 +44,8 @@ async def check_lidar(config: Config, out: TextIO, clock: Clock, window: float) 
         await _until(lambda: client.stats.scans > 0 or bool(client.last_error), 2.5)
         if client.last_error:
             raise TimeoutError
-        first = await asyncio.wait_for(client.next_scan(), 1.0)
+        async with asyncio.timeout(1.0):
+            first = await client.next_scan()
         n0 = client.stats.scans
         await asyncio.sleep(window)
         last = client.latest

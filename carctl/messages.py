@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -67,3 +67,15 @@ class MotorCommand:
     def __post_init__(self) -> None:
         if (self.erpm is None) == (self.brake_current is None):
             raise ValueError("exactly one of erpm and brake_current must be set")
+
+
+DemandMode = Literal["rpm", "current", "brake", "coast"]
+
+
+@dataclass(frozen=True)
+class MotorDemand:
+    """What VESC firmware asks of the motor: an ERPM, a motor current (A), a brake current
+    (A), or nothing (coast). Any controller's commands end up as one of these."""
+
+    mode: DemandMode
+    value: float = 0.0

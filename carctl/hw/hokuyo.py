@@ -126,7 +126,8 @@ class HokuyoClient:
                 await task
         if self._writer is not None and self._reader is not None:
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(self._command(encode_command("QT")), 0.3)
+                async with asyncio.timeout(0.3):
+                    await self._command(encode_command("QT"))
         await self._close()
 
     async def _run(self) -> None:
@@ -149,9 +150,10 @@ class HokuyoClient:
             delay = min(delay * 2.0, self._backoff_max)
 
     async def _session(self) -> None:
-        self._reader, self._writer = await asyncio.wait_for(
-            asyncio.open_connection(self.host, self.port), self._connect_timeout
-        )
+        # asyncio.timeout, not wait_for: on Python 3.11 wait_for loses a cancellation that
+        # races with the read finishing, and stop() would then wait forever.
+        async with asyncio.timeout(self._connect_timeout):
+            self._reader, self._writer = await asyncio.open_connection(self.host, self.port)
         self._parser.reset()
         self._pending.clear()
         self._unwrapper.reset()
@@ -171,7 +173,8 @@ class HokuyoClient:
 
     async def _read(self, within: float) -> None:
         assert self._reader is not None
-        data = await asyncio.wait_for(self._reader.read(65536), within)
+        async with asyncio.timeout(within):
+            data = await self._reader.read(65536)
         if not data:
             raise ConnectionError("connection closed by the sensor")
         self._pending.extend(self._parser.feed(data))
@@ -231,4 +234,5 @@ class HokuyoClient:
         if writer is not None:
             writer.close()
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(writer.wait_closed(), 0.5)
+                async with asyncio.timeout(0.5):
+                    await writer.wait_closed()

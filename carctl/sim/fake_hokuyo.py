@@ -176,7 +176,8 @@ class FakeHokuyo:
                 task.cancel()
         if server is not None:
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(server.wait_closed(), 1.0)
+                async with asyncio.timeout(1.0):
+                    await server.wait_closed()
 
     # --- time and scans -------------------------------------------------------------------
 

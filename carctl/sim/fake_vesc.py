@@ -15,23 +15,13 @@ import os
 import tty
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Protocol
 
 from carctl.clock import Clock
 from carctl.hw import vesc_codec as codec
+from carctl.messages import MotorDemand
 
 log = logging.getLogger(__name__)
-
-DemandMode = Literal["rpm", "current", "brake", "coast"]
-
-
-@dataclass(frozen=True)
-class MotorDemand:
-    """What the firmware asks of the motor: an ERPM, a current, a brake current, or nothing."""
-
-    mode: DemandMode
-    value: float = 0.0
-
 
 @dataclass(frozen=True)
 class PlantReadings:

@@ -90,17 +90,15 @@ class RunResult:
         return out
 
 
-class SimSession:
-    """One simulated run, advanced event by event (scans, control ticks) in time order.
+class Referee:
+    """Decides when a run is over: laps done, a crash, a time cap, or no progress.
 
-    Fast mode calls :meth:`step` in a tight loop; real-time mode paces the same calls to
-    the wall clock, so both produce the same laps.
+    Shared by fast mode and the real-time modes, so all of them end runs the same way.
     """
 
     def __init__(
         self,
         world: World,
-        pilot: Pilot,
         laps: int,
         *,
         track_name: str,
@@ -108,17 +106,13 @@ class SimSession:
         max_sim_time: float | None = None,
     ) -> None:
         self.world = world
-        self.pilot = pilot
         self.laps = laps
         self.track_name = track_name
         self.driver_name = driver_name
         self.cap = max_sim_time if max_sim_time is not None else 60.0 + laps * world.track.length
         self.ended = ""
-        self._scan_dt = 1.0 / world.config.sim.lidar_rate
-        self._next_scan = 0.0
-        self._next_tick = 0.0
-        self._progress_t = 0.0
-        self._window_t = 0.0
+        self._progress_t = world.time
+        self._window_t = world.time
         self._s_prev, _ = world.track.progress(world.state.x, world.state.y)
         self._travelled = 0.0
         self._wall0 = time.perf_counter()
@@ -127,19 +121,9 @@ class SimSession:
     def done(self) -> bool:
         return bool(self.ended)
 
-    def step(self) -> list[LapEvent]:
-        """Handle the events due now, then advance the world to the next one."""
+    def check(self) -> None:
+        """Call after every advance of the world."""
         world = self.world
-        eps = 1e-9
-        now = world.time
-        if self._next_scan <= now + eps:
-            self.pilot.on_scan(world)
-            self._next_scan += self._scan_dt
-        if self._next_tick <= now + eps:
-            world.command(self.pilot.on_tick(world, CONTROL_DT))
-            self._next_tick += CONTROL_DT
-        dt = max(min(self._next_scan, self._next_tick) - world.time, eps)
-        events = world.advance(dt)
         if len(world.timer.laps) >= self.laps:
             self.ended = "laps"
         elif world.crash is not None:
@@ -148,7 +132,6 @@ class SimSession:
             self.ended = "time limit"
         elif world.time - self._progress_t >= 1.0:
             self._check_progress()
-        return events
 
     def _check_progress(self) -> None:
         world = self.world
@@ -184,6 +167,73 @@ class SimSession:
         )
 
 
+class SimSession:
+    """One simulated run, advanced event by event (scans, control ticks) in time order.
+
+    Fast mode calls :meth:`step` in a tight loop; the real-time terminal mode paces the
+    same calls to the wall clock, so both produce the same laps.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        pilot: Pilot,
+        laps: int,
+        *,
+        track_name: str,
+        driver_name: str,
+        max_sim_time: float | None = None,
+    ) -> None:
+        self.world = world
+        self.pilot = pilot
+        self.referee = Referee(
+            world,
+            laps,
+            track_name=track_name,
+            driver_name=driver_name,
+            max_sim_time=max_sim_time,
+        )
+        self._scan_dt = 1.0 / world.config.sim.lidar_rate
+        self._next_scan = world.time
+        self._next_tick = world.time
+
+    @property
+    def done(self) -> bool:
+        return self.referee.done
+
+    @property
+    def ended(self) -> str:
+        return self.referee.ended
+
+    def step(self) -> list[LapEvent]:
+        """Handle the events due now, then advance the world to the next one."""
+        world = self.world
+        eps = 1e-9
+        now = world.time
+        if self._next_scan <= now + eps:
+            self.pilot.on_scan(world)
+            self._next_scan += self._scan_dt
+        if self._next_tick <= now + eps:
+            world.command(self.pilot.on_tick(world, CONTROL_DT))
+            self._next_tick += CONTROL_DT
+        dt = max(min(self._next_scan, self._next_tick) - world.time, eps)
+        events = world.advance(dt)
+        self.referee.check()
+        return events
+
+    def result(self) -> RunResult:
+        return self.referee.result()
+
+
+def run_session(session: SimSession, on_lap: Callable[[str], None] | None = None) -> RunResult:
+    """Step a session as fast as the CPU allows until its referee ends it."""
+    while not session.done:
+        for event in session.step():
+            if on_lap is not None:
+                on_lap(lap_line(event, session.world.timer.laps))
+    return session.result()
+
+
 def run_fast(
     world: World,
     pilot: Pilot,
@@ -203,8 +253,4 @@ def run_fast(
         driver_name=driver_name,
         max_sim_time=max_sim_time,
     )
-    while not session.done:
-        for event in session.step():
-            if on_lap is not None:
-                on_lap(lap_line(event, world.timer.laps))
-    return session.result()
+    return run_session(session, on_lap)

@@ -15,7 +15,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from carctl.config import CarConfig, SimConfig
-from carctl.messages import MotorCommand
+from carctl.messages import MotorCommand, MotorDemand
 
 G = 9.81
 
@@ -51,33 +51,53 @@ class Vehicle:
         self._lr = car.wheelbase - car.cg_to_front_axle
         self._fz_f = car.mass * G * self._lr / car.wheelbase
         self._fz_r = car.mass * G * self._lf / car.wheelbase
-        self._pending: deque[tuple[float, MotorCommand]] = deque()
-        self._active = MotorCommand(servo=car.servo_center, brake_current=0.0)
+        self._pending: deque[tuple[float, MotorDemand | None, float | None]] = deque()
+        self._drive = MotorDemand("brake", 0.0)
+        self._servo = car.servo_center
         self.time = 0.0
 
     def reset(self, x: float, y: float, yaw: float) -> None:
         self.state = VehicleState(x=x, y=y, yaw=yaw)
         self._pending.clear()
-        self._active = MotorCommand(servo=self.car.servo_center, brake_current=0.0)
+        self._drive = MotorDemand("brake", 0.0)
+        self._servo = self.car.servo_center
 
     def command(self, cmd: MotorCommand) -> None:
-        """Queue a command; it takes effect after the actuation delay."""
-        self._pending.append((self.time + self.sim.actuation_delay, cmd))
+        """Queue carctl's command (motor and servo); it acts after the actuation delay."""
+        drive = (
+            MotorDemand("rpm", cmd.erpm) if cmd.erpm is not None
+            else MotorDemand("brake", cmd.brake_current or 0.0)
+        )
+        self._pending.append((self.time + self.sim.actuation_delay, drive, cmd.servo))
+
+    def set_drive(self, drive: MotorDemand) -> None:
+        """Queue a motor demand alone, as a VESC receives it from any controller."""
+        self._pending.append((self.time + self.sim.actuation_delay, drive, None))
+
+    def set_servo(self, position: float) -> None:
+        """Queue a servo position alone (0..1)."""
+        self._pending.append((self.time + self.sim.actuation_delay, None, position))
 
     @property
-    def active_command(self) -> MotorCommand:
-        return self._active
+    def drive(self) -> MotorDemand:
+        return self._drive
+
+    @property
+    def servo(self) -> float:
+        return self._servo
 
     def _longitudinal_demand(self, vx: float) -> float:
         """Acceleration the drivetrain asks of the tyres (before the friction limit)."""
-        sim, car, cmd = self.sim, self.car, self._active
-        if cmd.erpm is not None:
-            target = car.erpm_to_speed(max(-car.max_erpm, min(car.max_erpm, cmd.erpm)))
+        sim, car, d = self.sim, self.car, self._drive
+        if d.mode == "rpm":
+            target = car.erpm_to_speed(max(-car.max_erpm, min(car.max_erpm, d.value)))
             a = sim.speed_loop_gain * (target - vx)
             brake_max = car.max_brake_current * sim.brake_decel_per_amp
             return max(-brake_max, min(sim.motor_accel_max, a))
-        assert cmd.brake_current is not None
-        decel = max(0.0, cmd.brake_current) * sim.brake_decel_per_amp
+        if d.mode == "current":  # motor torque: same amperes-to-force constant as braking
+            a = d.value * sim.brake_decel_per_amp
+            return max(-sim.motor_accel_max, min(sim.motor_accel_max, a))
+        decel = max(0.0, d.value) * sim.brake_decel_per_amp if d.mode == "brake" else 0.0
         if abs(vx) < 1e-3:
             return -vx / max(sim.physics_dt, 1e-6)
         return -math.copysign(min(decel, abs(vx) / sim.physics_dt), vx)
@@ -86,11 +106,15 @@ class Vehicle:
         """Advance by ``dt`` seconds (semi-implicit Euler)."""
         self.time += dt
         while self._pending and self._pending[0][0] <= self.time + 1e-12:
-            self._active = self._pending.popleft()[1]
+            _, drive, servo = self._pending.popleft()
+            if drive is not None:
+                self._drive = drive
+            if servo is not None:
+                self._servo = servo
         s, car, sim, mu = self.state, self.car, self.sim, self.mu
         m = car.mass
         # Steering servo: rate-limited toward the commanded angle.
-        target_delta = car.servo_to_steering(self._active.servo)
+        target_delta = car.servo_to_steering(self._servo)
         max_step = sim.servo_rate * dt
         s.steering += max(-max_step, min(max_step, target_delta - s.steering))
         delta = s.steering
@@ -135,7 +159,7 @@ class Vehicle:
             ax = (fx_f + fx_r) / m - resist
             vy_dyn = r_dyn = 0.0
         vx_new = s.vx + ax * dt
-        if s.vx != 0.0 and vx_new * s.vx < 0.0 and self._active.erpm is None:
+        if s.vx != 0.0 and vx_new * s.vx < 0.0 and self._drive.mode in ("brake", "coast"):
             vx_new = 0.0  # brakes stop the car, they do not reverse it
         # Kinematic bicycle: no slip, yaw rate from geometry.
         beta = math.atan(self._lr * math.tan(delta) / car.wheelbase)

@@ -1,0 +1,114 @@
+"""The simulated car as the outside world sees it: its LiDAR and its VESC.
+
+The world runs in real time in a task of its own; the fake Hokuyo serves its scans over
+TCP and the fake VESC drives its motor and servo from a pty. Whatever talks to these two —
+carctl's own drivers or any other stack — drives the simulated car as it would the real
+one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+from carctl.clock import Clock
+from carctl.messages import MotorDemand
+from carctl.sim.fake_hokuyo import FakeHokuyo
+from carctl.sim.fake_vesc import FakeVesc, PlantReadings
+from carctl.sim.laptimer import LapEvent
+from carctl.sim.world import World
+
+log = logging.getLogger(__name__)
+
+PHYSICS_PERIOD = 0.005  # s between world advances in real time
+MAX_CATCH_UP = 0.05  # s: after a longer stall the world skips ahead instead of jumping
+VESC_TIMEOUT_MS = 200  # the VESC app setting the README recommends
+VESC_TIMEOUT_BRAKE_A = 10.0
+
+
+class VehiclePlant:
+    """The fake VESC's motor and servo are the simulated vehicle's."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+
+    def apply(self, demand: MotorDemand) -> None:
+        self.world.vehicle.set_drive(demand)
+
+    def set_servo(self, position: float) -> None:
+        self.world.vehicle.set_servo(position)
+
+    def readings(self) -> PlantReadings:
+        s = self.world.state
+        cfg = self.world.config
+        erpm = s.vx * cfg.car.speed_to_erpm_gain
+        # Motor current from the force it delivers (same amperes-to-force as braking).
+        current = s.ax / cfg.sim.brake_decel_per_amp if abs(s.vx) > 0.05 else 0.0
+        return PlantReadings(erpm=erpm, motor_current=current)
+
+
+class SimulatedCar:
+    """World + fake LiDAR + fake VESC, all in real time on ``clock``."""
+
+    def __init__(
+        self,
+        world: World,
+        clock: Clock,
+        *,
+        lidar_port: int = 0,
+        vesc_link: Path | None = None,
+        on_step: Callable[[list[LapEvent]], None] | None = None,
+    ) -> None:
+        self.world = world
+        self.clock = clock
+        self.lidar = FakeHokuyo(world.scan_ranges, clock, port=lidar_port)
+        self.vesc = FakeVesc(
+            VehiclePlant(world),
+            clock,
+            timeout_msec=VESC_TIMEOUT_MS,
+            timeout_brake_current=VESC_TIMEOUT_BRAKE_A,
+            link=vesc_link,
+        )
+        self._on_step = on_step
+        self._task: asyncio.Task[None] | None = None
+
+    @property
+    def lidar_url(self) -> str:
+        return self.lidar.url
+
+    @property
+    def vesc_port(self) -> str:
+        return self.vesc.port
+
+    async def start(self) -> None:
+        if self._task is not None:
+            return
+        await self.lidar.start()
+        await self.vesc.start()
+        self._task = asyncio.create_task(self._physics(), name="sim physics")
+
+    async def stop(self) -> None:
+        """Stop the world and close both devices; safe to call twice."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        await self.lidar.stop()
+        await self.vesc.stop()
+
+    async def _physics(self) -> None:
+        last = self.clock.now()
+        while True:
+            await self.clock.sleep(PHYSICS_PERIOD)
+            now = self.clock.now()
+            dt, last = now - last, now
+            if dt > MAX_CATCH_UP:
+                log.warning("simulation stalled for %.3f s; skipping ahead", dt)
+                dt = MAX_CATCH_UP
+            events = self.world.advance(dt)
+            if self._on_step is not None:
+                self._on_step(events)

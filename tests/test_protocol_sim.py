@@ -1,0 +1,122 @@
+"""The simulator through the real protocols: carctl's own Hokuyo and VESC clients drive
+the simulated car via the fake devices on 127.0.0.1 and a pty, in real time."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+
+import pytest
+
+from carctl.clock import MonotonicClock
+from carctl.config import Config
+from carctl.control import Controller
+from carctl.params import ParamStore
+from carctl.pipeline.registry import make_driver
+from carctl.runtime import Runtime
+from carctl.sim.devices import SimulatedCar
+from carctl.sim.protocol import config_for_fakes, run_protocol
+from carctl.sim.runner import Referee, SimSession, StackPilot, run_session
+from carctl.sim.track import load_track
+from carctl.sim.world import World
+
+CFG = Config()
+
+
+def _store(driver: str) -> ParamStore:
+    store = ParamStore()
+    store.set("general.driver", driver)
+    return store
+
+
+async def test_protocol_lap_matches_fast_mode() -> None:
+    # The 3 % figure is measured by bench/protocol_laps.py on an idle machine; here a
+    # loaded CI machine only has to show the same car on the same pace.
+    track = load_track("seed")
+    fast_world = World(track, CFG, seed=0)
+    store = _store("wf5")
+    pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
+    fast = run_session(SimSession(fast_world, pilot, 1, track_name="seed", driver_name="wf5"))
+
+    world = World(track, CFG, seed=0)
+    referee = Referee(world, 1, track_name="seed", driver_name="wf5")
+    out = io.StringIO()
+    real = await run_protocol(world, CFG, _store("wf5"), referee, autodrive=True, out=out)
+    assert "LiDAR: tcp://127.0.0.1:" in out.getvalue()
+    assert "VESC: /dev/pts/" in out.getvalue()
+    assert fast.completed == real.completed == 1
+    assert real.crashes == 0
+    assert real.laps[0] == pytest.approx(fast.laps[0], rel=0.10)
+
+
+async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop() -> None:
+    world = World(load_track("seed"), CFG, seed=1)
+    referee = Referee(world, 1, track_name="seed", driver_name="outside")
+    stop = asyncio.Event()
+    ready: asyncio.Future[SimulatedCar] = asyncio.get_running_loop().create_future()
+    task = asyncio.create_task(
+        run_protocol(
+            world,
+            CFG,
+            ParamStore(),
+            referee,
+            autodrive=True,
+            devices_only=True,
+            until_done=False,
+            out=io.StringIO(),
+            stop=stop,
+            on_ready=lambda car, runtime: ready.set_result(car),
+        )
+    )
+    car = await ready
+    clock = MonotonicClock()
+    # An outside controller: carctl's runtime as `carctl run` would start it, configured
+    # with the addresses the simulator printed.
+    outside = Runtime(config_for_fakes(CFG, car), _store("disparity"), clock, autodrive=True)
+    await outside.start()
+    try:
+        await asyncio.sleep(2.5)
+        assert outside.status.mode == "AUTONOMOUS"
+        assert world.distance > 2.0
+        assert car.vesc.demand.mode == "rpm"
+    finally:
+        await outside.stop()
+    assert car.vesc.demand.mode == "brake"  # the brake went out before the devices closed
+    await outside.stop()  # twice is harmless
+    stop.set()
+    result = await task
+    assert result.ended == "stopped" and result.crashes == 0
+
+
+async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
+    world = World(load_track("seed"), CFG, seed=2)
+    referee = Referee(world, 1, track_name="seed", driver_name="wf5")
+    stop = asyncio.Event()
+    ready: asyncio.Future[tuple[SimulatedCar, Runtime]] = asyncio.get_running_loop().create_future()
+
+    def on_ready(car: SimulatedCar, runtime: Runtime | None) -> None:
+        assert runtime is not None
+        ready.set_result((car, runtime))
+
+    task = asyncio.create_task(
+        run_protocol(
+            world,
+            CFG,
+            _store("wf5"),
+            referee,
+            autodrive=True,
+            until_done=False,
+            out=io.StringIO(),
+            stop=stop,
+            on_ready=on_ready,
+        )
+    )
+    car, runtime = await ready
+    await asyncio.sleep(1.5)
+    assert runtime.status.mode == "AUTONOMOUS"
+    await car.lidar.stop()  # the sensor's server dies
+    await asyncio.sleep(0.1 + 0.05)
+    assert runtime.status.mode == "LOCKED" and "LiDAR" in runtime.status.reason
+    assert car.vesc.demand.mode == "brake"
+    stop.set()
+    await task
