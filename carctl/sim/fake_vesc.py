@@ -23,6 +23,7 @@ from carctl.messages import MotorDemand
 
 log = logging.getLogger(__name__)
 
+
 @dataclass(frozen=True)
 class PlantReadings:
     """What the VESC measures on the motor."""

@@ -65,7 +65,8 @@ class Vehicle:
     def command(self, cmd: MotorCommand) -> None:
         """Queue carctl's command (motor and servo); it acts after the actuation delay."""
         drive = (
-            MotorDemand("rpm", cmd.erpm) if cmd.erpm is not None
+            MotorDemand("rpm", cmd.erpm)
+            if cmd.erpm is not None
             else MotorDemand("brake", cmd.brake_current or 0.0)
         )
         self._pending.append((self.time + self.sim.actuation_delay, drive, cmd.servo))
