@@ -10,6 +10,7 @@ import argparse
 import asyncio
 import json
 import sys
+from datetime import datetime
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -20,6 +21,7 @@ from carctl.params import LiveParams, ParamStore, parse_value, read_params_file
 from carctl.pipeline.registry import DRIVERS, make_driver
 from carctl.sim.obstacles import parse_obstacles
 from carctl.sim.runner import Referee, RunResult, SimSession, StackPilot, run_session
+from carctl.sim.telemetry import TelemetrySink, fast_mode_frame
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 
@@ -27,6 +29,7 @@ from carctl.sim.world import World
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="configuration file (TOML)")
     p.add_argument("--params", type=Path, help="live parameter file (JSON) to start from")
+    p.add_argument("--telemetry", type=Path, help="write the telemetry CSV to this file")
     p.add_argument(
         "--set",
         action="append",
@@ -72,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--config", type=Path, help="configuration file (TOML)")
     info.add_argument("--mu", type=float, default=None, help="friction coefficient")
     info.add_argument("--json", action="store_true", help="JSON output (with the profile)")
+
+    report = sub.add_parser("report", help="HTML report of telemetry runs (offline, one file)")
+    report.add_argument("runs", nargs="+", type=Path, help="telemetry CSV or seed .dat files")
+    report.add_argument("-o", "--output", type=Path, default=Path("report.html"))
 
     doctor = sub.add_parser("doctor", help="check that the LiDAR, VESC and gamepad answer")
     doctor.add_argument("--config", type=Path, help="configuration file (TOML)")
@@ -122,10 +129,28 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if args.lidar_port and not 0 < args.lidar_port < 65536:
         raise UsageError("--lidar-port", str(args.lidar_port), "must be a TCP port (1-65535)")
     referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
+    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
     if args.headless and not args.protocol:
         out = sys.stderr if args.json else sys.stdout
-        session = SimSession(world, pilot, laps, track_name=track.name, driver_name=driver_name)
-        result = run_session(session, lambda line: print(line, file=out, flush=True))
+
+        def observe(w: World) -> None:
+            if sink is not None and sink.due(w.time):
+                sink.sample(fast_mode_frame(w, pilot.output, pilot.request, config))
+
+        session = SimSession(
+            world,
+            pilot,
+            laps,
+            track_name=track.name,
+            driver_name=driver_name,
+            observer=observe if sink else None,
+        )
+        try:
+            result = run_session(session, lambda line: print(line, file=out, flush=True))
+        finally:
+            if sink is not None:  # the last row holds the end of the run (its final lap)
+                sink.sample(fast_mode_frame(world, pilot.output, pilot.request, config))
+                sink.close()
         _report(result, args.json, out)
         return 0
     if not (args.autodrive or args.headless or args.devices_only):
@@ -157,6 +182,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             lidar_port=args.lidar_port,
             status=not args.headless,
             out=out,
+            telemetry=sink,
         )
     )
     _report(result, args.json, out)
@@ -233,6 +259,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_bench(args)
         if args.command == "doctor":
             return cmd_doctor(args)
+        if args.command == "report":
+            from carctl.report.cli import cmd_report
+
+            return cmd_report(args.runs, args.output)
     except UsageError as exc:
         print(f"carctl: {exc}", file=sys.stderr)
         return 2

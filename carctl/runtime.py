@@ -23,8 +23,17 @@ from carctl.messages import DriveRequest
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.registry import make_driver
+from carctl.telemetry import TelemetryFrame
 
 log = logging.getLogger(__name__)
+
+
+def driver_limit(request: DriveRequest | None) -> float:
+    """The driver's speed limit as the seed logged it ("Maxspeed")."""
+    if request is None:
+        return 0.0
+    return request.speed_limit if math.isfinite(request.speed_limit) else request.speed
+
 
 SCAN_MAX_AGE = 0.1  # s: an older scan is stale and the car brakes
 
@@ -89,6 +98,22 @@ class Runtime:
         self.vesc.send(self.controller.brake().command)
         await self.lidar.stop()
         await self.vesc.close()
+
+    def telemetry_frame(self) -> TelemetryFrame:
+        """What the car knows now, for telemetry: commands, the driver's limit, the VESC."""
+        vesc = self.vesc.latest
+        status = self.status
+        return TelemetryFrame(
+            time=self.clock.now(),
+            speed=status.speed,
+            max_speed=driver_limit(self.request),
+            steering=status.steering,
+            erpm=vesc.erpm if vesc else 0.0,
+            drive_mode=status.mode,
+            safety=status.reason,
+            v_in=vesc.v_in if vesc else None,
+            speed_measured=vesc.speed if vesc else None,
+        )
 
     async def _pipeline(self) -> None:
         while True:

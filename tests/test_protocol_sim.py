@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import io
+from datetime import datetime
+from pathlib import Path
 
 import pytest
 
@@ -17,6 +19,7 @@ from carctl.runtime import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.protocol import config_for_fakes, run_protocol
 from carctl.sim.runner import Referee, SimSession, StackPilot, run_session
+from carctl.sim.telemetry import TelemetrySink
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 
@@ -29,7 +32,7 @@ def _store(driver: str) -> ParamStore:
     return store
 
 
-async def test_protocol_lap_matches_fast_mode() -> None:
+async def test_protocol_lap_matches_fast_mode(tmp_path: Path) -> None:
     # The 3 % figure is measured by bench/protocol_laps.py on an idle machine; here a
     # loaded CI machine only has to show the same car on the same pace.
     track = load_track("seed")
@@ -41,12 +44,23 @@ async def test_protocol_lap_matches_fast_mode() -> None:
     world = World(track, CFG, seed=0)
     referee = Referee(world, 1, track_name="seed", driver_name="wf5")
     out = io.StringIO()
-    real = await run_protocol(world, CFG, _store("wf5"), referee, autodrive=True, out=out)
+    csv = tmp_path / "protocol.csv"
+    sink = TelemetrySink(CFG, csv, datetime.now())
+    real = await run_protocol(
+        world, CFG, _store("wf5"), referee, autodrive=True, out=out, telemetry=sink
+    )
     assert "LiDAR: tcp://127.0.0.1:" in out.getvalue()
     assert "VESC: /dev/pts/" in out.getvalue()
     assert fast.completed == real.completed == 1
     assert real.crashes == 0
     assert real.laps[0] == pytest.approx(fast.laps[0], rel=0.10)
+    # Telemetry came from the runtime (commands, VESC readings) plus the simulator's truth.
+    lines = csv.read_text().splitlines()
+    header = lines[0].split(";")
+    last = dict(zip(header, lines[-1].split(";"), strict=True))
+    assert len(lines) > real.sim_time_s / 0.05 * 0.9
+    assert last["Lap"] == "1" and float(last["VIn"]) > 10.0
+    assert any(line.split(";")[header.index("DriveMode")] == "AUTONOMOUS" for line in lines[1:])
 
 
 async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop() -> None:

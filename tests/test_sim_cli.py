@@ -187,3 +187,23 @@ def test_doctor_command_reports_what_to_fix(
     assert main(["doctor", "--config", str(cfg)]) == 1
     out = capsys.readouterr().out
     assert "LiDAR" in out and "VESC" in out
+
+
+def test_headless_telemetry_csv_and_report(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    csv = tmp_path / "run.csv"
+    result = _headless(capsys, "--telemetry", str(csv))
+    lines = csv.read_text().splitlines()
+    header = lines[0].split(";")
+    rows = [dict(zip(header, line.split(";"), strict=True)) for line in lines[1:]]
+    sim_time = float(str(result["sim_time_s"]))
+    assert len(rows) == pytest.approx(sim_time / 0.05, abs=2)  # one row per 50 ms
+    assert rows[-1]["Lap"] == "1"
+    laps = result["laps"]
+    assert isinstance(laps, list)
+    assert float(rows[-1]["LapTime"]) == pytest.approx(laps[0], abs=1e-3)
+    assert float(rows[-1]["Distance"]) == pytest.approx(float(str(result["distance_m"])), rel=0.05)
+    report = tmp_path / "report.html"
+    assert main(["report", str(csv), "-o", str(report)]) == 0
+    assert "<svg" in report.read_text()

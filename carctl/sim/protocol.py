@@ -22,6 +22,7 @@ from carctl.runtime import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.runner import Referee, RunResult, lap_line
+from carctl.sim.telemetry import TelemetrySink, with_sim_truth
 from carctl.sim.world import World
 
 STATUS_PERIOD = 1.0
@@ -49,6 +50,7 @@ async def run_protocol(
     clock: Clock | None = None,
     on_ready: Callable[[SimulatedCar, Runtime | None], None] | None = None,
     stop: asyncio.Event | None = None,
+    telemetry: TelemetrySink | None = None,
 ) -> RunResult:
     """Run the simulated car (and, unless ``devices_only``, the runtime) in real time.
 
@@ -71,6 +73,7 @@ async def run_protocol(
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, done.set)
     printer: asyncio.Task[None] | None = None
+    sampler: asyncio.Task[None] | None = None
     try:
         await car.start()
         print(f"LiDAR: {car.lidar_url}", file=out, flush=True)
@@ -82,8 +85,20 @@ async def run_protocol(
             on_ready(car, runtime)
         if status:
             printer = asyncio.create_task(_print_status(world, runtime, out), name="status")
+        if telemetry is not None:
+            sampler = asyncio.create_task(
+                _sample(telemetry, world, runtime, clock), name="telemetry"
+            )
         await done.wait()
     finally:
+        if sampler is not None:
+            sampler.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await sampler
+        if telemetry is not None:
+            if runtime is not None:  # the last row holds the end of the run
+                telemetry.sample(with_sim_truth(runtime.telemetry_frame(), world))
+            telemetry.close()
         if runtime is not None:
             await runtime.stop()  # brakes first
         if printer is not None:
@@ -111,3 +126,11 @@ async def _print_status(world: World, runtime: Runtime | None, out: TextIO) -> N
             file=out,
             flush=True,
         )
+
+
+async def _sample(sink: TelemetrySink, world: World, runtime: Runtime | None, clock: Clock) -> None:
+    """Telemetry every interval from what the runtime knows, plus the simulator's truth."""
+    while True:
+        if runtime is not None:
+            sink.sample(with_sim_truth(runtime.telemetry_frame(), world))
+        await clock.sleep(sink.interval)

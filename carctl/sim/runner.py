@@ -40,19 +40,24 @@ class StackPilot:
         self.store = store
         self.controller = controller
         self.request: DriveRequest | None = None
-        self.commanded_speed = 0.0
+        self.output = controller.brake()
+
+    @property
+    def commanded_speed(self) -> float:
+        return self.output.speed
 
     def on_scan(self, world: World) -> None:
         params = self.store.current
         if params.general.driver != self.driver.name:
             self.driver = make_driver(params.general.driver, self.controller.car)
-        est = VehicleEstimate(speed=self.commanded_speed, steering=world.state.steering)
+        # Only what the car knows: its own commands, never the simulator's truth.
+        est = VehicleEstimate(speed=self.output.speed, steering=self.output.steering)
         self.request = self.driver.step(world.scan(), params, est)
 
     def on_tick(self, world: World, dt: float) -> MotorCommand:
-        out = self.controller.tick(self.request, self.store.current.general.dynamic_friction, dt)
-        self.commanded_speed = out.speed
-        return out.command
+        mu = self.store.current.general.dynamic_friction
+        self.output = self.controller.tick(self.request, mu, dt)
+        return self.output.command
 
 
 def format_lap_time(seconds: float) -> str:
@@ -183,9 +188,11 @@ class SimSession:
         track_name: str,
         driver_name: str,
         max_sim_time: float | None = None,
+        observer: Callable[[World], None] | None = None,
     ) -> None:
         self.world = world
         self.pilot = pilot
+        self.observer = observer
         self.referee = Referee(
             world,
             laps,
@@ -216,6 +223,8 @@ class SimSession:
         if self._next_tick <= now + eps:
             world.command(self.pilot.on_tick(world, CONTROL_DT))
             self._next_tick += CONTROL_DT
+            if self.observer is not None:
+                self.observer(world)
         dt = max(min(self._next_scan, self._next_tick) - world.time, eps)
         events = world.advance(dt)
         self.referee.check()
