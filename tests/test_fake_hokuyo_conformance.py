@@ -1,0 +1,61 @@
+"""The fake UST-10LX must serve any correct SCIP 2.0 client, not only carctl's: here the
+independent ``hokuyolx`` package (written against real UST/UTM LX sensors) talks to it."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from carctl.clock import MonotonicClock
+from carctl.sim.fake_hokuyo import FakeHokuyo
+
+hokuyolx = pytest.importorskip("hokuyolx", reason="hokuyolx (dev extra) is not installed")
+
+
+@pytest.fixture
+def fake_port() -> Iterator[int]:
+    """A fake sensor on 127.0.0.1 in a thread of its own (hokuyolx is a blocking client)."""
+    ports: list[int] = []
+    stop = threading.Event()
+    ranges = np.full(1081, 2.5)
+    ranges[540] = 1.234
+
+    def serve() -> None:
+        async def main() -> None:
+            server = FakeHokuyo(lambda: ranges, MonotonicClock())
+            await server.start()
+            ports.append(server.port)
+            await asyncio.to_thread(stop.wait)
+            await server.stop()
+
+        asyncio.run(main())
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 5.0
+    while not ports and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert ports, "fake sensor did not start"
+    yield ports[0]
+    stop.set()
+    thread.join(timeout=5.0)
+
+
+def test_hokuyolx_single_scan_and_stream(fake_port: int) -> None:
+    laser = hokuyolx.HokuyoLX(addr=("127.0.0.1", fake_port))
+    try:
+        _, scan = laser.get_dist()
+        assert scan.shape == (1081,)
+        assert scan[540] == 1234 and scan[0] == 2500
+        streamed = [item for item in laser.iter_dist(5)]
+        assert len(streamed) == 5
+        for item in streamed:
+            arrays = [x for x in item if isinstance(x, np.ndarray)]
+            assert arrays and arrays[0][540] == 1234
+    finally:
+        laser.close()
