@@ -60,7 +60,6 @@ def radius_for_steering(angle: float, wheelbase: float) -> float:
     return math.sqrt((wheelbase / t) ** 2 + (wheelbase / 2.0) ** 2)
 
 
-
 def longitudinal_room(
     speed: float, steering: float, mu: float, wheelbase: float, floor_share: float = 0.0
 ) -> float:
