@@ -139,7 +139,7 @@ class WallFollowingParams(ParamGroup):
         unit="m",
     )
     max_predicted_distance: float = param(
-        1.0,
+        2.0,
         "Upper bound of the look-ahead d = 0.1 + 0.35 v",
         ge=0.0,
         le=10.0,
@@ -171,7 +171,7 @@ class WallFollowingParams(ParamGroup):
         le=3.0,
         step=0.01,
     )
-    max_speed: float = param(7.0, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
+    max_speed: float = param(9.0, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
     min_speed: float = param(
         1.5,
         "Speed never undercut while driving (the seed's floor)",
@@ -242,6 +242,117 @@ class Wf2Params(ParamGroup):
     )
 
 
+class BoxingParams(ParamGroup):
+    """Recognition stage 1 (ALGORITHMS.md section 7.1): points to a scored 2-D voxel grid."""
+
+    voxel_size: float = param(
+        0.15,
+        "Edge length of one voxel (below 1 mm counts as 1 mm)",
+        ge=0.0,
+        le=10.0,
+        step=0.01,
+        unit="m",
+    )
+    lidar_point_percentage: float = param(
+        0.5,
+        "Share of the points used, evenly spaced over the scan",
+        ge=0.0,
+        le=1.0,
+        step=0.05,
+    )
+    filter_by_min_score_enabled: bool = param(True, "Drop voxels whose score is too low")
+    filter_by_min_score: float = param(
+        0.002,
+        "Least score (point count / largest point count) a voxel keeps",
+        ge=0.0,
+        le=1.0,
+        step=0.001,
+    )
+    sor_enabled: bool = param(
+        False, "Statistical outlier removal on the points before they are boxed"
+    )
+    sor_neighbours: int = param(
+        8, "Neighbours whose mean distance the outlier removal compares", ge=1, le=50, step=1
+    )
+    sor_std_ratio: float = param(
+        1.0,
+        "Points whose mean neighbour distance exceeds the mean by this many standard "
+        "deviations are outliers",
+        ge=0.0,
+        le=10.0,
+        step=0.1,
+    )
+
+
+class ClusteringParams(ParamGroup):
+    """Recognition stage 2 (section 7.2): DBSCAN over the voxel centres."""
+
+    cluster_minimum_points: int = param(
+        3,
+        "Voxels within the radius (itself included) that make a voxel a core voxel",
+        ge=1,
+        le=50,
+        step=1,
+    )
+    cluster_epsilon: float = param(
+        0.5, "Neighbourhood radius of DBSCAN", ge=0.0, le=10.0, step=0.01, unit="m"
+    )
+
+
+class WallDetectionParams(ParamGroup):
+    """Recognition stage 3 (section 7.3): which clusters are walls and which obstacles."""
+
+    wall_search_radius: float = param(
+        0.5,
+        "Depth ahead of the car searched for the leftmost and rightmost cluster",
+        ge=0.1,
+        le=10.0,
+        step=0.05,
+        unit="m",
+    )
+    use_prediction_for_walls: bool = param(
+        True, "Join clusters that lie on a wall's circle to that wall"
+    )
+    use_prediction_for_obstacles: bool = param(
+        True, "Never count clusters that lie on a wall's circle as obstacles"
+    )
+    distance_from_circle_threshold: float = param(
+        0.4,
+        "Distance from a wall circle within which a voxel counts as on that wall",
+        ge=0.0,
+        le=4.0,
+        step=0.01,
+        unit="m",
+    )
+    regression_minimum_score: int = param(
+        3, "Voxels of a cluster that must lie on a wall circle to join it", ge=1, le=10, step=1
+    )
+    minimum_confidence: float = param(
+        0.3,
+        "Least |1 - (L+1)/(R+1)| (voxels near the left / right circle) to join a wall",
+        ge=0.0,
+        le=10.0,
+        step=0.01,
+    )
+    max_obstacle_size: float = param(
+        1.5,
+        "Clusters with a larger bounding-box diagonal are wall pieces, not obstacles",
+        ge=0.1,
+        le=10.0,
+        step=0.05,
+        unit="m",
+    )
+    obstacle_wall_distance: float = param(
+        0.2,
+        "Wall voxels this far inside the wall circle, with wall on both sides, are split "
+        "off as an obstacle touching the wall (0 = never split)",
+        ge=0.0,
+        le=2.0,
+        step=0.01,
+        unit="m",
+    )
+
+
 class LiveParams(ParamGroup):
     """The whole live parameter set, one field per group."""
 
@@ -249,6 +360,9 @@ class LiveParams(ParamGroup):
     wall_following: WallFollowingParams = WallFollowingParams()
     wf2: Wf2Params = Wf2Params()
     disparity: DisparityParams = DisparityParams()
+    boxing: BoxingParams = BoxingParams()
+    clustering: ClusteringParams = ClusteringParams()
+    wall_detection: WallDetectionParams = WallDetectionParams()
 
 
 class ParamError(UsageError):
