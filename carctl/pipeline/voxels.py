@@ -1,0 +1,112 @@
+"""Boxing (ALGORITHMS.md section 7.1): LiDAR points to a scored 2-D voxel grid.
+
+Real scans carry outliers (reflections, dust, a beam grazing an edge). Quantising the points
+to a grid and counting how many fall into each cell separates dense wall returns from stray
+single returns, and shrinks ~1000 points to a few hundred cells, which keeps the clustering
+after it cheap. Everything here is vectorised: one sort (``np.unique``) over integer cell
+keys does the counting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+from carctl.messages import FloatArray
+from carctl.params import BoxingParams
+
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+MIN_VOXEL_SIZE = 1e-3
+"""Voxel edge used when the parameter is smaller: a zero-size grid has no cells."""
+
+
+@dataclass(frozen=True)
+class Voxels:
+    """Occupied cells: centres in the car frame, point counts and scores (count / max count).
+
+    Cells are ordered by their integer key (x cell, then y cell), which makes the result
+    independent of point order and so reproducible for tests and the HUD.
+    """
+
+    x: FloatArray
+    y: FloatArray
+    counts: IntArray
+    scores: FloatArray
+    size: float
+
+    @property
+    def n(self) -> int:
+        return int(self.x.shape[0])
+
+    def xy(self) -> FloatArray:
+        """Centres as an (n, 2) array, the layout the clustering wants."""
+        return np.column_stack((self.x, self.y))
+
+
+def empty_voxels(size: float) -> Voxels:
+    e = np.empty(0, dtype=np.float64)
+    return Voxels(e, e, np.empty(0, dtype=np.int64), e, size)
+
+
+def subsample(n: int, fraction: float) -> IntArray:
+    """Indices of ``round(n * fraction)`` points evenly spaced over ``n`` (deterministic).
+
+    Evenly spaced rather than random so the same scan always gives the same voxels, and
+    so the kept points cover the whole field of view.
+    """
+    if n <= 0 or fraction <= 0.0:
+        return np.empty(0, dtype=np.int64)
+    keep = min(n, max(1, round(n * fraction)))
+    return (np.arange(keep, dtype=np.int64) * n) // keep
+
+
+def statistical_outliers(x: FloatArray, y: FloatArray, k: int, std_ratio: float) -> BoolArray:
+    """Mask of outliers as PCL's StatisticalOutlierRemoval defines them.
+
+    For every point the mean distance to its ``k`` nearest neighbours; a point is an
+    outlier when that mean exceeds the mean over all points by ``std_ratio`` standard
+    deviations. Isolated returns sit far from their neighbours, wall returns do not.
+    """
+    n = int(x.shape[0])
+    if n <= 1:
+        return np.zeros(n, dtype=np.bool_)
+    kk = min(k, n - 1)
+    xy = np.column_stack((x, y))
+    dist, _ = cKDTree(xy).query(xy, k=kk + 1)
+    mean_d = np.asarray(dist, dtype=np.float64).reshape(n, kk + 1)[:, 1:].mean(axis=1)
+    limit = float(mean_d.mean()) + std_ratio * float(mean_d.std())
+    return np.asarray(mean_d > limit, dtype=np.bool_)
+
+
+def voxelise(x: FloatArray, y: FloatArray, params: BoxingParams) -> Voxels:
+    """Subsample, optionally remove statistical outliers, box and score-filter the points."""
+    size = max(params.voxel_size, MIN_VOXEL_SIZE)
+    idx = subsample(int(x.shape[0]), params.lidar_point_percentage)
+    px, py = x[idx], y[idx]
+    finite = np.isfinite(px) & np.isfinite(py)
+    if not bool(finite.all()):
+        px, py = px[finite], py[finite]
+    if params.sor_enabled and px.shape[0] > 1:
+        inlier = ~statistical_outliers(px, py, params.sor_neighbours, params.sor_std_ratio)
+        px, py = px[inlier], py[inlier]
+    if px.shape[0] == 0:
+        return empty_voxels(size)
+    ix = np.floor(px / size).astype(np.int64)
+    iy = np.floor(py / size).astype(np.int64)
+    x0, y0 = int(ix.min()), int(iy.min())
+    span = int(iy.max()) - y0 + 1
+    keys = (ix - x0) * span + (iy - y0)
+    cells, counts = np.unique(keys, return_counts=True)
+    counts = counts.astype(np.int64)
+    scores = counts / float(counts.max())
+    if params.filter_by_min_score_enabled:
+        keep = scores >= params.filter_by_min_score
+        cells, counts, scores = cells[keep], counts[keep], scores[keep]
+    cx = (cells // span + x0 + 0.5) * size
+    cy = (cells % span + y0 + 0.5) * size
+    return Voxels(cx.astype(np.float64), cy.astype(np.float64), counts, scores, size)
