@@ -201,6 +201,64 @@ class TelemetryConfig(_Section):
         return int(self.min_free_mb * 1e6)
 
 
+ButtonName = Literal[
+    "a", "b", "x", "y", "lb", "rb", "view", "menu", "xbox", "left_stick", "right_stick"
+]
+
+
+class SafetyConfig(_Section):
+    """The safety supervisor (carctl.safety): dead-man roles, teleop caps, filter limits."""
+
+    manual_button: ButtonName = Field("lb", description="gamepad dead-man for teleoperation")
+    autonomous_button: ButtonName = Field("rb", description="gamepad dead-man for the driver")
+    heartbeat_expiry: float = Field(
+        0.2, gt=0.0, le=1.0, description="s a HUD hold-to-drive beat stays valid"
+    )
+    scan_max_age: float = Field(0.1, gt=0.0, le=1.0, description="s before a scan is stale")
+    vesc_max_age: float = Field(0.2, gt=0.0, le=1.0, description="s before the VESC state is stale")
+    manual_max_speed: float = Field(
+        2.0, ge=0.0, le=20.0, description="m/s, teleop speed at full throttle"
+    )
+    manual_reverse_speed: float = Field(
+        1.0, ge=0.0, le=5.0, description="m/s, teleop reverse speed at full left trigger"
+    )
+    crawl_speed: float = Field(
+        0.5, ge=0.0, le=2.0, description="m/s, teleop cap once the battery is at cut-off"
+    )
+    emergency_stop: bool = Field(True, description="brake for objects in the corridor")
+    estop_margin: float = Field(
+        0.3, ge=0.0, le=5.0, description="m added to the stopping distance v^2/(2 mu g)"
+    )
+    estop_side_margin: float = Field(
+        0.05, ge=0.0, le=1.0, description="m added to each side of the car's width"
+    )
+    estop_hold: float = Field(
+        3.0, ge=0.0, le=30.0, description="s the corridor must stay clear before driving on"
+    )
+    estop_min_speed: float = Field(
+        0.3, ge=0.0, le=5.0, description="m/s below which the emergency stop does not trigger"
+    )
+    battery_cells: int = Field(0, ge=0, le=12, description="LiPo cells; 0 = detect at start")
+    battery_warn_cell: float = Field(3.7, ge=3.0, le=4.2, description="V per cell, HUD warning")
+    battery_cutoff_cell: float = Field(
+        3.6, ge=3.0, le=4.2, description="V per cell, refuse autonomous, teleop crawls"
+    )
+    battery_filter: float = Field(
+        1.0, gt=0.0, le=30.0, description="s, low-pass time constant against load sag"
+    )
+    battery_sustain: float = Field(
+        2.0, ge=0.0, le=60.0, description="s below the cut-off before it counts"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> SafetyConfig:
+        if self.manual_button == self.autonomous_button:
+            raise ValueError("manual_button and autonomous_button must differ")
+        if self.battery_cutoff_cell > self.battery_warn_cell:
+            raise ValueError("battery_cutoff_cell must not be above battery_warn_cell")
+        return self
+
+
 class Config(_Section):
     """The whole static configuration (config.toml)."""
 
@@ -211,6 +269,7 @@ class Config(_Section):
     sim: SimConfig = SimConfig()
     paths: PathsConfig = PathsConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
+    safety: SafetyConfig = SafetyConfig()
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:

@@ -2,27 +2,32 @@
 
 The same code runs on the car and against the simulator's fake devices. The control loop
 is the only writer of motor commands and sends one every tick, also when nothing changes,
-so the VESC's own timeout stays the last line of defence. Without a dead-man (until the
-safety supervisor lands, only the simulator's ``--autodrive`` is one) it brakes.
+so the VESC's own timeout stays the last line of defence. What it sends is decided by the
+safety supervisor (:mod:`carctl.safety`): without a held dead-man, on any fault, or while
+a filter refuses, it brakes with the wheels straight.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from carctl.clock import Clock
 from carctl.config import Config
-from carctl.control import CONTROL_DT, Controller
+from carctl.control import CONTROL_DT, Controller, ControlOutput
+from carctl.errors import UsageError
+from carctl.hw.gamepad import Gamepad
 from carctl.hw.hokuyo import HokuyoClient
 from carctl.hw.vesc import VescClient
-from carctl.messages import DriveRequest
+from carctl.messages import DriveRequest, MotorCommand
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.registry import make_driver
+from carctl.safety import Decision, HeartbeatSource, SafetyInputs, Supervisor
 from carctl.telemetry import TelemetryFrame
 
 log = logging.getLogger(__name__)
@@ -35,18 +40,32 @@ def driver_limit(request: DriveRequest | None) -> float:
     return request.speed_limit if math.isfinite(request.speed_limit) else request.speed
 
 
-SCAN_MAX_AGE = 0.1  # s: an older scan is stale and the car brakes
+def finite_command(cmd: MotorCommand) -> bool:
+    values = [cmd.servo, cmd.erpm, cmd.brake_current]
+    return all(math.isfinite(v) for v in values if v is not None)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 @dataclass(frozen=True)
 class ControlStatus:
     """What the control loop did in its last tick and why (for telemetry and the HUD)."""
 
-    mode: str  # LOCKED or AUTONOMOUS
+    mode: str  # LOCKED, MANUAL or AUTONOMOUS
     reason: str
     speed: float
     steering: float
     sent: bool
+    braking: bool = True
+    time: float = 0.0
+    filters: dict[str, str] = field(default_factory=dict)  # each safety filter's state
 
 
 class Runtime:
@@ -61,16 +80,27 @@ class Runtime:
         autodrive: bool = False,
         lidar: HokuyoClient | None = None,
         vesc: VescClient | None = None,
+        gamepad: Gamepad | None = None,
     ) -> None:
+        if autodrive and not is_loopback(config.lidar.host):
+            # Safety rule 4: a dead-man nobody holds exists only against the simulator.
+            raise UsageError("autodrive", "lidar.host", "autodrive is for the simulator only")
         self.config = config
         self.store = store
         self.clock = clock
         self.autodrive = autodrive
         self.lidar = lidar or HokuyoClient.from_config(config.lidar, clock)
         self.vesc = vesc or VescClient.from_config(config, clock)
+        self.gamepad = gamepad or Gamepad(config.gamepad, clock)
+        self.heartbeat = HeartbeatSource(config.safety.heartbeat_expiry)
+        self.supervisor = Supervisor.from_config(
+            config, autodrive=autodrive, heartbeat=self.heartbeat
+        )
         self.controller = Controller(config.car)
         self.driver: Driver = make_driver(store.current.general.driver, config.car)
         self.request: DriveRequest | None = None
+        self.stage_errors = 0
+        self.stage_error = ""
         self.status = ControlStatus("LOCKED", "starting", 0.0, 0.0, False)
         self.ticks = 0
         self._tasks: list[asyncio.Task[None]] = []
@@ -79,6 +109,7 @@ class Runtime:
     async def start(self) -> None:
         await self.lidar.start()
         await self.vesc.start()
+        await self.gamepad.start()
         self._tasks = [
             asyncio.create_task(self._pipeline(), name="pipeline"),
             asyncio.create_task(self._control(), name="control loop"),
@@ -89,15 +120,22 @@ class Runtime:
         if self._stopped:
             return
         self._stopped = True
-        self.vesc.send(self.controller.brake().command)
+        self._brake_now("stopping")
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-        self.vesc.send(self.controller.brake().command)
-        await self.lidar.stop()
+        self._brake_now("stopped")
+        await asyncio.gather(self.lidar.stop(), self.gamepad.stop())
         await self.vesc.close()
+
+    def _brake_now(self, reason: str) -> None:
+        out = self.controller.brake()
+        sent = self.vesc.send(out.command)
+        self.status = ControlStatus(
+            "LOCKED", reason, 0.0, 0.0, sent, True, self.clock.now(), self.status.filters
+        )
 
     def telemetry_frame(self) -> TelemetryFrame:
         """What the car knows now, for telemetry: commands, the driver's limit, the VESC."""
@@ -119,42 +157,67 @@ class Runtime:
         while True:
             scan = await self.lidar.next_scan()
             params = self.store.current
-            if params.general.driver != self.driver.name:
-                self.driver = make_driver(params.general.driver, self.config.car)
-            est = VehicleEstimate(speed=self.status.speed, steering=self.status.steering)
             try:
+                if params.general.driver != self.driver.name:
+                    self.driver = make_driver(params.general.driver, self.config.car)
+                est = VehicleEstimate(speed=self.status.speed, steering=self.status.steering)
                 self.request = self.driver.step(scan, params, est)
-            except Exception:
+            except Exception as exc:
                 log.exception("driver %s failed on a scan; braking", self.driver.name)
                 self.request = None
+                self.stage_error = f"{self.driver.name}: {type(exc).__name__}: {exc}"
+                self.stage_errors += 1
                 self.driver.reset()
 
-    def _decide(self) -> tuple[str, str, DriveRequest | None]:
-        if not self.autodrive:
-            return "LOCKED", "no dead-man held", None
-        scan = self.lidar.latest
-        if scan is None:
-            return "LOCKED", "no LiDAR scan yet", None
-        age = self.clock.now() - scan.stamp
-        if age > SCAN_MAX_AGE:
-            return "LOCKED", f"LiDAR scan {age * 1000:.0f} ms old", None
-        if not self.vesc.connected:
-            return "LOCKED", "VESC not connected", None
-        req = self.request
-        if req is None:
-            return "LOCKED", "no drive request", None
-        if not (math.isfinite(req.speed) and math.isfinite(req.steering)):
-            return "LOCKED", "non-finite drive request", None
-        return "AUTONOMOUS", "autodrive", req
+    def _inputs(self) -> SafetyInputs:
+        return SafetyInputs(
+            now=self.clock.now(),
+            pad=self.gamepad.latest,
+            scan=self.lidar.latest,
+            vesc=self.vesc.latest,
+            vesc_connected=self.vesc.connected,
+            request=self.request,
+            stage_errors=self.stage_errors,
+            stage_error=self.stage_error,
+            speed=self.status.speed,
+            steering=self.status.steering,
+            mu=self.store.current.general.dynamic_friction,
+        )
+
+    def _tick(self) -> None:
+        decision: Decision = self.supervisor.step(self._inputs())
+        req = decision.request
+        mu = self.store.current.general.dynamic_friction
+        out: ControlOutput = (
+            self.controller.tick(req, mu, CONTROL_DT) if req else self.controller.brake()
+        )
+        mode, reason = decision.mode, decision.reason
+        if not finite_command(out.command):
+            self.supervisor.report_fault("non-finite motor command")
+            out = self.controller.brake()
+            mode, reason = "LOCKED", "non-finite motor command"
+        sent = self.vesc.send(out.command)
+        braking = out.command.brake_current is not None
+        self.status = ControlStatus(
+            mode,
+            reason,
+            out.speed,
+            out.steering,
+            sent,
+            braking,
+            self.clock.now(),
+            decision.filters,
+        )
 
     async def _control(self) -> None:
         next_tick = self.clock.now()
         while True:
-            mode, reason, req = self._decide()
-            mu = self.store.current.general.dynamic_friction
-            out = self.controller.tick(req, mu, CONTROL_DT) if req else self.controller.brake()
-            sent = self.vesc.send(out.command)
-            self.status = ControlStatus(mode, reason, out.speed, out.steering, sent)
+            try:
+                self._tick()
+            except Exception as exc:  # the loop must keep braking whatever went wrong
+                log.exception("control tick failed; braking")
+                self.supervisor.report_fault(f"exception in the control loop: {exc}")
+                self._brake_now(f"exception in the control loop: {exc}")
             self.ticks += 1
             next_tick += CONTROL_DT
             delay = next_tick - self.clock.now()
