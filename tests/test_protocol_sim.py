@@ -35,19 +35,21 @@ def _store(driver: str) -> ParamStore:
 async def test_protocol_lap_matches_fast_mode(tmp_path: Path) -> None:
     # The 3 % figure is measured by bench/protocol_laps.py on an idle machine; here a
     # loaded CI machine only has to show the same car on the same pace.
+    # The disparity extender: far from the friction limit, so timing jitter of a loaded
+    # machine cannot turn a lap into a crash; bench/protocol_laps.py measures WF5 too.
     track = load_track("seed")
     fast_world = World(track, CFG, seed=0)
-    store = _store("wf5")
-    pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
-    fast = run_session(SimSession(fast_world, pilot, 1, track_name="seed", driver_name="wf5"))
+    store = _store("disparity")
+    pilot = StackPilot(make_driver("disparity", CFG.car), store, Controller(CFG.car))
+    fast = run_session(SimSession(fast_world, pilot, 1, track_name="seed", driver_name="disparity"))
 
     world = World(track, CFG, seed=0)
-    referee = Referee(world, 1, track_name="seed", driver_name="wf5")
+    referee = Referee(world, 1, track_name="seed", driver_name="disparity")
     out = io.StringIO()
     csv = tmp_path / "protocol.csv"
     sink = TelemetrySink(CFG, csv, datetime.now())
     real = await run_protocol(
-        world, CFG, _store("wf5"), referee, autodrive=True, out=out, telemetry=sink
+        world, CFG, _store("disparity"), referee, autodrive=True, out=out, telemetry=sink
     )
     assert "LiDAR: tcp://127.0.0.1:" in out.getvalue()
     assert "VESC: /dev/pts/" in out.getvalue()

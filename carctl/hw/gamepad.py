@@ -21,6 +21,7 @@ from typing import Any, Protocol
 from carctl.clock import Clock
 from carctl.config import GamepadConfig
 from carctl.hw.latest import Latest
+from carctl.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
 
@@ -422,10 +423,7 @@ class Gamepad:
 
     async def stop(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
 
     async def _run(self) -> None:
         while True:

@@ -32,6 +32,7 @@ from carctl.hw.scip import (
     status_error,
 )
 from carctl.messages import Scan
+from carctl.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
 
@@ -120,10 +121,7 @@ class HokuyoClient:
     async def stop(self) -> None:
         """Stop streaming (QT), close the link and the reconnect loop; safe to repeat."""
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
         if self._writer is not None and self._reader is not None:
             with contextlib.suppress(Exception):
                 async with asyncio.timeout(0.3):

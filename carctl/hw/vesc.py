@@ -8,7 +8,6 @@ vanishes (unplugged USB, closed pty) and comes back. The control loop calls :met
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +19,7 @@ from carctl.config import CarConfig, Config
 from carctl.hw import vesc_codec as codec
 from carctl.hw.latest import Latest
 from carctl.messages import MotorCommand
+from carctl.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
 
@@ -142,10 +142,7 @@ class VescClient:
     async def close(self) -> None:
         """Stop polling and close the port; safe to call twice."""
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
         self._drop_link()
 
     def send(self, command: MotorCommand) -> bool:

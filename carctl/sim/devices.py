@@ -9,7 +9,6 @@ one.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +19,7 @@ from carctl.sim.fake_hokuyo import FakeHokuyo
 from carctl.sim.fake_vesc import FakeVesc, PlantReadings
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.world import World
+from carctl.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
 
@@ -93,10 +93,7 @@ class SimulatedCar:
     async def stop(self) -> None:
         """Stop the world and close both devices; safe to call twice."""
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
         await self.lidar.stop()
         await self.vesc.stop()
 

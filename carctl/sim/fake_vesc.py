@@ -20,6 +20,7 @@ from typing import Protocol
 from carctl.clock import Clock
 from carctl.hw import vesc_codec as codec
 from carctl.messages import MotorDemand
+from carctl.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
 
@@ -235,10 +236,7 @@ class FakeVesc:
     async def stop(self) -> None:
         """Close the pty (clients see the port vanish); safe to call twice."""
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
         master, self._master = self._master, None
         slave, self._slave = self._slave, None
         if master is not None:

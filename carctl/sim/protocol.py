@@ -24,6 +24,7 @@ from carctl.sim.laptimer import LapEvent
 from carctl.sim.runner import Referee, RunResult, lap_line
 from carctl.sim.telemetry import TelemetrySink, with_sim_truth
 from carctl.sim.world import World
+from carctl.tasks import cancel_and_wait
 
 STATUS_PERIOD = 1.0
 
@@ -91,20 +92,14 @@ async def run_protocol(
             )
         await done.wait()
     finally:
-        if sampler is not None:
-            sampler.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await sampler
+        await cancel_and_wait(sampler)
         if telemetry is not None:
             if runtime is not None:  # the last row holds the end of the run
                 telemetry.sample(with_sim_truth(runtime.telemetry_frame(), world))
             telemetry.close()
         if runtime is not None:
             await runtime.stop()  # brakes first
-        if printer is not None:
-            printer.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await printer
+        await cancel_and_wait(printer)
         await car.stop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
