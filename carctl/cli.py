@@ -19,6 +19,7 @@ from carctl.control import Controller
 from carctl.errors import UsageError
 from carctl.params import LiveParams, ParamStore, parse_value, read_params_file
 from carctl.pipeline.registry import DRIVERS, make_driver
+from carctl.run import cmd_run
 from carctl.sim.obstacles import parse_obstacles
 from carctl.sim.runner import Referee, RunResult, SimSession, StackPilot, run_session
 from carctl.sim.telemetry import TelemetrySink, fast_mode_frame
@@ -67,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="only the simulated car and its fake devices, for an outside controller",
     )
     sim.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
+
+    run = sub.add_parser("run", help="drive the car: real LiDAR, VESC and gamepad")
+    _add_common(run)
 
     track = sub.add_parser("track", help="track tools")
     tsub = track.add_subparsers(dest="track_command", required=True)
@@ -253,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "sim":
             return cmd_sim(args)
+        if args.command == "run":
+            return cmd_run(args, build_store(args))
         if args.command == "track":
             return cmd_track_info(args)
         if args.command == "bench":

@@ -1,0 +1,87 @@
+"""``carctl run``: the car's own process on the real LiDAR, VESC and gamepad.
+
+There is no ``--autodrive`` here (safety rule 4): motor power needs a held dead-man. On
+SIGTERM / SIGINT, or when anything in the run fails, the runtime brakes before any device
+is torn down (:meth:`carctl.runtime.Runtime.stop`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from datetime import datetime
+from typing import TextIO
+
+from carctl.clock import Clock, MonotonicClock
+from carctl.config import Config, load_config
+from carctl.hw.gamepad import Gamepad
+from carctl.params import ParamStore
+from carctl.runtime import Runtime
+from carctl.sim.telemetry import TelemetrySink
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+async def run_car(
+    config: Config,
+    store: ParamStore,
+    *,
+    clock: Clock | None = None,
+    gamepad: Gamepad | None = None,
+    stop: asyncio.Event | None = None,
+    telemetry: TelemetrySink | None = None,
+    on_ready: asyncio.Future[Runtime] | None = None,
+    out: TextIO = sys.stdout,
+) -> int:
+    """Drive until ``stop`` is set or a signal arrives; brakes first on the way out."""
+    clock = clock or MonotonicClock()
+    done = stop or asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in SIGNALS:
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, done.set)
+    runtime = Runtime(config, store, clock, gamepad=gamepad)
+    sampler: asyncio.Task[None] | None = None
+    try:
+        await runtime.start()
+        s = config.safety
+        print(
+            f"carctl run: LiDAR {config.lidar.host}:{config.lidar.port}, VESC {config.vesc.port}"
+            f"; hold {s.manual_button.upper()} to drive by hand, "
+            f"{s.autonomous_button.upper()} to let {runtime.driver.name} drive",
+            file=out,
+            flush=True,
+        )
+        if telemetry is not None:
+            sampler = asyncio.create_task(_sample(telemetry, runtime, clock), name="telemetry")
+        if on_ready is not None:
+            on_ready.set_result(runtime)
+        await done.wait()
+    finally:
+        await runtime.stop()  # brakes first, then the devices
+        if sampler is not None:
+            sampler.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await sampler
+        if telemetry is not None:
+            telemetry.sample(runtime.telemetry_frame())
+            telemetry.close()
+        for sig in SIGNALS:
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.remove_signal_handler(sig)
+    return 0
+
+
+async def _sample(sink: TelemetrySink, runtime: Runtime, clock: Clock) -> None:
+    while True:
+        sink.sample(runtime.telemetry_frame())
+        await clock.sleep(sink.interval)
+
+
+def cmd_run(args: argparse.Namespace, store: ParamStore) -> int:
+    config = load_config(args.config)
+    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
+    return asyncio.run(run_car(config, store, telemetry=sink))
