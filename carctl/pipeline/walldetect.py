@@ -37,10 +37,16 @@ ROLE_ON_WALL = 4
 ROLE_WALL_PIECE = 5
 """Too big for an obstacle (``max_obstacle_size``): a piece of wall that did not join."""
 
-FLANK_LENGTH = 1.0
-"""Length of wall each side of a bump that must be straight for the bump to be an obstacle."""
+FLANK_VOXELS = 3
+"""Wall voxels taken each side of a bump to judge whether the wall runs on straight past it."""
 MIN_FLANK_VOXELS = 2
-"""Voxels needed on each side of a bump to judge that the wall runs on past it."""
+"""Fewer voxels than this on either side: the wall may end there, the bump stays wall."""
+FLANK_GAP = 4.0
+"""Farthest a flank voxel may be from the bump (the box's shadow hides the wall behind it)."""
+TRIM_ROUNDS = 2
+"""Refits of the trimmed wall circle."""
+TRIM_KEEP = 0.8
+"""Share of a wall's voxels the trimmed circle is fitted to: obstacles are the minority."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +125,25 @@ def _circle_distance(x: FloatArray, y: FloatArray, c: Circle) -> FloatArray:
     return np.abs(np.hypot(x - c.cx, y - c.cy) - c.r)
 
 
+def _trimmed_circle(x: FloatArray, y: FloatArray) -> Circle:
+    """Circle of the wall's majority: an obstacle standing against the wall cannot pull it.
+
+    Trimmed least squares: refit on the ``TRIM_KEEP`` share of voxels nearest the previous
+    circle, ``TRIM_ROUNDS`` times. The circle prediction and bump detection use it; the
+    wall's reported circle is the plain Hyper fit of its final voxels.
+    """
+    circle = fit_circle(x, y)
+    keep = int(TRIM_KEEP * x.shape[0])
+    if keep < 3:
+        return circle
+    for _ in range(TRIM_ROUNDS):
+        if not circle.valid:
+            break
+        nearest = np.argsort(_circle_distance(x, y, circle), kind="stable")[:keep]
+        circle = fit_circle(x[nearest], y[nearest])
+    return circle
+
+
 def _pick_walls(x: FloatArray, y: FloatArray, labels: IntArray, radius: float) -> tuple[int, int]:
     """Labels of the left and right wall clusters (``NOISE`` where none is beside the car)."""
     window = (labels != NOISE) & (x >= 0.0) & (x <= radius)
@@ -140,48 +165,77 @@ def _pick_walls(x: FloatArray, y: FloatArray, labels: IntArray, radius: float) -
     return left, right
 
 
-def _straight_flanks(fx: FloatArray, fy: FloatArray, tolerance: float) -> bool:
-    """True when the flank voxels lie on one line (principal axis) within ``tolerance``."""
-    dx, dy = fx - fx.mean(), fy - fy.mean()
-    cov = np.array([[dx @ dx, dx @ dy], [dx @ dy, dy @ dy]]) / fx.shape[0]
-    smallest = float(np.linalg.eigvalsh(cov)[0])
-    return math.sqrt(max(smallest, 0.0)) <= tolerance
+def _stands_off_line(
+    fx: FloatArray, fy: FloatArray, bx: FloatArray, by: FloatArray, depth: float
+) -> bool:
+    """True when the flanks lie on one line and the bump stands off it toward the car.
+
+    Principal axis of the flank voxels; their spread across it must stay within half of
+    ``depth`` (the two legs of a corner fail this), and the bump's farthest voxel must lie
+    more than ``depth`` from the line on the car's side.
+    """
+    mx, my = float(fx.mean()), float(fy.mean())
+    dx, dy = fx - mx, fy - my
+    sxx, syy, sxy = float(dx @ dx), float(dy @ dy), float(dx @ dy)
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    nx, ny = -math.sin(theta), math.cos(theta)
+    if nx * (0.0 - mx) + ny * (0.0 - my) < 0.0:  # normal toward the car
+        nx, ny = -nx, -ny
+    spread = dx * nx + dy * ny
+    if float(np.sqrt(np.mean(spread * spread))) > 0.5 * depth:
+        return False
+    off = (bx - mx) * nx + (by - my) * ny
+    return float(off.max()) > depth
 
 
-def _bumps(x: FloatArray, y: FloatArray, circle: Circle, params: WallDetectionParams) -> BoolArray:
-    """Voxels of one wall (ordered by angle) that form an obstacle standing against it."""
+def _bumps(x: FloatArray, y: FloatArray, params: WallDetectionParams) -> BoolArray:
+    """Voxels of one wall (ordered by angle) that form an obstacle standing against it.
+
+    A bump is a run of voxels reaching more than ``obstacle_wall_distance`` inside the
+    (trimmed) wall circle toward the car, up to the voxels back on the wall (within half
+    that distance) on both sides, which must lie on one straight line. The line
+    test keeps corners: the two legs of an L are not collinear. Obstacles against a
+    tightly curved wall stay part of it (the car keeps clear of wall points anyway).
+    """
     depth = params.obstacle_wall_distance
     n = int(x.shape[0])
     out = np.zeros(n, dtype=np.bool_)
-    if depth <= 0.0 or not circle.valid or n < 2 * MIN_FLANK_VOXELS + 1:
+    if depth <= 0.0 or n < 2 * MIN_FLANK_VOXELS + 1:
+        return out
+    circle = _trimmed_circle(x, y)
+    if not circle.valid:
         return out
     signed = np.hypot(x - circle.cx, y - circle.cy) - circle.r
     car_side = 1.0 if math.hypot(circle.cx, circle.cy) > circle.r else -1.0
-    inlier = np.abs(signed) <= depth
-    if 3 <= int(inlier.sum()) < n:  # refit without the bump so it cannot pull the circle
-        circle = fit_circle(x[inlier], y[inlier])
-        if not circle.valid:
-            return out
-        signed = np.hypot(x - circle.cx, y - circle.cy) - circle.r
-        inlier = np.abs(signed) <= depth
+    on_wall = np.abs(signed) <= 0.5 * depth
     inward = signed * car_side > depth
     if not bool(inward.any()):
         return out
     # Runs of consecutive inward voxels along the wall.
     edges = np.diff(np.concatenate(([0], inward.astype(np.int8), [0])))
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
-        gx, gy = x[s:e], y[s:e]
-        bump = _obstacle(gx, gy, 0.0)
+    for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
+        # The bump reaches out to the wall on both sides (its faces toward the wall).
+        s, e = s0, e0
+        while s > 0 and not on_wall[s - 1]:
+            s -= 1
+        while e < n and not on_wall[e]:
+            e += 1
+        if out[s:e].any():
+            continue
+        bump = _obstacle(x[s:e], y[s:e], 0.0)
         if bump.size > params.max_obstacle_size:
             continue
-        near = np.hypot(x - bump.cx, y - bump.cy) <= FLANK_LENGTH + 0.5 * bump.size
-        before = np.flatnonzero(near[:s] & inlier[:s])
-        after = e + np.flatnonzero(near[e:] & inlier[e:])
+        before = np.flatnonzero(on_wall[:s])[-FLANK_VOXELS:]
+        after = e + np.flatnonzero(on_wall[e:])[:FLANK_VOXELS]
         if before.shape[0] < MIN_FLANK_VOXELS or after.shape[0] < MIN_FLANK_VOXELS:
             continue
         flanks = np.concatenate((before, after))
-        if _straight_flanks(x[flanks], y[flanks], 0.5 * depth):
+        near_before = float(np.hypot(x[before[-1]] - x[s], y[before[-1]] - y[s]))
+        near_after = float(np.hypot(x[after[0]] - x[e - 1], y[after[0]] - y[e - 1]))
+        if max(near_before, near_after) > FLANK_GAP:
+            continue
+        if _stands_off_line(x[flanks], y[flanks], x[s:e], y[s:e], depth):
             out[s:e] = True
     return out
 
@@ -212,7 +266,8 @@ def detect_walls(
     for role, label in ((ROLE_LEFT, left), (ROLE_RIGHT, right)):
         if label == NOISE:
             member[role] = np.zeros(n, dtype=np.bool_)
-    circles = {r: fit_circle(x[m], y[m]) for r, m in member.items()}
+    # Trimmed circles: an obstacle standing against a wall must not stop the prediction.
+    circles = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
     others = [int(c) for c in np.unique(labels) if c not in (NOISE, left, right)]
     # Nearest clusters first, so a wall grows outward and each join refines its circle.
     others.sort(key=lambda c: float(np.min(np.hypot(x[labels == c], y[labels == c]))))
@@ -238,18 +293,18 @@ def detect_walls(
             obstacle_masks.append(m)
         elif params.use_prediction_for_walls:
             member[side] = member[side] | m
-            circles[side] = fit_circle(x[member[side]], y[member[side]])
+            circles[side] = _trimmed_circle(x[member[side]], y[member[side]])
         else:
             roles[m] = ROLE_ON_WALL
     walls: dict[int, Wall] = {}
     for role in (ROLE_LEFT, ROLE_RIGHT):
         idx = np.flatnonzero(member[role])
         idx = idx[_order(x[idx], y[idx])]
-        bump = _bumps(x[idx], y[idx], circles[role], params)
+        bump = _bumps(x[idx], y[idx], params)
         if bool(bump.any()):
             obstacle_masks.extend(_split(idx[bump], x, y, eps, n))
             idx = idx[~bump]
-            circles[role] = fit_circle(x[idx], y[idx])
+        circles[role] = fit_circle(x[idx], y[idx])
         roles[idx] = role
         walls[role] = Wall(x[idx], y[idx], circles[role]) if idx.shape[0] else NO_WALL
     obstacles: list[Obstacle] = []
