@@ -1,0 +1,32 @@
+"""Run the HUD on the running event loop (the car's process), and the URL to open."""
+
+from __future__ import annotations
+
+from urllib.parse import quote
+
+from aiohttp import web
+
+
+async def start_site(app: web.Application, host: str, port: int) -> web.AppRunner:
+    """Start serving ``app`` on host:port; stop it with ``await runner.cleanup()``."""
+    runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
+    await runner.setup()
+    site = web.TCPSite(runner, host, port)
+    await site.start()
+    return runner
+
+
+def bound_port(runner: web.AppRunner) -> int:
+    """The port actually bound (useful with port 0)."""
+    for addr in runner.addresses:
+        if isinstance(addr, tuple) and len(addr) >= 2:
+            return int(addr[1])
+    raise RuntimeError("the HUD is not listening")
+
+
+def hud_url(host: str, port: int, token: str) -> str:
+    """The ready-to-open URL; the token rides in the fragment, which browsers never send."""
+    shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
+    if ":" in shown:
+        shown = f"[{shown}]"
+    return f"http://{shown}:{port}/#token={quote(token, safe='')}"
