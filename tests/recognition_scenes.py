@@ -7,7 +7,7 @@ import numpy as np
 from carctl.messages import FloatArray
 from carctl.pipeline.points import Points
 
-STEP = 0.01
+STEP = 0.003
 """Point spacing along a wall before the beams sample it."""
 BEAM = np.radians(0.25)
 """Angular resolution of the UST-10LX."""
