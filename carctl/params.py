@@ -139,7 +139,7 @@ class WallFollowingParams(ParamGroup):
         unit="m",
     )
     max_predicted_distance: float = param(
-        1.0,
+        2.0,
         "Upper bound of the look-ahead d = 0.1 + 0.35 v",
         ge=0.0,
         le=10.0,
@@ -171,7 +171,7 @@ class WallFollowingParams(ParamGroup):
         le=3.0,
         step=0.01,
     )
-    max_speed: float = param(7.0, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
+    max_speed: float = param(9.0, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
     min_speed: float = param(
         1.5,
         "Speed never undercut while driving (the seed's floor)",

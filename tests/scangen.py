@@ -92,3 +92,15 @@ def corner90(distance: float = 6.0, width: float = 1.4, left: bool = True) -> Fl
 def single_wall(y: float = 0.8) -> FloatArray:
     """One straight wall at lateral offset ``y`` (positive: on the left)."""
     return polyline([(-5.0, y), (60.0, y)])
+
+
+def chicane(
+    start: float = 3.0, length: float = 3.0, shift: float = -0.6, width: float = 1.4
+) -> FloatArray:
+    """A straight whose track shifts sideways by ``shift`` (negative: right) between
+    ``start`` and ``start + length`` ahead: a right–left chicane for a negative shift."""
+    h = width / 2.0
+    end = start + length
+    left = [(-5.0, h), (start, h), (end, h + shift), (40.0, h + shift)]
+    right = [(-5.0, -h), (start, -h), (end, -h + shift), (40.0, -h + shift)]
+    return np.vstack((polyline(left), polyline(right)))

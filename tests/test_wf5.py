@@ -10,15 +10,21 @@ import pytest
 from carctl.config import CarConfig
 from carctl.messages import Scan
 from carctl.params import LiveParams, WallFollowingParams
-from carctl.pipeline import physics
+from carctl.pipeline import physics, wf5
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import Circle, fit_circle
-from carctl.pipeline.curve import CurveDirection, analyse_curve, detect_curve
+from carctl.pipeline.curve import CurveDirection, analyse_curve, detect_curve, trace_centre
 from carctl.pipeline.points import scan_to_points
 from carctl.pipeline.registry import make_driver
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target
-from carctl.pipeline.walls import split_walls
-from carctl.pipeline.wf5 import Wf5Driver, free_distance, predicted_distance, steering_bound
+from carctl.pipeline.walls import Walls, split_walls
+from carctl.pipeline.wf5 import (
+    Wf5Driver,
+    checked_target,
+    free_distance,
+    predicted_distance,
+    steering_bound,
+)
 from tests import scangen as g
 
 P = WallFollowingParams()
@@ -228,8 +234,11 @@ def test_curve_speed_is_the_corner_speed_of_its_radius() -> None:
     params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0))
     req = _step(g.cast(g.curve(5.0)), speed=2.0, params=params)
     mu = params.general.dynamic_friction
-    assert req.limited_by == "corner"
-    assert math.isclose(req.speed, physics.corner_speed(mu, 5.0), rel_tol=0.03)
+    # The wall circles give the radius; the traced centre line gives the same bend, taken
+    # with the steering's share of the friction.
+    assert req.limited_by in ("corner", "preview")
+    low = physics.corner_speed(wf5.TURN_GRIP * mu, 5.0)
+    assert low * 0.97 <= req.speed <= physics.corner_speed(mu, 5.0) * 1.03
     assert req.steering > 0
 
 
@@ -240,7 +249,7 @@ def test_corner_ahead_brakes_when_too_fast() -> None:
     assert far.debug["curve"] == "left" and near.debug["curve"] == "left"
     assert far.speed > 3.0  # still room to accelerate
     assert near.speed < 6.0 and near.debug["speed_terms"]["braking"] < 6.0
-    assert near.limited_by in ("braking", "free_distance", "min_speed")
+    assert near.limited_by.removesuffix("+grip") in ("braking", "free_distance", "min_speed")
 
 
 def test_debug_carries_what_the_hud_draws() -> None:
@@ -309,3 +318,82 @@ def test_advanced_trajectory_moves_the_target_outside_before_a_curve() -> None:
     plain = _step(scan, params=base).debug["target"]
     outside = _step(scan, params=adv).debug["target"]
     assert outside[1] < plain[1] - 0.2  # left curve: the outside is to the right
+
+
+# --- centre-line preview and the checks added for real tracks ------------------------
+
+
+def _walls(scan: Scan) -> Walls:
+    return split_walls(scan_to_points(scan, 240.0, 30.0), 200.0)
+
+
+def test_trace_follows_a_straight_corridor() -> None:
+    pr = trace_centre(_walls(g.cast(g.corridor(), noise=0.01)))
+    assert pr.s[-1] > 8.0
+    near = pr.x < 8.0
+    assert np.all(np.abs(pr.y[near]) < 0.1)
+    assert float(pr.curvature[near].max()) < 0.1
+
+
+def test_trace_measures_the_curvature_of_a_curve() -> None:
+    pr = trace_centre(_walls(g.cast(g.curve(5.0))))
+    inner = pr.curvature[2:-2]
+    assert inner.shape[0] >= 5
+    assert np.allclose(inner, 0.2, atol=0.03)
+
+
+def test_trace_continues_past_a_hidden_inner_wall() -> None:
+    # In a 3 m curve the inner wall hides behind its tangent point 2.1 m along the arc;
+    # past it the trace keeps half a track width off the outer wall and turns with it.
+    pr = trace_centre(_walls(g.cast(g.curve(3.0))))
+    assert pr.s[-1] > 3.5
+    assert np.allclose(pr.curvature[2:-2], 1.0 / 3.0, atol=0.05)
+
+
+def test_trace_and_speed_follow_a_chicane() -> None:
+    scan = g.cast(g.chicane())
+    pr = trace_centre(_walls(scan))
+    after = pr.x > 6.5
+    assert after.any() and np.all(np.abs(pr.y[after] + 0.6) < 0.1)
+    bends = pr.curvature[(pr.x > 2.5) & (pr.x < 7.0)]
+    assert float(bends.max()) > 0.15  # both kinks show, though the circles span them
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0))
+    req = _step(scan, speed=6.0, params=params)
+    straight = _step(g.cast(g.corridor()), speed=6.0, params=params)
+    assert req.debug["speed_terms"]["preview"] < straight.debug["speed_terms"]["preview"]
+
+
+def test_checked_target_replaces_a_stray_circle_target() -> None:
+    walls = _walls(g.cast(g.corridor()))
+    tx, ty = checked_target(walls, (1.0, 0.6), 1.0)  # circles that no longer fit the walls
+    assert abs(ty) < 0.05 and abs(tx - 1.0) < 0.1
+    assert checked_target(walls, (1.0, 0.05), 1.0) == (1.0, 0.05)
+
+
+def test_loaded_turn_limits_the_speed_change_to_the_friction_circle() -> None:
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0))
+    mu = params.general.dynamic_friction
+    req = _step(g.cast(g.curve(2.0)), speed=6.0, params=params)
+    lateral = physics.lateral_acceleration(6.0, req.steering, 0.325)
+    assert lateral > wf5.LOADED_SHARE * mu * physics.G
+    loss = physics.longitudinal_room(6.0, req.steering, mu, 0.325, wf5.BRAKE_FLOOR)
+    assert req.limited_by.endswith("+grip")
+    assert req.speed == pytest.approx(6.0 - loss * wf5.SCAN_PERIOD)
+
+
+def test_braking_envelope_is_the_braking_point_law() -> None:
+    s, vt, a, c = 6.0, 3.0, 5.0, 0.45
+    v = physics.braking_envelope(s, vt, a, c)
+    assert v == pytest.approx(math.sqrt(vt * vt + 2.0 * a * (s - 2.0 * c)))
+    assert s > physics.braking_point(s, v - 0.01, vt, a, c)  # below it: may still speed up
+    assert s < physics.braking_point(s, v + 0.01, vt, a, c)  # above it: past the point
+
+
+def test_longitudinal_room_against_hand_values() -> None:
+    grip = 0.9 * physics.G
+    assert physics.longitudinal_room(5.0, 0.0, 0.9, 0.325) == pytest.approx(grip)
+    lateral = 25.0 * math.tan(0.05) / 0.325
+    assert physics.lateral_acceleration(5.0, 0.05, 0.325) == pytest.approx(lateral)
+    room = physics.longitudinal_room(5.0, 0.05, 0.9, 0.325)
+    assert room == pytest.approx(math.sqrt(grip * grip - lateral * lateral))
+    assert physics.longitudinal_room(9.0, 0.3, 0.9, 0.325, 0.3) == pytest.approx(0.3 * grip)

@@ -10,6 +10,7 @@ in one (a straight is a curve with a huge radius).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 
@@ -94,3 +95,83 @@ def analyse_curve(walls: Walls, left: Circle, right: Circle, proportion: float) 
     if direction is CurveDirection.LEFT:
         return CurveInfo(direction, left, outer, upper, entry, ux, uy)
     return CurveInfo(direction, outer, right, upper, entry, ux, uy)
+
+
+PREVIEW_STEP = 0.5
+"""Spacing (m) of the traced centre points."""
+
+PREVIEW_STEPS = 24
+"""Traced centre points: 12 m ahead, past the braking distance from the top speed."""
+
+
+@dataclass(frozen=True)
+class CentrePreview:
+    """The track centre traced ahead from the wall points: distance along it and curvature."""
+
+    x: FloatArray
+    y: FloatArray
+    s: FloatArray
+    curvature: FloatArray
+
+
+def _nearest(px: FloatArray, py: FloatArray, qx: float, qy: float) -> tuple[float, float, float]:
+    d2 = (px - qx) ** 2 + (py - qy) ** 2
+    k = int(np.argmin(d2))
+    return float(px[k]), float(py[k]), float(d2[k])
+
+
+def trace_centre(
+    walls: Walls, step: float = PREVIEW_STEP, steps: int = PREVIEW_STEPS
+) -> CentrePreview:
+    """Follow the track centre from the car: step ahead, re-centre between the nearest left
+    and right wall points, turn to the new direction; stop where the walls run out.
+
+    Unlike the wall circles this follows any sequence of bends (an S, a kink, a bend that
+    tightens), so the curvature it reports is the one the car will meet, at a known distance.
+    """
+    empty = np.zeros(0)
+    if walls.left_x.shape[0] == 0 or walls.right_x.shape[0] == 0:
+        return CentrePreview(empty, empty, empty, empty)
+    lx, ly, _ = _nearest(walls.left_x, walls.left_y, 0.0, 0.0)
+    rx, ry, _ = _nearest(walls.right_x, walls.right_y, 0.0, 0.0)
+    width = math.hypot(lx - rx, ly - ry)
+    half = width / 2.0
+    xs, ys = [(lx + rx) / 2.0], [(ly + ry) / 2.0]
+    hx, hy = 1.0, 0.0
+    for _ in range(steps):
+        qx, qy = xs[-1] + step * hx, ys[-1] + step * hy
+        lx, ly, dl = _nearest(walls.left_x, walls.left_y, qx, qy)
+        rx, ry, dr = _nearest(walls.right_x, walls.right_y, qx, qy)
+        # A wall point counts where it lies beside q, not behind it (the apex once passed).
+        left_seen = dl <= width * width and abs((lx - qx) * hx + (ly - qy) * hy) <= step
+        right_seen = dr <= width * width and abs((rx - qx) * hx + (ry - qy) * hy) <= step
+        if left_seen and right_seen:
+            cx, cy = (lx + rx) / 2.0, (ly + ry) / 2.0
+        elif left_seen or right_seen:
+            # The other wall is hidden (behind the apex of a bend): keep half a width off
+            # the wall that is seen.
+            wx, wy, d2 = (lx, ly, dl) if left_seen else (rx, ry, dr)
+            d = math.sqrt(d2)
+            if d < 1e-6:
+                break
+            cx, cy = wx + (qx - wx) / d * half, wy + (qy - wy) / d * half
+        else:
+            break  # no wall near: the centre is unknown
+        dx, dy = cx - xs[-1], cy - ys[-1]
+        n = math.hypot(dx, dy)
+        if n < 0.5 * step or dx * hx + dy * hy <= 0.0:
+            break  # no progress: the trace ran into the end of what the scan shows
+        xs.append(cx)
+        ys.append(cy)
+        hx, hy = dx / n, dy / n
+    x, y = np.asarray(xs), np.asarray(ys)
+    seg = np.hypot(np.diff(x), np.diff(y))
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    heading = np.arctan2(np.diff(y), np.diff(x))
+    curvature = np.zeros_like(x)
+    if heading.shape[0] >= 3:
+        # Heading change over two segments per path length: smooths the points' noise.
+        turn = (heading[2:] - heading[:-2] + math.pi) % (2.0 * math.pi) - math.pi
+        length = s[3:] - s[:-3]
+        curvature[2:-1] = np.abs(turn) / np.maximum(length * 2.0 / 3.0, 1e-6)
+    return CentrePreview(x, y, s, curvature)

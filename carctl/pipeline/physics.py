@@ -34,6 +34,15 @@ def braking_speed(s: float, v0: float, vt: float, a: float, margin: float) -> fl
     return vt
 
 
+def braking_envelope(s: float, vt: float, a: float, margin: float) -> float:
+    """The braking-point law as a speed cap: v0 < sqrt(vt² + 2a(s − 2c)) ⇔ s > s_b.
+
+    Requesting this every scan brakes smoothly along the envelope instead of switching
+    between the peak speed and ``vt`` at the braking point.
+    """
+    return math.sqrt(max(0.0, vt * vt + 2.0 * max(0.0, a) * max(0.0, s - 2.0 * margin)))
+
+
 def min_turn_radius(speed: float, mu: float) -> float:
     """r_min = v²/(μ g), the tightest circle at ``speed`` without sliding."""
     if mu <= 0.0:
@@ -60,15 +69,17 @@ def radius_for_steering(angle: float, wheelbase: float) -> float:
     return math.sqrt((wheelbase / t) ** 2 + (wheelbase / 2.0) ** 2)
 
 
+def lateral_acceleration(speed: float, steering: float, wheelbase: float) -> float:
+    """a_lat = v² tan|δ| / d of the kinematic bicycle at ``speed`` and ``steering``."""
+    return speed * speed * math.tan(min(abs(steering), 1.5)) / wheelbase
+
+
 def longitudinal_room(
     speed: float, steering: float, mu: float, wheelbase: float, floor_share: float = 0.0
 ) -> float:
-    """Acceleration (m/s²) the friction circle leaves beside the lateral load of a turn.
-
-    a_lat = v² tan|δ| / d; what remains is sqrt((μ g)² − a_lat²), floored at
-    ``floor_share`` of μ g.
-    """
+    """Acceleration (m/s²) the friction circle leaves beside the lateral load of a turn:
+    sqrt((μ g)² − a_lat²), floored at ``floor_share`` of μ g."""
     grip = max(0.0, mu) * G
-    lateral = speed * speed * math.tan(min(abs(steering), 1.5)) / wheelbase
+    lateral = lateral_acceleration(speed, steering, wheelbase)
     room = math.sqrt(max(0.0, grip * grip - lateral * lateral))
     return max(floor_share * grip, room)

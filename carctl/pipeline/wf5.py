@@ -20,19 +20,15 @@ from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
-from carctl.pipeline.curve import CurveInfo, analyse_curve
+from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace_centre
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
 from carctl.pipeline.walls import Walls, split_walls
 
-TURN_GRIP = 0.85
+TURN_GRIP = 0.75
 """Share of μ the steering limit lets a turn use: the rest keeps room to brake in the turn."""
-
-STEERING_GRIP = 0.8
-"""Share of the friction the turn the PID asks for may use at the requested speed; the rest
-stays free for the speed change the acceleration controller makes at the same time."""
 
 BRAKE_SHARE = 0.6
 """Share of μ g the braking point plans with: braking into a bend must leave grip for
@@ -43,6 +39,10 @@ BRAKE_FLOOR = 0.3
 """Shares of μ g always left for speeding up and for braking in a turn, whatever the
 friction circle says: a car at its cornering limit must still be able to slow down for a
 tightening bend rather than run wide; speeding up there can wait."""
+
+LOADED_SHARE = 0.5
+"""A turn loading the tyres sideways with more than this share of μ g limits speed changes
+to what the friction circle leaves; below it the acceleration controller alone suffices."""
 
 SCAN_PERIOD = 1.0 / 40.0
 """Time one speed request stands before the next scan replaces it (UST-10LX: 40 Hz)."""
@@ -55,6 +55,7 @@ EMERGENCY_RATIO = 0.8
 
 FREE_DISTANCE_MARGIN = 0.2
 """Metres kept to a wall straight ahead on top of the braking margin."""
+
 
 MIN_PATH_RADIUS = 0.3
 
@@ -228,8 +229,10 @@ class Wf5Driver:
         bound = steering_bound(p, self._car, speed_now, TURN_GRIP * mu)
         steering = max(-bound, min(bound, raw))
         probe.mark("steering")
+        preview = trace_centre(walls)
+        probe.mark("preview")
         decision = self._speed(
-            p, mu, speed_now, curve, points, distance, target_distance, raw, steering
+            p, mu, speed_now, curve, points, preview, distance, target_distance, raw, steering
         )
         probe.mark("speed")
         debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
@@ -289,6 +292,7 @@ class Wf5Driver:
         v0: float,
         curve: CurveInfo,
         points: Points,
+        preview: CentrePreview,
         distance: float,
         target_distance: float,
         raw_steering: float,
@@ -303,14 +307,19 @@ class Wf5Driver:
         if curve.entry is not None and curve.upper.valid:
             vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
             s = max(0.0, curve.entry[0])
-            terms["braking"] = physics.braking_speed(
-                s, v0, vt, BRAKE_SHARE * a, p.brake_safety_margin
+            terms["braking"] = physics.braking_envelope(
+                s, vt, BRAKE_SHARE * a, p.brake_safety_margin
             )
+        if preview.s.shape[0] >= 4:
+            ahead = np.maximum(0.0, preview.s - p.brake_safety_margin)
+            turn = np.maximum(preview.curvature, 1e-6)
+            v2 = TURN_GRIP * mu * physics.G / turn + 2.0 * BRAKE_SHARE * a * ahead
+            terms["preview"] = float(np.sqrt(v2.min()))
         wheelbase = self._car.wheelbase
-        wanted = max(abs(raw_steering), abs(steering))
-        terms["steering"] = physics.corner_speed(
-            STEERING_GRIP * mu, physics.radius_for_steering(wanted, wheelbase)
-        )
+        if abs(raw_steering) > abs(steering):
+            terms["steering"] = physics.corner_speed(
+                TURN_GRIP * mu, physics.radius_for_steering(raw_steering, wheelbase)
+            )
         if p.emergency_slowdown:
             ratio = target_distance / distance
             if ratio < EMERGENCY_RATIO:
@@ -322,12 +331,13 @@ class Wf5Driver:
                 terms["free_distance"] = math.sqrt(2.0 * a * room)
         limited_by = min(terms, key=terms.__getitem__)
         speed = terms[limited_by]
-        gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR) * SCAN_PERIOD
-        loss = physics.longitudinal_room(v0, steering, mu, wheelbase, BRAKE_FLOOR) * SCAN_PERIOD
-        if speed < v0 - loss:
-            speed, limited_by = v0 - loss, limited_by + "+grip"
-        elif speed > v0 + gain:
-            speed = v0 + gain
+        if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
+            gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR)
+            loss = physics.longitudinal_room(v0, steering, mu, wheelbase, BRAKE_FLOOR)
+            if speed < v0 - loss * SCAN_PERIOD:
+                speed, limited_by = v0 - loss * SCAN_PERIOD, limited_by + "+grip"
+            elif speed > v0 + gain * SCAN_PERIOD:
+                speed, limited_by = v0 + gain * SCAN_PERIOD, limited_by + "+grip"
         floor = min(p.min_speed, p.max_speed)
         if speed < floor:
             speed, limited_by = floor, "min_speed"
