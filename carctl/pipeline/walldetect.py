@@ -125,23 +125,24 @@ def _circle_distance(x: FloatArray, y: FloatArray, c: Circle) -> FloatArray:
     return np.abs(np.hypot(x - c.cx, y - c.cy) - c.r)
 
 
-def _trimmed_circle(x: FloatArray, y: FloatArray) -> Circle:
+def _trimmed_circle(x: FloatArray, y: FloatArray) -> tuple[Circle, Circle]:
     """Circle of the wall's majority: an obstacle standing against the wall cannot pull it.
 
     Trimmed least squares: refit on the ``TRIM_KEEP`` share of voxels nearest the previous
     circle, ``TRIM_ROUNDS`` times. The circle prediction and bump detection use it; the
-    wall's reported circle is the plain Hyper fit of its final voxels.
+    wall's reported circle is the plain Hyper fit of its final voxels. Returns (plain,
+    trimmed), the plain fit being the first round.
     """
-    circle = fit_circle(x, y)
+    plain = circle = fit_circle(x, y)
     keep = int(TRIM_KEEP * x.shape[0])
     if keep < 3:
-        return circle
+        return plain, circle
     for _ in range(TRIM_ROUNDS):
         if not circle.valid:
             break
         nearest = np.argsort(_circle_distance(x, y, circle), kind="stable")[:keep]
         circle = fit_circle(x[nearest], y[nearest])
-    return circle
+    return plain, circle
 
 
 def _pick_walls(x: FloatArray, y: FloatArray, labels: IntArray, radius: float) -> tuple[int, int]:
@@ -188,7 +189,7 @@ def _stands_off_line(
     return float(off.max()) > depth
 
 
-def _bumps(x: FloatArray, y: FloatArray, params: WallDetectionParams) -> BoolArray:
+def _bumps(x: FloatArray, y: FloatArray, circle: Circle, params: WallDetectionParams) -> BoolArray:
     """Voxels of one wall (ordered by angle) that form an obstacle standing against it.
 
     A bump is a run of voxels reaching more than ``obstacle_wall_distance`` inside the
@@ -200,10 +201,7 @@ def _bumps(x: FloatArray, y: FloatArray, params: WallDetectionParams) -> BoolArr
     depth = params.obstacle_wall_distance
     n = int(x.shape[0])
     out = np.zeros(n, dtype=np.bool_)
-    if depth <= 0.0 or n < 2 * MIN_FLANK_VOXELS + 1:
-        return out
-    circle = _trimmed_circle(x, y)
-    if not circle.valid:
+    if depth <= 0.0 or n < 2 * MIN_FLANK_VOXELS + 1 or not circle.valid:
         return out
     signed = np.hypot(x - circle.cx, y - circle.cy) - circle.r
     car_side = 1.0 if math.hypot(circle.cx, circle.cy) > circle.r else -1.0
@@ -267,7 +265,9 @@ def detect_walls(
         if label == NOISE:
             member[role] = np.zeros(n, dtype=np.bool_)
     # Trimmed circles: an obstacle standing against a wall must not stop the prediction.
-    circles = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
+    fits = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
+    plain = {r: f[0] for r, f in fits.items()}
+    circles = {r: f[1] for r, f in fits.items()}
     others = [int(c) for c in np.unique(labels) if c not in (NOISE, left, right)]
     # Nearest clusters first, so a wall grows outward and each join refines its circle.
     others.sort(key=lambda c: float(np.min(np.hypot(x[labels == c], y[labels == c]))))
@@ -293,20 +293,20 @@ def detect_walls(
             obstacle_masks.append(m)
         elif params.use_prediction_for_walls:
             member[side] = member[side] | m
-            circles[side] = _trimmed_circle(x[member[side]], y[member[side]])
+            plain[side], circles[side] = _trimmed_circle(x[member[side]], y[member[side]])
         else:
             roles[m] = ROLE_ON_WALL
     walls: dict[int, Wall] = {}
     for role in (ROLE_LEFT, ROLE_RIGHT):
         idx = np.flatnonzero(member[role])
         idx = idx[_order(x[idx], y[idx])]
-        bump = _bumps(x[idx], y[idx], params)
+        bump = _bumps(x[idx], y[idx], circles[role], params)
         if bool(bump.any()):
             obstacle_masks.extend(_split(idx[bump], x, y, eps, n))
             idx = idx[~bump]
-        circles[role] = fit_circle(x[idx], y[idx])
+            plain[role] = fit_circle(x[idx], y[idx])
         roles[idx] = role
-        walls[role] = Wall(x[idx], y[idx], circles[role]) if idx.shape[0] else NO_WALL
+        walls[role] = Wall(x[idx], y[idx], plain[role]) if idx.shape[0] else NO_WALL
     obstacles: list[Obstacle] = []
     half = 0.5 * voxel_size
     for m in obstacle_masks:
