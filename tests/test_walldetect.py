@@ -204,3 +204,24 @@ def test_probe_sees_every_stage_and_hud_payload_is_plain() -> None:
     for key in ("x", "y", "score", "cluster", "role"):
         assert len(hud[key]) == n  # type: ignore[arg-type]
     assert hud["left_circle"] is not None
+
+
+def test_clutter_on_a_simulator_scan_makes_no_phantom_obstacles() -> None:
+    from carctl.config import Config
+    from carctl.messages import Scan
+    from carctl.pipeline.points import scan_to_points
+    from carctl.sim.clutter import Clutter
+    from carctl.sim.track import load_track
+    from carctl.sim.world import World
+
+    world = World(load_track("seed"), Config(), seed=0)
+    scan = world.scan()
+    clean = recognise(scan_to_points(scan, 240.0, 30.0), DEFAULT)
+    for seed in range(10):
+        clutter = Clutter(np.random.default_rng(seed), spurious=0.02, dropout=0.05)
+        ranges = clutter.apply(scan.ranges, scan.angles, world.lidar_pose())
+        noisy = Scan(ranges, scan.angle_min, scan.angle_increment, scan.stamp)
+        r = recognise(scan_to_points(noisy, 240.0, 30.0), DEFAULT)
+        assert r.obstacles == ()
+        assert r.left.n > 0.7 * clean.left.n and r.right.n > 0.7 * clean.right.n
+        assert abs(r.right.circle.r - clean.right.circle.r) < 0.25 * clean.right.circle.r

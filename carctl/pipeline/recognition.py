@@ -72,6 +72,8 @@ def recognise(points: Points, params: LiveParams, probe: Probe | None = None) ->
         params.wall_detection,
         voxel_size=voxels.size,
         eps=cp.cluster_epsilon,
+        counts=voxels.counts,
+        min_points=cp.cluster_minimum_points,
     )
     pr.mark(STAGE_WALLS)
     return Recognition(voxels, clusters, detection)

@@ -43,6 +43,8 @@ MIN_FLANK_VOXELS = 2
 """Fewer voxels than this on either side: the wall may end there, the bump stays wall."""
 FLANK_GAP = 4.0
 """Farthest a flank voxel may be from the bump (the box's shadow hides the wall behind it)."""
+BUMP_DENSITY = 0.3
+"""Least points per voxel of a bump, relative to the wall beside it."""
 TRIM_ROUNDS = 2
 """Refits of the trimmed wall circle."""
 TRIM_KEEP = 0.8
@@ -189,13 +191,23 @@ def _stands_off_line(
     return float(off.max()) > depth
 
 
-def _bumps(x: FloatArray, y: FloatArray, circle: Circle, params: WallDetectionParams) -> BoolArray:
+def _bumps(
+    x: FloatArray,
+    y: FloatArray,
+    counts: FloatArray,
+    circle: Circle,
+    params: WallDetectionParams,
+    min_voxels: int,
+) -> BoolArray:
     """Voxels of one wall (ordered by angle) that form an obstacle standing against it.
 
     A bump is a run of voxels reaching more than ``obstacle_wall_distance`` inside the
     (trimmed) wall circle toward the car, up to the voxels back on the wall (within half
     that distance) on both sides, which must lie on one straight line. The line
-    test keeps corners: the two legs of an L are not collinear. Obstacles against a
+    test keeps corners: the two legs of an L are not collinear. A bump needs
+    ``min_voxels`` voxels as dense as ``BUMP_DENSITY`` of its flanks (points per voxel):
+    spurious returns next to a wall are single points, an obstacle's face is about as
+    dense as the wall beside it. Obstacles against a
     tightly curved wall stay part of it (the car keeps clear of wall points anyway).
     """
     depth = params.obstacle_wall_distance
@@ -229,6 +241,8 @@ def _bumps(x: FloatArray, y: FloatArray, circle: Circle, params: WallDetectionPa
         if before.shape[0] < MIN_FLANK_VOXELS or after.shape[0] < MIN_FLANK_VOXELS:
             continue
         flanks = np.concatenate((before, after))
+        if e - s < min_voxels or counts[s:e].mean() < BUMP_DENSITY * counts[flanks].mean():
+            continue
         near_before = float(np.hypot(x[before[-1]] - x[s], y[before[-1]] - y[s]))
         near_after = float(np.hypot(x[after[0]] - x[e - 1], y[after[0]] - y[e - 1]))
         if max(near_before, near_after) > FLANK_GAP:
@@ -249,12 +263,16 @@ def detect_walls(
     params: WallDetectionParams,
     voxel_size: float = 0.0,
     eps: float = 0.5,
+    counts: IntArray | None = None,
+    min_points: int = 3,
 ) -> WallDetection:
     """Classify the clusters of the voxels (centres ``x``, ``y``, DBSCAN ``labels``).
 
-    ``voxel_size`` widens obstacle boxes from voxel centres to voxel edges; ``eps`` (the
-    clustering radius) splits voxels cut out of a wall into separate obstacles.
+    ``voxel_size`` widens obstacle boxes from voxel centres to voxel edges; ``eps`` and
+    ``min_points`` (the clustering's) split voxels cut out of a wall into obstacles;
+    ``counts`` (points per voxel, all equal when None) tells a bump from spurious returns.
     """
+    density = np.ones(x.shape[0]) if counts is None else counts.astype(np.float64)
     n = int(x.shape[0])
     roles = np.zeros(n, dtype=np.int8)
     if n == 0:
@@ -278,14 +296,14 @@ def detect_walls(
         m = labels == c
         side = ROLE_OBSTACLE
         if predict:
-            counts = {
+            on_circle = {
                 r: int((_circle_distance(x[m], y[m], circ) <= thr).sum()) if circ.valid else 0
                 for r, circ in circles.items()
             }
-            n_left, n_right = counts[ROLE_LEFT], counts[ROLE_RIGHT]
+            n_left, n_right = on_circle[ROLE_LEFT], on_circle[ROLE_RIGHT]
             confidence = abs(1.0 - (n_left + 1.0) / (n_right + 1.0))
             best = ROLE_LEFT if n_left > n_right else ROLE_RIGHT
-            if counts[best] >= params.regression_minimum_score and (
+            if on_circle[best] >= params.regression_minimum_score and (
                 confidence > params.minimum_confidence
             ):
                 side = best
@@ -300,7 +318,7 @@ def detect_walls(
     for role in (ROLE_LEFT, ROLE_RIGHT):
         idx = np.flatnonzero(member[role])
         idx = idx[_order(x[idx], y[idx])]
-        bump = _bumps(x[idx], y[idx], circles[role], params)
+        bump = _bumps(x[idx], y[idx], density[idx], circles[role], params, min_points)
         if bool(bump.any()):
             obstacle_masks.extend(_split(idx[bump], x, y, eps, n))
             idx = idx[~bump]
