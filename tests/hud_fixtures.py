@@ -1,0 +1,116 @@
+"""A HUD server on 127.0.0.1 for the web tests, with recording heartbeat sinks."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from aiohttp.test_utils import TestClient, TestServer
+
+from carctl.messages import DriveRequest, Scan
+from carctl.params import ParamStore
+from carctl.web import HudHub, create_app
+
+TOKEN = "test-token-0123456789"
+
+
+@dataclass
+class Hud:
+    hub: HudHub
+    store: ParamStore
+    client: TestClient[Any, Any]
+    beats: list[tuple[str, float]] = field(default_factory=list)
+    releases: list[str] = field(default_factory=list)
+
+    @property
+    def base(self) -> str:
+        return str(self.client.make_url("/"))
+
+
+@contextlib.asynccontextmanager
+async def running_hud(
+    tmp_path: Path, *, beat_result: bool = True, **kwargs: Any
+) -> AsyncIterator[Hud]:
+    """``beat_result`` is what the heartbeat sink answers (False: another client holds)."""
+    hub = HudHub()
+    store = ParamStore(persist_to=tmp_path / "params.json")
+    beats: list[tuple[str, float]] = []
+    releases: list[str] = []
+
+    def on_heartbeat(client: str, now: float) -> bool:
+        beats.append((client, now))
+        return beat_result
+
+    app = create_app(
+        hub,
+        store=store,
+        token=TOKEN,
+        presets_dir=tmp_path / "presets",
+        on_heartbeat=on_heartbeat,
+        on_release=releases.append,
+        **kwargs,
+    )
+    client: TestClient[Any, Any] = TestClient(TestServer(app, host="127.0.0.1"))
+    await client.start_server()
+    try:
+        yield Hud(hub, store, client, beats, releases)
+    finally:
+        await client.close()
+
+
+def telemetry_row(i: int) -> dict[str, Any]:
+    t = i * 0.02
+    return {
+        "Datapoint": i,
+        "Time": t,
+        "Speed": 2.0 + math.sin(t),
+        "Maxspeed": 4.0,
+        "Acceleration": math.cos(t),
+        "AccelerationSmooth": math.cos(t) * 0.8,
+        "Angle": 10 * math.sin(t / 2),
+        "RPM": 12000.0 + i,
+        "Distance": 2.0 * t,
+        "DriveMode": "AUTONOMOUS",
+        "Safety": "ok",
+        "VIn": 12.1,
+        "Lap": i // 200,
+        "LapTime": 4.0 if i >= 200 else None,
+        "Extra": float("nan"),
+    }
+
+
+def fake_scan(stamp: float) -> tuple[Scan, DriveRequest]:
+    n = 1081
+    ranges = np.full(n, 3.0)
+    ranges[::50] = np.inf
+    scan = Scan(ranges, -math.radians(135), math.radians(0.25), stamp)
+    debug = {
+        "left_points": [[1.0, 1.5], [2.0, 1.5]],
+        "right_points": [[1.0, -1.5], [2.0, -1.5]],
+        "left_circle": {"cx": 0.0, "cy": 5.0, "r": 3.5},
+        "right_circle": None,
+        "curve_entry": [3.0, 0.0],
+        "predicted": [1.2, 0.0],
+        "target": [1.2, 0.1],
+        "curve": "left",
+        "limited_by": "max_speed",
+        "speed_terms": {"ignored": 1.0},
+    }
+    return scan, DriveRequest(2.0, 0.1, stamp, 4.0, "max_speed", debug)
+
+
+async def publish_forever(hub: HudHub, hz: float = 50.0) -> None:
+    """The fake runtime: telemetry at ``hz``, a scan every other row."""
+    i = 0
+    while True:
+        hub.publish_telemetry(telemetry_row(i))
+        if i % 2 == 0:
+            hub.publish_scan(*fake_scan(i * 0.02))
+        i += 1
+        await asyncio.sleep(1.0 / hz)
