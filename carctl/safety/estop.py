@@ -3,10 +3,10 @@
 The seed braked for anything within a fixed 0.7 m window ahead, which is too late at 7 m/s
 and too eager at walking pace. Here the window is the corridor the car sweeps along its
 current steering arc (its width plus a margin each side) out to the distance it needs to
-stop, v²/(2 μ g) plus a margin, measured from the front bumper. A straight corridor (or
-only the current arc) would brake for the outer wall at every turn-in, so the stop fires
-only when no arc within the tyres' steering limit at this speed is free that far: the car
-can then neither steer round the object nor stop short of it any later. The stop holds
+stop, v²/(2 μ g) plus a margin, measured from the front bumper along the arc. A straight
+corridor would brake for the outer wall in every curve, and at turn-in the requested arc
+still points at it, so the stop fires only if every arc from straight on to the tightest
+the tyres allow on the requested side is blocked. The stop holds
 until the corridor has been clear for a hold time, so a flickering return cannot make the
 car lurch.
 """
@@ -21,7 +21,8 @@ from carctl.config import CarConfig, SafetyConfig
 from carctl.messages import Scan
 from carctl.pipeline.physics import G, steering_limit
 
-ESCAPE_ARCS = 7  # arcs sampled across the steering range
+STRAIGHT = 0.02  # rad: a request this small is driving straight on
+TIGHTER_ARCS = 6  # arcs tried from straight on to the tyres' limit
 
 
 def stopping_distance(speed: float, mu: float, margin: float) -> float:
@@ -47,7 +48,7 @@ class EmergencyStop:
             return False
         if scan is not None and abs(speed) >= self.config.estop_min_speed and speed > 0:
             reach = stopping_distance(speed, mu, self.config.estop_margin)
-            self.nearest = self._best_escape(scan, speed, mu, steering)
+            self.nearest = self._free_path(scan, speed, mu, steering)
             if self.nearest < reach:
                 self._last_hit = now
         self.active = now - self._last_hit < self.config.estop_hold
@@ -55,8 +56,8 @@ class EmergencyStop:
 
     def _nearest_in_corridor(self, scan: Scan, steering: float) -> float:
         """Path distance from the front bumper to the closest return inside the corridor."""
-        r = scan.ranges
-        valid = np.isfinite(r) & (r >= scan.range_min)
+        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
+        r = np.where(valid, scan.ranges, 0.0)
         x = r * np.cos(scan.angles) + self.mount_x
         y = r * np.sin(scan.angles)
         half = self.car.width / 2.0 + self.config.estop_side_margin
@@ -74,14 +75,19 @@ class EmergencyStop:
             return float("inf")
         return float(np.min(along[inside]))
 
-    def _best_escape(self, scan: Scan, speed: float, mu: float, steering: float) -> float:
-        """The longest free path among the reachable arcs (the current one included)."""
+    def _free_path(self, scan: Scan, speed: float, mu: float, steering: float) -> float:
+        """The longest free path over the arcs from straight on, through the requested one,
+        to the tightest the tyres allow on that side: the driver's steering is a momentary
+        correction, not a promise to hold one arc for metres."""
+        if abs(steering) < STRAIGHT:
+            return self._nearest_in_corridor(scan, 0.0)
         limit = min(self.car.max_steering_angle, steering_limit(speed, mu, self.car.wheelbase))
-        arcs = [steering, *np.linspace(-limit, limit, ESCAPE_ARCS).tolist()]
+        tightest = math.copysign(max(limit, abs(steering)), steering)
+        arcs = [steering, *np.linspace(0.0, tightest, TIGHTER_ARCS).tolist()]
         return max(self._nearest_in_corridor(scan, float(a)) for a in arcs)
 
     @property
     def state(self) -> str:
         if not self.config.emergency_stop:
             return "off"
-        return f"STOP (free path {self.nearest:.2f} m)" if self.active else "clear"
+        return f"STOP (object {self.nearest:.2f} m)" if self.active else "clear"

@@ -118,7 +118,16 @@ class Supervisor:
             self._was_cutoff = True
             faults.append("battery at cut-off")
         moving_speed = max(inp.speed, inp.vesc.speed if fresh_vesc and inp.vesc else 0.0)
-        self.estop.update(inp.scan, moving_speed, inp.mu, now, inp.steering)
+        # The arc the driver asks for: after a braked tick the commanded steering is
+        # centred, and a straight corridor would find the outer wall of the curve.
+        # Its speed too: a driver already asking to slow down has the controller braking
+        # at the tyres' limit; the stop is for one that keeps its speed toward an object.
+        req = inp.request
+        arc = inp.steering
+        if req is not None and finite_request(req):
+            arc = req.steering
+            moving_speed = min(moving_speed, max(req.speed, 0.0))
+        self.estop.update(inp.scan, moving_speed, inp.mu, now, arc)
         # The simulator's autodrive stands for an operator who re-presses as soon as the
         # fault is gone; every human source must really be released first.
         allowed = self.latch.update(faults, dm.held and dm.source != "autodrive")
