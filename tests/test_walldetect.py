@@ -11,6 +11,7 @@ from carctl.pipeline.walldetect import (
     ROLE_NOISE,
     ROLE_OBSTACLE,
     ROLE_ON_WALL,
+    ROLE_OUTSIDE,
     ROLE_RIGHT,
     ROLE_WALL_PIECE,
     detect_walls,
@@ -225,3 +226,30 @@ def test_clutter_on_a_simulator_scan_makes_no_phantom_obstacles() -> None:
         assert r.obstacles == ()
         assert r.left.n > 0.7 * clean.left.n and r.right.n > 0.7 * clean.right.n
         assert abs(r.right.circle.r - clean.right.circle.r) < 0.25 * clean.right.circle.r
+
+
+def test_something_seen_through_a_gap_in_a_wall_is_outside_not_an_obstacle() -> None:
+    # A reflective or missing section of the left wall (x 3..4.5) shows a box behind it.
+    behind = box(5.0, 1.6, 0.5, 0.3)
+    scene = points(
+        segment(-1.0, 1.0, 3.0, 1.0),
+        segment(4.5, 1.0, 8.0, 1.0),
+        segment(-1.0, -1.0, 8.0, -1.0),
+        behind,
+    )
+    r = _run(scene)
+    assert r.obstacles == ()
+    assert (r.detection.roles == ROLE_OUTSIDE).sum() >= 2
+    assert float(r.left.x.max()) > 7.0  # the wall beyond the gap still joined
+
+
+def test_obstacle_just_past_the_end_of_a_wall_is_kept() -> None:
+    # The left wall ends at x = 3 (a left turn opens); a box on the track beyond it,
+    # at a bearing the wall does not cover, is a real obstacle.
+    scene = points(
+        segment(-1.0, 1.0, 3.0, 1.0),
+        segment(-1.0, -1.0, 8.0, -1.0),
+        box(4.0, 0.4, 0.5, 0.3),
+    )
+    r = _run(scene)
+    assert len(r.obstacles) == 1 and 3.85 < r.obstacles[0].x_min < 4.1

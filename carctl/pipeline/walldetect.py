@@ -36,6 +36,8 @@ ROLE_ON_WALL = 4
 """On a wall circle, so not an obstacle, but not joined (``use_prediction_for_walls`` off)."""
 ROLE_WALL_PIECE = 5
 """Too big for an obstacle (``max_obstacle_size``): a piece of wall that did not join."""
+ROLE_OUTSIDE = 6
+"""Behind a wall as seen from the car (reflections, the next straight): off the track."""
 
 FLANK_VOXELS = 3
 """Wall voxels taken each side of a bump to judge whether the wall runs on straight past it."""
@@ -252,6 +254,24 @@ def _bumps(
     return out
 
 
+def _behind(ob: Obstacle, wall: Wall, margin: float) -> bool:
+    """True when the wall runs past both sides of the obstacle's bearing, nearer the car.
+
+    The wall's range is interpolated over bearing between its voxels, so a reflective
+    section (whose own beams come back long) still hides what appears behind it. An
+    obstacle at a bearing the wall does not cover, such as just past a curve entry, is
+    never behind it.
+    """
+    if wall.n < 2:
+        return False
+    angles = np.arctan2(wall.y, wall.x)
+    bearing = math.atan2(ob.cy, ob.cx)
+    if not float(angles[0]) < bearing < float(angles[-1]):
+        return False
+    wall_range = float(np.interp(bearing, angles, np.hypot(wall.x, wall.y)))
+    return math.hypot(ob.cx, ob.cy) > wall_range + margin
+
+
 def _order(x: FloatArray, y: FloatArray) -> IntArray:
     return np.argsort(np.arctan2(y, x), kind="stable").astype(np.int64)
 
@@ -331,6 +351,8 @@ def detect_walls(
         ob = _obstacle(x[m], y[m], half)
         if ob.size > params.max_obstacle_size:
             roles[m] = ROLE_WALL_PIECE
+        elif any(_behind(ob, w, thr) for w in walls.values()):
+            roles[m] = ROLE_OUTSIDE
         else:
             roles[m] = ROLE_OBSTACLE
             obstacles.append(ob)
