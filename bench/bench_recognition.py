@@ -2,7 +2,8 @@
 
 points → voxels → DBSCAN → walls, on the seed track's start scan and on the same scan with
 clutter (2 % spurious returns, 5 % dropouts) and on scans at a few poses around the lap;
-also scikit-learn's DBSCAN on the same voxels, the reason ``carctl/pipeline/clusters.py``
+recognition plus the current WF5 step (an upper bound of the whole chain); and
+scikit-learn's DBSCAN on the same voxels, the reason ``carctl/pipeline/clusters.py``
 has its own. The budget for the whole chain including WF5 is p99 <= 2.5 ms.
 
     .venv/bin/python bench/bench_recognition.py [--n 2000] [--json]
@@ -80,6 +81,32 @@ def time_chain(scan: Scan, params: LiveParams, n: int) -> dict[str, object]:
     return out
 
 
+def time_with_wf5(scan: Scan, params: LiveParams, n: int) -> dict[str, float]:
+    """Recognition plus today's WF5 step on the same scan: an upper bound of the whole chain.
+
+    WF5 still splits its walls itself (its ``use_voxel`` mode is not wired yet), so this
+    counts its own points and wall split too; with the integration they are replaced.
+    """
+    from carctl.config import Config
+    from carctl.pipeline.base import VehicleEstimate
+    from carctl.pipeline.registry import DRIVERS
+
+    driver = DRIVERS["wf5"](Config().car)
+    est = VehicleEstimate(speed=5.0)
+    wf = params.wall_following
+    times: list[float] = []
+    for k in range(n + 20):
+        timed = Scan(
+            scan.ranges, scan.angle_min, scan.angle_increment, scan.stamp + 0.025 * (k + 1)
+        )
+        t0 = time.perf_counter()
+        recognise(scan_to_points(timed, wf.usable_laser_range, wf.max_laser_range), params)
+        driver.step(timed, params, est)
+        if k >= 20:
+            times.append(time.perf_counter() - t0)
+    return _pct(times)
+
+
 def time_sklearn(scan: Scan, params: LiveParams, n: int) -> dict[str, float]:
     """scikit-learn's DBSCAN on the same voxels, for comparison with ours."""
     from sklearn.cluster import DBSCAN
@@ -105,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, object] = {}
     for name, scan in scans().items():
         results[name] = time_chain(scan, params, args.n)
+    results["recognition+wf5@start"] = time_with_wf5(scans()["start"], params, args.n)
     results["sklearn_dbscan@start"] = time_sklearn(scans()["start"], params, max(200, args.n // 4))
     if args.json:
         print(json.dumps({"latency_ms": results}, indent=2))
