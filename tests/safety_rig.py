@@ -1,0 +1,199 @@
+"""The whole stack against the simulated car in real time, with a scripted gamepad, for
+fault injection: it records every motor command with its clock time and tick number."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from carctl.clock import MonotonicClock
+from carctl.config import Config
+from carctl.control import CONTROL_DT
+from carctl.hw.gamepad import (
+    ABS_RZ,
+    EV_ABS,
+    EV_KEY,
+    EventSource,
+    Gamepad,
+    ScriptedSource,
+    xbox_info,
+)
+from carctl.messages import MotorCommand
+from carctl.params import ParamStore
+from carctl.runtime import Runtime
+from carctl.sim.devices import SimulatedCar
+from carctl.sim.protocol import config_for_fakes
+from carctl.sim.track import load_track
+from carctl.sim.world import World
+
+BUTTON_CODES = {"lb": 310, "rb": 311}
+JITTER = 0.03  # s a loaded 2-core machine may add to a real-time wake-up
+
+
+@dataclass(frozen=True)
+class Sent:
+    t: float
+    tick: int
+    braking: bool
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def record(name: str, seconds: float, ticks: int | None = None, note: str = "") -> None:
+    """Append a measured reaction time to $CARCTL_SAFETY_TABLE (the README table)."""
+    path = os.environ.get("CARCTL_SAFETY_TABLE")
+    if path:
+        with open(path, "a", encoding="utf-8") as f:
+            t = "" if ticks is None else str(ticks)
+            f.write(f"{name}|{seconds * 1000:.1f}|{t}|{note}\n")
+
+
+def base_config(**safety: Any) -> Config:
+    cfg = Config()
+    return cfg.model_copy(
+        update={
+            "safety": cfg.safety.model_copy(update=safety),
+            "lidar": cfg.lidar.model_copy(update={"reconnect_max": 0.2, "scan_timeout": 0.3}),
+            "vesc": cfg.vesc.model_copy(update={"reconnect_max": 0.2}),
+            "gamepad": cfg.gamepad.model_copy(update={"rescan_interval": 0.05}),
+        }
+    )
+
+
+class Rig:
+    def __init__(
+        self, tmp_path: Path, *, config: Config | None = None, pad: bool = True, seed: int = 3
+    ) -> None:
+        self.clock = MonotonicClock()
+        self.base = config or base_config()
+        self.world = World(load_track("seed"), self.base, seed=seed)
+        self.car = SimulatedCar(
+            self.world, self.clock, lidar_port=free_port(), vesc_link=tmp_path / "vesc"
+        )
+        self.pads: list[ScriptedSource] = [ScriptedSource(xbox_info())] if pad else []
+        self.sent: list[Sent] = []
+        self.runtime: Runtime | None = None
+        self.braked_at = float("inf")  # the first brake command after the fault
+
+    @property
+    def rt(self) -> Runtime:
+        assert self.runtime is not None
+        return self.runtime
+
+    @property
+    def pad(self) -> ScriptedSource:
+        return self.pads[-1]
+
+    def discover(self) -> list[EventSource]:
+        return [p for p in self.pads if not p.gone]
+
+    def gamepad(self, config: Config) -> Gamepad:
+        return Gamepad(config.gamepad, self.clock, discover=self.discover)
+
+    def runtime_config(self) -> Config:
+        return config_for_fakes(self.base, self.car)
+
+    async def __aenter__(self) -> Rig:
+        await self.car.start()
+        config = self.runtime_config()
+        store = ParamStore()
+        store.set("general.driver", "wf5")
+        self.runtime = Runtime(config, store, self.clock, gamepad=self.gamepad(config))
+        self.watch(self.runtime)
+        await self.runtime.start()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self.runtime is not None:
+            await self.runtime.stop()
+        await self.car.stop()
+
+    def watch(self, runtime: Runtime) -> None:
+        """Record every command the control loop hands to the VESC client."""
+        send = runtime.vesc.send
+
+        def recording(cmd: MotorCommand) -> bool:
+            self.sent.append(Sent(self.clock.now(), runtime.ticks, cmd.brake_current is not None))
+            return send(cmd)
+
+        runtime.vesc.send = recording  # type: ignore[method-assign,assignment]
+
+    # --- the operator ---------------------------------------------------------------------
+
+    def button(self, name: str, down: bool) -> None:
+        self.pad.push((EV_KEY, BUTTON_CODES[name], int(down)))
+
+    def throttle(self, value: float) -> None:
+        self.pad.push((EV_ABS, ABS_RZ, round(value * 1023)))
+
+    def plug_in(self) -> None:
+        self.pads.append(ScriptedSource(xbox_info()))
+
+    async def until(self, pred: Callable[[], bool], within: float = 4.0) -> None:
+        async with asyncio.timeout(within):
+            # The conditions are the simulated world's and the runtime's state; neither
+            # has an event to wait on, so poll at half a control tick.
+            while not pred():  # noqa: ASYNC110
+                await asyncio.sleep(0.005)
+
+    def held(self, name: str) -> bool:
+        s = self.rt.gamepad.latest
+        return s is not None and s.pressed(name)
+
+    async def press(self, name: str = "rb") -> None:
+        """A fresh press: release first (re-arms the latch), then hold."""
+        self.button(name, False)
+        await self.until(lambda: not self.held(name))
+        await asyncio.sleep(3 * CONTROL_DT)
+        self.button(name, True)
+        await self.until(lambda: self.held(name))
+
+    async def drive(self, speed: float = 2.0, button: str = "rb") -> None:
+        await self.until(lambda: "waiting" not in self.rt.status.reason)
+        await self.press(button)
+        await self.until(lambda: self.world.state.speed > speed, within=6.0)
+
+    # --- measurements ---------------------------------------------------------------------
+
+    def mark(self) -> tuple[float, int]:
+        return self.clock.now(), self.rt.ticks
+
+    async def brake_after(self, mark: tuple[float, int], within: float = 2.0) -> tuple[float, int]:
+        """Seconds and ticks from ``mark`` to the first brake command after it."""
+        t0, tick0 = mark
+
+        def first() -> Sent | None:
+            return next((s for s in self.sent if s.t >= t0 and s.braking), None)
+
+        await self.until(lambda: first() is not None, within)
+        s = first()
+        assert s is not None
+        self.braked_at = s.t
+        return s.t - t0, s.tick - tick0 + 1
+
+    def moved_since(self, t0: float) -> bool:
+        return any(not s.braking for s in self.sent if s.t >= t0)
+
+    def moved_after_brake(self) -> bool:
+        return self.moved_since(self.braked_at)
+
+    async def stays_braked(self, seconds: float = 0.5) -> None:
+        """Since the fault's brake, whatever came back: no motor command moved the car."""
+        await asyncio.sleep(seconds)
+        assert not self.moved_after_brake()
+        assert self.rt.status.mode == "LOCKED"
