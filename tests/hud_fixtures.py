@@ -86,14 +86,20 @@ def telemetry_row(i: int) -> dict[str, Any]:
 
 
 def fake_scan(stamp: float) -> tuple[Scan, DriveRequest]:
+    """A corridor 2.4 m wide that ends 8 m ahead, as the UST-10LX would see it."""
     n = 1081
-    ranges = np.full(n, 3.0)
+    angles = -math.radians(135) + math.radians(0.25) * np.arange(n)
+    with np.errstate(divide="ignore"):
+        side = 1.2 / np.abs(np.sin(angles))
+        front = np.where(np.cos(angles) > 0, 8.0 / np.cos(angles), np.inf)
+    ranges = np.minimum(side, front)
+    ranges[ranges > 30.0] = np.inf
     ranges[::50] = np.inf
     scan = Scan(ranges, -math.radians(135), math.radians(0.25), stamp)
     debug = {
-        "left_points": [[1.0, 1.5], [2.0, 1.5]],
-        "right_points": [[1.0, -1.5], [2.0, -1.5]],
-        "left_circle": {"cx": 0.0, "cy": 5.0, "r": 3.5},
+        "left_points": [[x, 1.2] for x in np.linspace(0.2, 6.0, 30).tolist()],
+        "right_points": [[x, -1.2] for x in np.linspace(0.2, 6.0, 30).tolist()],
+        "left_circle": {"cx": 0.0, "cy": 5.0, "r": 3.8},
         "right_circle": None,
         "curve_entry": [3.0, 0.0],
         "predicted": [1.2, 0.0],

@@ -208,7 +208,7 @@ async def test_telemetry_message_content(tmp_path: Path) -> None:
         hud.hub.publish_scan(*fake_scan(1.0))
         scan = await _next(ws, "scan")
         assert 0 < len(scan["points"]) <= hud.hub.scan_points
-        assert scan["overlay"]["left_circle"] == {"cx": 0.0, "cy": 5.0, "r": 3.5}
+        assert scan["overlay"]["left_circle"] == {"cx": 0.0, "cy": 5.0, "r": 3.8}
         assert scan["overlay"]["target"] == [1.2, 0.1]
         assert "speed_terms" not in scan["overlay"]
 
@@ -217,7 +217,8 @@ def test_scan_thinning() -> None:
     scan, request = fake_scan(0.0)
     frame = scan_frame(scan, request, max_points=100)
     assert 50 <= len(frame["points"]) <= 100
-    assert all(abs((x * x + y * y) ** 0.5 - 3.0) < 0.02 for x, y in frame["points"])
+    # Every point kept lies on a wall of the corridor (|y| = 1.2 or x = 8), none invented.
+    assert all(abs(abs(y) - 1.2) < 0.01 or abs(x - 8.0) < 0.01 for x, y in frame["points"])
     assert frame["overlay"]["right_circle"] is None
     assert scan_frame(scan, None, 100)["overlay"] == {}
 

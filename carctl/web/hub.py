@@ -11,6 +11,7 @@ happens lazily, at most once per version, and not at all when nobody watches.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import time
 from collections import deque
@@ -20,6 +21,10 @@ from typing import Any
 
 from carctl.messages import DriveRequest, Scan
 from carctl.web.scanview import scan_frame
+
+
+def dumps(msg: dict[str, Any]) -> str:
+    return json.dumps(msg, separators=(",", ":"), allow_nan=False)
 
 
 def json_safe(value: Any) -> Any:
@@ -96,7 +101,7 @@ class HudHub:
         self.telemetry_version = 0
         self._scan: tuple[Scan, DriveRequest | None] | None = None
         self.scan_version = 0
-        self._scan_cache: tuple[int, dict[str, Any]] | None = None
+        self._text_cache: dict[str, tuple[int, str]] = {}
         self.params: dict[str, Any] = {}
         self.params_change: dict[str, Any] = {"changed": {}, "source": ""}
         self.params_version = 0
@@ -152,27 +157,50 @@ class HudHub:
         self.params_version += 1
         self._notify()
 
+    def _cached(
+        self, kind: str, version: int, build: Callable[[], dict[str, Any] | None]
+    ) -> str | None:
+        """Each version is serialised once, however many clients it is sent to."""
+        hit = self._text_cache.get(kind)
+        if hit is None or hit[0] != version:
+            msg = build()
+            if msg is None:
+                return None
+            hit = (version, dumps(msg))
+            self._text_cache[kind] = hit
+        return hit[1]
+
     def telemetry_message(self) -> dict[str, Any] | None:
-        if self._telemetry is None:
+        row = self._telemetry
+        if row is None:
             return None
         return {
             "type": "telemetry",
             "seq": self.telemetry_version,
             "server_time": round(self._clock(), 4),
-            "row": self._telemetry,
+            "row": row,
             "laps": self.laps.summary(),
             "events": list(self.events),
         }
 
+    def telemetry_text(self) -> str | None:
+        """The newest row as JSON, serialised once however many clients receive it."""
+        return self._cached("telemetry", self.telemetry_version, self.telemetry_message)
+
     def scan_message(self) -> dict[str, Any] | None:
         if self._scan is None:
             return None
-        if self._scan_cache is None or self._scan_cache[0] != self.scan_version:
-            scan, request = self._scan
-            frame = scan_frame(scan, request, self.scan_points)
-            frame["seq"] = self.scan_version
-            self._scan_cache = (self.scan_version, frame)
-        return self._scan_cache[1]
+        scan, request = self._scan
+        frame = scan_frame(scan, request, self.scan_points)
+        frame["seq"] = self.scan_version
+        return frame
+
+    def scan_text(self) -> str | None:
+        """The thinned scan as JSON; thinned only when a client wants it, once per scan."""
+        return self._cached("scan", self.scan_version, self.scan_message)
 
     def params_message(self) -> dict[str, Any]:
         return {"type": "params", "values": self.params, **self.params_change}
+
+    def params_text(self) -> str:
+        return self._cached("params", self.params_version, self.params_message) or "{}"

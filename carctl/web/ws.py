@@ -21,7 +21,7 @@ from aiohttp import WSMsgType, web
 from carctl import params as P
 from carctl.tasks import cancel_and_wait
 from carctl.web.auth import origin_ok, token_ok
-from carctl.web.hub import HudHub
+from carctl.web.hub import HudHub, dumps
 from carctl.web.keys import CLIENTS, HUB, SETTINGS, STORE, HudSettings
 
 log = logging.getLogger(__name__)
@@ -44,7 +44,7 @@ def parse(text: str) -> dict[str, Any]:
 
 
 async def _send(ws: web.WebSocketResponse, msg: dict[str, Any]) -> None:
-    await ws.send_str(json.dumps(msg, separators=(",", ":"), allow_nan=False))
+    await ws.send_str(dumps(msg))
 
 
 class _Sender:
@@ -74,22 +74,22 @@ class _Sender:
         hub, settings = self.hub, self.settings
         if hub.params_version != self.sent_params:
             self.sent_params = hub.params_version
-            await _send(self.ws, hub.params_message())
+            await self.ws.send_str(hub.params_text())
         if hub.telemetry_version != self.sent_tel and now >= self.next_tel:
-            msg = hub.telemetry_message()
-            if msg is not None:
+            text = hub.telemetry_text()
+            if text is not None:
                 if self.sent_tel >= 0:
                     hub.counters.frames_skipped += hub.telemetry_version - self.sent_tel - 1
                 self.sent_tel = hub.telemetry_version
                 self.next_tel = now + 1.0 / settings.telemetry_hz
-                await _send(self.ws, msg)
+                await self.ws.send_str(text)
                 hub.counters.frames_sent += 1
         if hub.scan_version != self.sent_scan and now >= self.next_scan:
-            frame = hub.scan_message()
+            frame = hub.scan_text()
             if frame is not None:
                 self.sent_scan = hub.scan_version
                 self.next_scan = now + 1.0 / settings.scan_hz
-                await _send(self.ws, frame)
+                await self.ws.send_str(frame)
         waits = []
         if hub.telemetry_version != self.sent_tel:
             waits.append(self.next_tel)

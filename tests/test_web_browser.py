@@ -1,0 +1,140 @@
+"""The HUD in a real headless Chromium against a server on 127.0.0.1 fed by a fake runtime."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing
+from tests.hud_fixtures import TOKEN, Hud, publish_forever, running_hud
+
+pytestmark = pytest.mark.skipif(missing() is not None, reason=missing() or "")
+SLIDER = '[data-name="wall_following.max_speed"] input[type=range]'
+BOX = '[data-name="wall_following.max_speed"] input[type=number]'
+
+
+@contextlib.asynccontextmanager
+async def hud_page(tmp_path: Path, token: str) -> AsyncIterator[tuple[Hud, Any]]:
+    from playwright.async_api import async_playwright
+
+    async with running_hud(tmp_path) as hud, async_playwright() as pw:
+        publisher = asyncio.create_task(publish_forever(hud.hub, hz=25.0))
+        browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = await browser.new_page(viewport={"width": 1366, "height": 768})
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            await page.goto(f"{hud.base}#token={token}")
+            await page.wait_for_selector("body[data-ready='1']")
+            await page.wait_for_selector("#conn.ok")
+            yield hud, page
+            assert errors == [], errors
+        finally:
+            publisher.cancel()
+            await browser.close()
+
+
+async def eventually(check: Callable[[], bool]) -> None:
+    """Poll ``check`` for up to 5 s (the browser and the server share one slow machine)."""
+    for _ in range(250):
+        if check():
+            return
+        await asyncio.sleep(0.02)
+    raise AssertionError("condition not met within 5 s")
+
+
+async def box_shows(page: Any, value: float) -> None:
+    """Poll from Python: the HUD's CSP (no eval) rules out string predicates in the page."""
+    for _ in range(100):
+        if float(await page.input_value(BOX)) == value:
+            return
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"the box shows {await page.input_value(BOX)}, not {value}")
+
+
+async def drag_slider(page: Any, fraction: float) -> None:
+    slider = page.locator(SLIDER)
+    await slider.scroll_into_view_if_needed()
+    box = await slider.bounding_box()
+    y = box["y"] + box["height"] / 2
+    await page.mouse.move(box["x"] + box["width"] * 0.45, y)
+    await page.mouse.down()
+    for step in range(1, 11):
+        x0 = 0.45 + (fraction - 0.45) * step / 10
+        await page.mouse.move(box["x"] + box["width"] * x0, y)
+    await page.mouse.up()
+
+
+async def test_hud_loads_updates_and_tunes(tmp_path: Path) -> None:
+    async with hud_page(tmp_path, TOKEN) as (hud, page):
+        first = await page.text_content("#speed")
+        await asyncio.sleep(0.3)
+        assert await page.text_content("#speed") != first  # the value is live
+        assert await page.text_content("#mode") == "AUTONOMOUS"
+        assert await page.locator("#plot-speed canvas").count() >= 1
+        assert await page.locator("#param-groups details.group").count() == 7
+
+        await drag_slider(page, 0.2)
+        await eventually(lambda: hud.store.current.wall_following.max_speed < 9.0)
+        shown = float(await page.input_value(SLIDER))
+        await eventually(lambda: hud.store.current.wall_following.max_speed == shown)
+        value = hud.store.current.wall_following.max_speed  # the slider's last value won
+        assert 0.0 < value < 9.0
+        await box_shows(page, value)
+
+        await page.fill(BOX, "99")
+        await page.press(BOX, "Enter")
+        await page.wait_for_selector("#toast.bad:not([hidden])")
+        assert "20" in (await page.text_content("#toast") or "")  # the reason: ≤ 20
+        assert hud.store.current.wall_following.max_speed == value  # nothing applied
+        await box_shows(page, value)
+
+
+async def test_hold_to_drive_beats_and_release_stops(tmp_path: Path) -> None:
+    async with hud_page(tmp_path, TOKEN) as (hud, page):
+        hold = page.locator("#hold")
+        await hold.scroll_into_view_if_needed()
+        await hold.hover()
+        await page.mouse.down()
+        await asyncio.sleep(0.5)
+        held = len(hud.beats)
+        assert held >= 6, held  # every 50 ms while held
+        await page.mouse.up()
+        await eventually(lambda: len(hud.releases) >= 1)
+        after = len(hud.beats)
+        await asyncio.sleep(0.3)
+        assert len(hud.beats) == after  # releasing stops the heartbeats
+
+        await page.keyboard.down("Space")
+        await asyncio.sleep(0.3)
+        assert len(hud.beats) >= after + 3
+        await page.keyboard.up("Space")
+        await eventually(lambda: len(hud.releases) >= 2)
+        stopped = len(hud.beats)
+        await asyncio.sleep(0.2)
+        assert len(hud.beats) == stopped
+
+
+async def test_wrong_token_refused(tmp_path: Path) -> None:
+    async with hud_page(tmp_path, "wrong-token") as (hud, page):
+        before = hud.store.current
+        await drag_slider(page, 0.2)
+        await page.wait_for_selector("#toast.bad:not([hidden])")
+        assert "token" in (await page.text_content("#toast") or "")
+        await hud_hold(page, 0.3)
+        assert hud.beats == []
+        assert hud.store.current == before
+        # The page shows the server's value again, not the refused one.
+        await box_shows(page, before.wall_following.max_speed)
+
+
+async def hud_hold(page: Any, seconds: float) -> None:
+    await page.locator("#hold").hover()
+    await page.mouse.down()
+    await asyncio.sleep(seconds)
+    await page.mouse.up()
