@@ -376,7 +376,7 @@ def test_loaded_turn_limits_the_speed_change_to_the_friction_circle() -> None:
     req = _step(g.cast(g.curve(2.0)), speed=6.0, params=params)
     lateral = physics.lateral_acceleration(6.0, req.steering, 0.325)
     assert lateral > wf5.LOADED_SHARE * mu * physics.G
-    loss = physics.longitudinal_room(6.0, req.steering, mu, 0.325, wf5.BRAKE_FLOOR)
+    loss = physics.longitudinal_room(6.0, req.steering, wf5.BRAKE_GRIP * mu, 0.325, wf5.BRAKE_FLOOR)
     assert req.limited_by.endswith("+grip")
     assert req.speed == pytest.approx(6.0 - loss * wf5.SCAN_PERIOD)
 

@@ -100,6 +100,9 @@ def analyse_curve(walls: Walls, left: Circle, right: Circle, proportion: float) 
 PREVIEW_STEP = 0.5
 """Spacing (m) of the traced centre points."""
 
+PREVIEW_STRIDE = 2
+"""The trace measures distances to every 2nd wall point."""
+
 PREVIEW_STEPS = 24
 """Traced centre points: 12 m ahead, past the braking distance from the top speed."""
 
@@ -137,11 +140,33 @@ def trace_centre(
     width = math.hypot(lx - rx, ly - ry)
     half = width / 2.0
     xs, ys = [(lx + rx) / 2.0], [(ly + ry) / 2.0]
+    # Both walls in one array, so each step measures all distances in one pass. Points
+    # beyond the trace's reach plus a width are never near enough to count: drop them.
+    reach = math.hypot(xs[0], ys[0]) + steps * step + width
+    # Every other return: 0.5° apart they still trace a wall to a few centimetres.
+    lwx, lwy = walls.left_x[::PREVIEW_STRIDE], walls.left_y[::PREVIEW_STRIDE]
+    rwx, rwy = walls.right_x[::PREVIEW_STRIDE], walls.right_y[::PREVIEW_STRIDE]
+    keep_l = lwx**2 + lwy**2 <= reach * reach
+    keep_r = rwx**2 + rwy**2 <= reach * reach
+    px = np.concatenate((lwx[keep_l], rwx[keep_r]))
+    py = np.concatenate((lwy[keep_l], rwy[keep_r]))
+    n_left = int(np.count_nonzero(keep_l))
+    if n_left == 0 or n_left == px.shape[0]:
+        return CentrePreview(np.asarray(xs), np.asarray(ys), np.zeros(1), np.zeros(1))
+    d2 = np.empty_like(px)
+    tmp = np.empty_like(px)
     hx, hy = 1.0, 0.0
     for _ in range(steps):
         qx, qy = xs[-1] + step * hx, ys[-1] + step * hy
-        lx, ly, dl = _nearest(walls.left_x, walls.left_y, qx, qy)
-        rx, ry, dr = _nearest(walls.right_x, walls.right_y, qx, qy)
+        np.subtract(px, qx, out=d2)
+        np.multiply(d2, d2, out=d2)
+        np.subtract(py, qy, out=tmp)
+        np.multiply(tmp, tmp, out=tmp)
+        np.add(d2, tmp, out=d2)
+        kl = int(d2[:n_left].argmin())
+        kr = n_left + int(d2[n_left:].argmin())
+        lx, ly, dl = float(px[kl]), float(py[kl]), float(d2[kl])
+        rx, ry, dr = float(px[kr]), float(py[kr]), float(d2[kr])
         # A wall point counts where it lies beside q, not behind it (the apex once passed).
         left_seen = dl <= width * width and abs((lx - qx) * hx + (ly - qy) * hy) <= step
         right_seen = dr <= width * width and abs((rx - qx) * hx + (ry - qy) * hy) <= step
@@ -150,8 +175,8 @@ def trace_centre(
         elif left_seen or right_seen:
             # The other wall is hidden (behind the apex of a bend): keep half a width off
             # the wall that is seen.
-            wx, wy, d2 = (lx, ly, dl) if left_seen else (rx, ry, dr)
-            d = math.sqrt(d2)
+            wx, wy, dw2 = (lx, ly, dl) if left_seen else (rx, ry, dr)
+            d = math.sqrt(dw2)
             if d < 1e-6:
                 break
             cx, cy = wx + (qx - wx) / d * half, wy + (qy - wy) / d * half

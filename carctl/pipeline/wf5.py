@@ -34,6 +34,10 @@ BRAKE_SHARE = 0.6
 """Share of μ g the braking point plans with: braking into a bend must leave grip for
 turning in, and the bend's radius is only known roughly until the car is in it."""
 
+BRAKE_GRIP = 0.85
+"""Share of μ the friction circle is drawn with for braking in a turn: braking moves load
+off the rear axle, which then slides first and spins the car."""
+
 ACCEL_FLOOR = 0.1
 BRAKE_FLOOR = 0.3
 """Shares of μ g always left for speeding up and for braking in a turn, whatever the
@@ -333,7 +337,7 @@ class Wf5Driver:
         speed = terms[limited_by]
         if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
             gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR)
-            loss = physics.longitudinal_room(v0, steering, mu, wheelbase, BRAKE_FLOOR)
+            loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
             if speed < v0 - loss * SCAN_PERIOD:
                 speed, limited_by = v0 - loss * SCAN_PERIOD, limited_by + "+grip"
             elif speed > v0 + gain * SCAN_PERIOD:
