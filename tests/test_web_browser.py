@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
@@ -138,3 +139,87 @@ async def hud_hold(page: Any, seconds: float) -> None:
     await page.mouse.down()
     await asyncio.sleep(seconds)
     await page.mouse.up()
+
+
+async def test_hold_to_drive_moves_the_simulated_car(tmp_path: Path) -> None:
+    """The whole stack: simulator, runtime, safety supervisor, HUD, Chromium."""
+    from playwright.async_api import async_playwright
+
+    from carctl.clock import MonotonicClock
+    from carctl.config import Config
+    from carctl.params import ParamStore
+    from carctl.runtime import Runtime
+    from carctl.sim.devices import SimulatedCar
+    from carctl.sim.protocol import run_protocol
+    from carctl.sim.runner import Referee
+    from carctl.sim.telemetry import with_sim_truth
+    from carctl.sim.track import load_track
+    from carctl.sim.world import World
+    from carctl.telemetry.stats import TelemetryStats
+    from carctl.web import HudHub, bound_port, create_app, start_site
+    from carctl.web.feed import feed
+
+    config, store, clock = Config(), ParamStore(), MonotonicClock()
+    world = World(load_track("seed"), config, [], seed=0)
+    referee = Referee(world, 1000, track_name="seed", driver_name="wf5")
+    stop, ready = asyncio.Event(), asyncio.Event()
+    runtimes: list[Runtime] = []
+
+    def on_ready(car: SimulatedCar, runtime: Runtime | None) -> None:
+        assert runtime is not None
+        runtimes.append(runtime)
+        ready.set()
+
+    sim = asyncio.create_task(
+        run_protocol(
+            world, config, store, referee, autodrive=False, until_done=False,
+            clock=clock, on_ready=on_ready, stop=stop, out=io.StringIO(),
+        )
+    )  # fmt: skip
+    runner = feeder = None
+    try:
+        await asyncio.wait_for(ready.wait(), 10.0)
+        runtime = runtimes[0]
+        hub = HudHub()
+        app = create_app(
+            hub,
+            store=store,
+            token=TOKEN,
+            presets_dir=tmp_path,
+            on_heartbeat=runtime.heartbeat.beat,
+            on_release=runtime.heartbeat.release,
+            clock=clock.now,
+        )
+        runner = await start_site(app, "127.0.0.1", 0)
+        stats = TelemetryStats.for_config(config)
+        frame = lambda: with_sim_truth(runtime.telemetry_frame(), world)  # noqa: E731
+        feeder = asyncio.create_task(feed(hub, runtime, stats, 0.05, frame))
+        async with async_playwright() as pw:
+            browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                page = await browser.new_page(viewport={"width": 1366, "height": 768})
+                await page.goto(f"http://127.0.0.1:{bound_port(runner)}/#token={TOKEN}")
+                await page.wait_for_selector("#conn.ok")
+                await page.wait_for_selector("body[data-ready='1']")
+                await eventually(lambda: runtime.status.mode == "LOCKED")
+                assert world.state.speed < 0.05  # nobody holds the dead-man: the car stands
+
+                await drag_slider(page, 0.3)  # max_speed, read by the running driver
+                await eventually(lambda: runtime.store.current.wall_following.max_speed < 9.0)
+
+                await page.locator("#hold").hover()
+                await page.mouse.down()
+                await eventually(lambda: world.state.speed > 0.5)
+                assert runtime.status.mode == "AUTONOMOUS"
+                await page.mouse.up()
+                await eventually(lambda: runtime.status.mode == "LOCKED")
+                await eventually(lambda: world.state.speed < 0.1)  # releasing brakes
+            finally:
+                await browser.close()
+    finally:
+        stop.set()
+        await asyncio.wait_for(sim, 10.0)
+        if feeder is not None:
+            feeder.cancel()
+        if runner is not None:
+            await runner.cleanup()

@@ -128,7 +128,9 @@
     setPill("mode", mode, mode === "AUTONOMOUS" || mode === "MANUAL" ? "ok" : "warn");
     setText("reason", r.Safety || "—");
     const dm = r.Deadman;
-    if (typeof dm === "string" && dm) setPill("deadman", "dead-man " + dm, dm === "none" ? "warn" : "ok");
+    if (typeof dm === "string" && dm) {
+      setPill("deadman", "dead-man " + dm, /^(released|none)/.test(dm) ? "warn" : "ok");
+    }
     else setPill("deadman", state.holding ? "dead-man held (this HUD)" : "dead-man released",
       state.holding ? "ok" : "warn");
     const v = r.VIn;
