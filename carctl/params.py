@@ -230,7 +230,12 @@ class Wf2Params(ParamGroup):
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )
     wf2_max_speed: float = param(
-        10.0, "Speed at relative speed 1", ge=0.0, le=20.0, step=0.1, unit="m/s"
+        15.4,
+        "Speed at relative speed 1 (the seed's 20000 ERPM)",
+        ge=0.0,
+        le=20.0,
+        step=0.1,
+        unit="m/s",
     )
     wf2_min_speed: float = param(
         2.0,
