@@ -31,6 +31,10 @@ from carctl.telemetry.stats import TelemetryStats
 from carctl.web import HudHub, create_app, generate_token, hud_url, start_site
 from carctl.web.feed import feed
 
+# 25 Hz: the HUD's own rows (its own statistics), a margin over the 20 Hz goal; the CSV
+# keeps the seed's [telemetry] interval of 50 ms.
+HUD_INTERVAL = 0.04
+
 
 async def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
@@ -73,7 +77,7 @@ async def main() -> int:
                 hub,
                 runtime,
                 TelemetryStats.for_config(config),
-                config.telemetry.interval,
+                HUD_INTERVAL,
                 lambda: with_sim_truth(runtime.telemetry_frame(), world),
             )
             started.append((runner, asyncio.create_task(task, name="hud feed")))

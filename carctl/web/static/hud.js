@@ -508,7 +508,11 @@
     e.preventDefault();
     if (!e.repeat) startHold();
   });
-  window.addEventListener("keyup", (e) => { if (e.code === "Space") stopHold(); });
+  window.addEventListener("keyup", (e) => {
+    if (e.code !== "Space") return;
+    if (!typing(e.target)) e.preventDefault(); // no click on a focused button
+    stopHold();
+  });
   window.addEventListener("blur", stopHold);
   window.addEventListener("pagehide", stopHold);
   document.addEventListener("visibilitychange", () => { if (document.hidden) stopHold(); });
