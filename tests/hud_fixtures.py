@@ -35,11 +35,11 @@ class Hud:
 
 @contextlib.asynccontextmanager
 async def running_hud(
-    tmp_path: Path, *, beat_result: bool = True, **kwargs: Any
+    tmp_path: Path, *, beat_result: bool = True, persist_to: Path | None = None, **kwargs: Any
 ) -> AsyncIterator[Hud]:
     """``beat_result`` is what the heartbeat sink answers (False: another client holds)."""
     hub = HudHub()
-    store = ParamStore(persist_to=tmp_path / "params.json")
+    store = ParamStore(persist_to=persist_to or tmp_path / "params.json")
     beats: list[tuple[str, float]] = []
     releases: list[str] = []
 

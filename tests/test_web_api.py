@@ -67,6 +67,18 @@ async def test_invalid_change_applies_nothing(tmp_path: Path) -> None:
         assert hud.store.current == before
 
 
+async def test_unsaved_change_applies_nothing(tmp_path: Path) -> None:
+    (tmp_path / "blocker").write_text("a file where the parameter folder should be")
+    async with running_hud(tmp_path, persist_to=tmp_path / "blocker" / "params.json") as hud:
+        before = hud.store.current
+        r = await hud.client.post("/api/params", json={"max_speed": 3.0}, headers=AUTH)
+        assert r.status == 500 and "nothing applied" in (await r.json())["reason"]
+        async with hud.client.ws_connect("/ws") as ws:
+            await ws.send_json({"type": "param", "token": TOKEN, "changes": {"max_speed": 3.0}})
+            assert "nothing applied" in (await _next(ws, "refused"))["reason"]
+        assert hud.store.current == before
+
+
 async def test_token_refused(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud:
         before = hud.store.current

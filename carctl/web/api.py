@@ -34,6 +34,13 @@ def _bad(reason: str) -> web.HTTPBadRequest:
     )
 
 
+def _not_saved(exc: OSError) -> web.HTTPInternalServerError:
+    reason = f"not saved, nothing applied: {exc.strerror or exc}"
+    return web.HTTPInternalServerError(
+        text=json.dumps({"ok": False, "reason": reason}), content_type="application/json"
+    )
+
+
 def _mutating(request: web.Request) -> None:
     settings = request.app[SETTINGS]
     if not origin_ok(request, settings.allowed_origins):
@@ -80,6 +87,8 @@ async def post_params(request: web.Request) -> web.Response:
         accepted = request.app[STORE].update(changes, source="hud")
     except P.ParamError as exc:
         raise _bad(str(exc)) from None
+    except OSError as exc:
+        raise _not_saved(exc) from None
     return web.json_response({"ok": True, "accepted": accepted})
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from aiohttp import web
 
@@ -39,4 +38,3 @@ HUB = web.AppKey("hub", HudHub)
 STORE = web.AppKey("store", ParamStore)
 SETTINGS = web.AppKey("settings", HudSettings)
 CLIENTS = web.AppKey("clients", Clients)
-UNSUBSCRIBE = web.AppKey("unsubscribe", list[Callable[[], Any]])

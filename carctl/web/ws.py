@@ -139,6 +139,8 @@ async def _handle(
             store.reset(names)
     except P.ParamError as exc:
         await _refuse(ws, hub, msg, str(exc))
+    except OSError as exc:  # the parameter file could not be written: nothing applied
+        await _refuse(ws, hub, msg, f"not saved, nothing applied: {exc.strerror or exc}")
 
 
 async def websocket(request: web.Request) -> web.WebSocketResponse:
@@ -166,6 +168,9 @@ async def websocket(request: web.Request) -> web.WebSocketResponse:
                 log.debug("dropped a websocket message from %s: %s", client, exc)
             except (ConnectionResetError, RuntimeError):
                 break
+            except Exception:  # a bug must cost one message, never the server
+                hub.counters.dropped_messages += 1
+                log.exception("websocket message from %s failed", client)
     finally:
         # Closing the tab or losing Wi-Fi releases the car at once, not after the expiry.
         settings.on_release(client)
