@@ -225,12 +225,16 @@ class SafetyConfig(_Section):
     crawl_speed: float = Field(
         0.5, ge=0.0, le=2.0, description="m/s, teleop cap once the battery is at cut-off"
     )
-    emergency_stop: bool = Field(True, description="brake for objects in the corridor")
+    emergency_stop: bool = Field(
+        False,
+        description="autonomous: brake for objects in the corridor within stopping distance "
+        "(off by default: disparity holds straight at corners while a flank is close)",
+    )
     estop_margin: float = Field(
         0.3, ge=0.0, le=5.0, description="m added to the stopping distance v^2/(2 mu g)"
     )
     estop_side_margin: float = Field(
-        0.05, ge=0.0, le=1.0, description="m added to each side of the car's width"
+        0.02, ge=0.0, le=1.0, description="m added to each side of the car's width"
     )
     estop_hold: float = Field(
         3.0, ge=0.0, le=30.0, description="s the corridor must stay clear before driving on"

@@ -32,6 +32,8 @@ from carctl.telemetry import TelemetryFrame
 
 log = logging.getLogger(__name__)
 
+BRAKE_FLUSH = 0.02  # s between the last brake command and closing the devices
+
 
 def driver_limit(request: DriveRequest | None) -> float:
     """The driver's speed limit as the seed logged it ("Maxspeed")."""
@@ -127,6 +129,9 @@ class Runtime:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         self._brake_now("stopped")
+        # Real time, not the clock: the serial link (and a fake's pty reader) must get the
+        # brake frame out before the port closes, stepped clock or not.
+        await asyncio.sleep(BRAKE_FLUSH)
         await asyncio.gather(self.lidar.stop(), self.gamepad.stop())
         await self.vesc.close()
 

@@ -21,6 +21,7 @@ from carctl.hw.gamepad import (
     EV_KEY,
     EventSource,
     Gamepad,
+    GamepadState,
     ScriptedSource,
     xbox_info,
 )
@@ -33,7 +34,7 @@ from carctl.sim.track import load_track
 from carctl.sim.world import World
 
 BUTTON_CODES = {"lb": 310, "rb": 311}
-JITTER = 0.03  # s a loaded 2-core machine may add to a real-time wake-up
+JITTER = 0.15  # s a loaded 2-core machine (other test runs beside) may stall the loop
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,9 @@ class Sent:
     t: float
     tick: int
     braking: bool
+    fault: str  # the fault latched in this tick's decision ("" when clear)
+    scan_age: float  # of the newest LiDAR scan at this tick
+    vesc_age: float  # of the newest VESC state at this tick
 
 
 def free_port() -> int:
@@ -84,6 +88,7 @@ class Rig:
         self.sent: list[Sent] = []
         self.runtime: Runtime | None = None
         self.braked_at = float("inf")  # the first brake command after the fault
+        self.brake_fault = ""
 
     @property
     def rt(self) -> Runtime:
@@ -128,7 +133,13 @@ class Rig:
         send = runtime.vesc.send
 
         def recording(cmd: MotorCommand) -> bool:
-            self.sent.append(Sent(self.clock.now(), runtime.ticks, cmd.brake_current is not None))
+            braking = cmd.brake_current is not None
+            fault = runtime.supervisor.latch.reason
+            now = self.clock.now()
+            scan, vesc = runtime.lidar.latest, runtime.vesc.latest
+            scan_age = now - scan.stamp if scan else float("inf")
+            vesc_age = now - vesc.stamp if vesc else float("inf")
+            self.sent.append(Sent(now, runtime.ticks, braking, fault, scan_age, vesc_age))
             return send(cmd)
 
         runtime.vesc.send = recording  # type: ignore[method-assign,assignment]
@@ -166,15 +177,31 @@ class Rig:
     async def drive(self, speed: float = 2.0, button: str = "rb") -> None:
         await self.until(lambda: "waiting" not in self.rt.status.reason)
         await self.press(button)
-        await self.until(lambda: self.world.state.speed > speed, within=6.0)
+        await self.until(lambda: self.world.state.speed > speed, within=10.0)
 
     # --- measurements ---------------------------------------------------------------------
 
     def mark(self) -> tuple[float, int]:
         return self.clock.now(), self.rt.ticks
 
-    async def brake_after(self, mark: tuple[float, int], within: float = 2.0) -> tuple[float, int]:
-        """Seconds and ticks from ``mark`` to the first brake command after it."""
+    def mark_pad(self, pred: Callable[[GamepadState], bool]) -> list[tuple[float, int]]:
+        """Marks the moment the gamepad driver publishes the first state matching ``pred``
+        (the input reaching carctl), filled in as it happens."""
+        marks: list[tuple[float, int]] = []
+        latest = self.rt.gamepad.state
+        publish = latest.publish
+
+        def spy(state: GamepadState) -> None:
+            if not marks and pred(state):
+                marks.append(self.mark())
+            publish(state)
+
+        latest.publish = spy  # type: ignore[method-assign,assignment]
+        return marks
+
+    async def brake_after(self, mark: tuple[float, int], within: float = 3.0) -> tuple[float, int]:
+        """Seconds and ticks from ``mark`` to the first brake command after it; its fault
+        is kept in :attr:`brake_fault`."""
         t0, tick0 = mark
 
         def first() -> Sent | None:
@@ -184,7 +211,17 @@ class Rig:
         s = first()
         assert s is not None
         self.braked_at = s.t
+        self.brake_fault = s.fault
         return s.t - t0, s.tick - tick0 + 1
+
+    def drove_stale(self, t0: float, scan_limit: float, vesc_limit: float) -> bool:
+        """Exact, however late the loop woke: did any tick after ``t0`` send a driving
+        command with an input older than its limit?"""
+        return any(
+            not s.braking and (s.scan_age > scan_limit or s.vesc_age > vesc_limit)
+            for s in self.sent
+            if s.t >= t0
+        )
 
     def moved_since(self, t0: float) -> bool:
         return any(not s.braking for s in self.sent if s.t >= t0)

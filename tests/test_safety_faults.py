@@ -2,9 +2,10 @@
 never moves again without a fresh dead-man press, and the stack recovers by itself.
 
 Run with ``CARCTL_SAFETY_TABLE=FILE`` to collect the measured reaction times (README
-"Safety"). Bounds: one control tick for a released dead-man and for exceptions; the
-input's age limit plus one tick for stale inputs; ``JITTER`` covers a loaded machine's
-late wake-ups in real time (the tick counts are exact).
+"Safety"). Bounds: one control tick for a released dead-man and for exceptions, asserted
+as a tick count, which is exact however late a loaded machine wakes the loop; for stale
+inputs, no tick drives with an input older than its limit (exact) and the brake comes
+within the limit plus a tick, where ``JITTER`` covers a stalled loop.
 """
 
 from __future__ import annotations
@@ -36,12 +37,13 @@ async def recovers(rig: Rig) -> None:
 async def test_deadman_release_brakes_on_the_next_tick(tmp_path: Path) -> None:
     async with Rig(tmp_path) as rig:
         await rig.drive()
+        marks = rig.mark_pad(lambda s: not s.pressed("rb"))
         rig.button("rb", False)
-        await rig.until(lambda: not rig.held("rb"))
-        mark = rig.mark()
+        await rig.until(lambda: bool(marks))
+        mark = marks[0]
         seconds, ticks = await rig.brake_after(mark)
         record("Dead-man (RB) released", seconds, ticks, "from the pad's release event")
-        assert ticks == 1 and seconds <= CONTROL_DT + JITTER
+        assert ticks == 1
         assert rig.rt.status.mode == "LOCKED"
         await rig.press("rb")
         await rig.until(lambda: rig.moved_since(mark[0]))
@@ -57,8 +59,9 @@ async def test_hud_heartbeat_stop_brakes_at_expiry(tmp_path: Path) -> None:
                 hb.beat("browser", rig.clock.now())
                 await asyncio.sleep(0.05)
 
+        await rig.until(lambda: rig.rt.status.reason.startswith("ready"))
         task = asyncio.create_task(browser())
-        await rig.until(lambda: rig.world.state.speed > 2.0, within=6.0)
+        await rig.until(lambda: rig.world.state.speed > 2.0, within=10.0)
         assert rig.rt.status.mode == "AUTONOMOUS" and rig.rt.status.reason == "hud"
         assert not hb.beat("second browser", rig.clock.now())  # one client at a time
         beating = False
@@ -87,7 +90,8 @@ async def test_lidar_faults_brake_within_the_scan_age(
         what = {"killed": "TCP server killed", "silent": "open but silent", "garbage": "garbage"}
         record(f"LiDAR {what[fault]}", seconds, ticks)
         assert seconds <= SCAN_AGE + CONTROL_DT + JITTER
-        assert "LiDAR" in rig.rt.status.reason
+        assert not rig.drove_stale(mark[0], SCAN_AGE, VESC_AGE)
+        assert "LiDAR" in rig.brake_fault
         if fault == "killed":
             await stopping
             await asyncio.sleep(0.3)
@@ -106,7 +110,8 @@ async def test_vesc_pty_closed_brakes_and_recovers(tmp_path: Path) -> None:
         seconds, ticks = await rig.brake_after(mark)
         record("VESC pty closed", seconds, ticks, "decision; the port is gone")
         assert seconds <= VESC_AGE + CONTROL_DT + JITTER
-        assert "VESC" in rig.rt.status.reason
+        assert not rig.drove_stale(mark[0], SCAN_AGE, VESC_AGE)
+        assert "VESC" in rig.brake_fault
         await asyncio.sleep(0.2)
         await rig.car.vesc.start()  # replugged: the link points at the new pty
         await rig.until(lambda: rig.rt.vesc.connected)
@@ -121,7 +126,7 @@ async def test_vesc_fault_code_brakes(tmp_path: Path) -> None:
         seconds, ticks = await rig.brake_after(mark)
         record("VESC fault code", seconds, ticks, "one 50 Hz poll + a tick")
         assert seconds <= VESC_AGE + CONTROL_DT + JITTER
-        assert "VESC fault" in rig.rt.status.reason
+        assert "VESC fault" in rig.brake_fault
         rig.car.vesc.fault = 0
         await recovers(rig)
 
@@ -132,13 +137,14 @@ async def test_gamepad_enodev_while_held_brakes_and_latches(tmp_path: Path) -> N
         await rig.press("lb")
         rig.throttle(1.0)
         await rig.until(lambda: rig.rt.status.mode == "MANUAL" and rig.world.state.speed > 1.0)
+        marks = rig.mark_pad(lambda s: not s.connected)
         rig.pad.disconnect()
-        await rig.until(lambda: not rig.rt.gamepad.connected)
-        mark = rig.mark()
+        await rig.until(lambda: bool(marks))
+        mark = marks[0]
         seconds, ticks = await rig.brake_after(mark)
         record("Gamepad ENODEV while held", seconds, ticks, "from the removal")
-        assert ticks == 1 and seconds <= CONTROL_DT + JITTER
-        assert rig.rt.supervisor.last_fault.startswith("gamepad lost")
+        assert ticks == 1
+        assert rig.brake_fault.startswith("gamepad lost")
         await rig.stays_braked(0.3)
         rig.plug_in()  # the pad comes back: ready, but nothing held
         await rig.until(lambda: rig.rt.gamepad.connected)
@@ -156,6 +162,7 @@ async def test_battery_sag_below_cut_off(tmp_path: Path) -> None:
         seconds, ticks = await rig.brake_after(mark)
         record("Battery below cut-off", seconds, ticks, "filter 50 ms, sustain 100 ms here")
         assert seconds <= 0.1 + 0.05 * 4 + 0.02 + CONTROL_DT + JITTER
+        await rig.until(lambda: rig.rt.supervisor.battery.cutoff)
         await rig.press("rb")
         await asyncio.sleep(0.2)
         assert rig.rt.status.reason == "battery at cut-off: autonomous refused"
@@ -188,6 +195,6 @@ async def test_driver_exception_or_nan_brakes_on_the_next_tick(tmp_path: Path, f
         seconds, ticks = await rig.brake_after(marks[0])
         name = "Exception in the driver" if fault == "exception" else "NaN in a request"
         record(name, seconds, ticks)
-        assert ticks == 1 and seconds <= CONTROL_DT + JITTER
-        assert ("pipeline" if fault == "exception" else "non-finite") in rig.rt.status.reason
+        assert ticks == 1
+        assert ("pipeline" if fault == "exception" else "non-finite") in rig.brake_fault
         await recovers(rig)

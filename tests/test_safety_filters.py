@@ -139,7 +139,8 @@ def scan_with(points: list[tuple[float, float]]) -> Scan:
 
 
 def estop(**changes: object) -> EmergencyStop:
-    return EmergencyStop(SAFE.model_copy(update=changes), CFG.car, CFG.lidar.mount_x)
+    config = SAFE.model_copy(update={"emergency_stop": True, **changes})
+    return EmergencyStop(config, CFG.car, CFG.lidar.mount_x)
 
 
 def test_stopping_distance_is_v_squared_over_two_mu_g_plus_margin() -> None:
