@@ -127,6 +127,7 @@
     const mode = r.DriveMode || "—";
     setPill("mode", mode, mode === "AUTONOMOUS" || mode === "MANUAL" ? "ok" : "warn");
     setText("reason", r.Safety || "—");
+    $("reason").title = r.Safety || ""; // the full text when it is cut off
     const dm = r.Deadman;
     if (typeof dm === "string" && dm) {
       setPill("deadman", "dead-man " + dm, /^(released|none)/.test(dm) ? "warn" : "ok");
