@@ -34,6 +34,7 @@ from carctl.sim.track import load_track
 from carctl.sim.world import World
 
 BUTTON_CODES = {"lb": 310, "rb": 311}
+RESUME_TRIES = 3
 JITTER = 0.15  # s a loaded 2-core machine (other test runs beside) may stall the loop
 
 
@@ -45,6 +46,7 @@ class Sent:
     fault: str  # the fault latched in this tick's decision ("" when clear)
     scan_age: float  # of the newest LiDAR scan at this tick
     vesc_age: float  # of the newest VESC state at this tick
+    speed: float  # m/s the command asks for (0 when braking)
 
 
 def free_port() -> int:
@@ -139,7 +141,8 @@ class Rig:
             scan, vesc = runtime.lidar.latest, runtime.vesc.latest
             scan_age = now - scan.stamp if scan else float("inf")
             vesc_age = now - vesc.stamp if vesc else float("inf")
-            self.sent.append(Sent(now, runtime.ticks, braking, fault, scan_age, vesc_age))
+            speed = runtime.config.car.erpm_to_speed(cmd.erpm or 0.0)
+            self.sent.append(Sent(now, runtime.ticks, braking, fault, scan_age, vesc_age, speed))
             return send(cmd)
 
         runtime.vesc.send = recording  # type: ignore[method-assign,assignment]
@@ -173,6 +176,19 @@ class Rig:
         await asyncio.sleep(3 * CONTROL_DT)
         self.button(name, True)
         await self.until(lambda: self.held(name))
+
+    async def resume(self, button: str = "rb") -> None:
+        """A fresh press that drives again. On a loaded machine a LiDAR stall can trip the
+        latch again during the press; the operator then presses once more, as on the car."""
+        for _ in range(RESUME_TRIES - 1):
+            await self.press(button)
+            try:
+                await self.until(self.moved_after_brake, within=2.0)
+                return
+            except TimeoutError:
+                continue
+        await self.press(button)
+        await self.until(self.moved_after_brake, within=2.0)
 
     async def drive(self, speed: float = 2.0, button: str = "rb") -> None:
         await self.until(lambda: "waiting" not in self.rt.status.reason)

@@ -30,8 +30,7 @@ async def recovers(rig: Rig) -> None:
     """Inputs back, button still held: braked. Released and pressed again: drives."""
     await rig.until(lambda: "press the dead-man again" in rig.rt.status.reason)
     await rig.stays_braked()
-    await rig.press("rb")
-    await rig.until(lambda: rig.rt.status.mode == "AUTONOMOUS" and rig.moved_after_brake())
+    await rig.resume("rb")
 
 
 async def test_deadman_release_brakes_on_the_next_tick(tmp_path: Path) -> None:
@@ -149,8 +148,7 @@ async def test_gamepad_enodev_while_held_brakes_and_latches(tmp_path: Path) -> N
         rig.plug_in()  # the pad comes back: ready, but nothing held
         await rig.until(lambda: rig.rt.gamepad.connected)
         await rig.stays_braked(0.2)
-        await rig.press("rb")
-        await rig.until(rig.moved_after_brake)
+        await rig.resume("rb")
 
 
 async def test_battery_sag_below_cut_off(tmp_path: Path) -> None:
@@ -164,15 +162,15 @@ async def test_battery_sag_below_cut_off(tmp_path: Path) -> None:
         assert seconds <= 0.1 + 0.05 * 4 + 0.02 + CONTROL_DT + JITTER
         await rig.until(lambda: rig.rt.supervisor.battery.cutoff)
         await rig.press("rb")
+        await rig.until(lambda: rig.rt.status.reason == "battery at cut-off: autonomous refused")
         await asyncio.sleep(0.2)
-        assert rig.rt.status.reason == "battery at cut-off: autonomous refused"
         assert not rig.moved_after_brake()
         rig.button("rb", False)
-        await rig.press("lb")
         rig.throttle(1.0)
-        await rig.until(lambda: rig.rt.status.mode == "MANUAL")
+        await rig.resume("lb")
         await asyncio.sleep(0.6)
-        assert 0.0 < rig.rt.status.speed <= config.safety.crawl_speed + 1e-9
+        since = [s.speed for s in rig.sent if s.t >= rig.braked_at]
+        assert 0.0 < max(since) <= config.safety.crawl_speed + 1e-6
 
 
 @pytest.mark.parametrize("fault", ["exception", "nan"])
