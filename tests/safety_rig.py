@@ -191,9 +191,16 @@ class Rig:
         await self.until(self.moved_after_brake, within=2.0)
 
     async def drive(self, speed: float = 2.0, button: str = "rb") -> None:
+        """Press and get up to ``speed``; pressed again if a stall tripped the latch."""
         await self.until(lambda: "waiting" not in self.rt.status.reason)
-        await self.press(button)
-        await self.until(lambda: self.world.state.speed > speed, within=10.0)
+        for attempt in range(RESUME_TRIES):
+            await self.press(button)
+            try:
+                await self.until(lambda: self.world.state.speed > speed, within=5.0)
+                return
+            except TimeoutError:
+                if attempt == RESUME_TRIES - 1:
+                    raise
 
     # --- measurements ---------------------------------------------------------------------
 
@@ -215,13 +222,21 @@ class Rig:
         latest.publish = spy  # type: ignore[method-assign,assignment]
         return marks
 
-    async def brake_after(self, mark: tuple[float, int], within: float = 3.0) -> tuple[float, int]:
-        """Seconds and ticks from ``mark`` to the first brake command after it; its fault
-        is kept in :attr:`brake_fault`."""
+    async def brake_after(
+        self,
+        mark: tuple[float, int],
+        within: float = 3.0,
+        cause: Callable[[Sent], bool] | None = None,
+    ) -> tuple[float, int]:
+        """Seconds and ticks from ``mark`` to the first brake command after it (for which
+        ``cause`` holds); its fault is kept in :attr:`brake_fault`."""
         t0, tick0 = mark
 
         def first() -> Sent | None:
-            return next((s for s in self.sent if s.t >= t0 and s.braking), None)
+            return next(
+                (s for s in self.sent if s.t >= t0 and s.braking and (cause is None or cause(s))),
+                None,
+            )
 
         await self.until(lambda: first() is not None, within)
         s = first()

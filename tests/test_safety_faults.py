@@ -67,7 +67,8 @@ async def test_hud_heartbeat_stop_brakes_at_expiry(tmp_path: Path) -> None:
         await task
         last = hb.age(rig.clock.now())
         beat_at = rig.clock.now() - last
-        seconds, _ = await rig.brake_after((beat_at, 0))
+        # The expiry's brake, not one of a LiDAR stall on a loaded machine (latched).
+        seconds, _ = await rig.brake_after((beat_at, 0), cause=lambda s: s.fault == "")
         record("HUD heartbeat stops", seconds, None, "from the last beat (expiry 200 ms)")
         assert hb.expiry <= seconds <= hb.expiry + CONTROL_DT + JITTER
 
