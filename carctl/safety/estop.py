@@ -38,6 +38,7 @@ class EmergencyStop:
         self.active = False
         self.nearest = float("inf")
         self._last_hit = float("-inf")
+        self._scan: Scan | None = None
 
     def update(
         self, scan: Scan | None, speed: float, mu: float, now: float, steering: float = 0.0
@@ -48,7 +49,9 @@ class EmergencyStop:
             return False
         if scan is not None and abs(speed) >= self.config.estop_min_speed and speed > 0:
             reach = stopping_distance(speed, mu, self.config.estop_margin)
-            self.nearest = self._free_path(scan, speed, mu, steering)
+            if scan is not self._scan:  # once per scan (40 Hz), not per tick (100 Hz)
+                self._scan = scan
+                self.nearest = self._free_path(scan, speed, mu, steering)
             if self.nearest < reach:
                 self._last_hit = now
         self.active = now - self._last_hit < self.config.estop_hold
