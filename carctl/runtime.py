@@ -28,6 +28,7 @@ from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.registry import make_driver
 from carctl.safety import Decision, HeartbeatSource, SafetyInputs, Supervisor
+from carctl.safety.supervisor import finite_request
 from carctl.telemetry import TelemetryFrame
 
 log = logging.getLogger(__name__)
@@ -166,13 +167,24 @@ class Runtime:
                 if params.general.driver != self.driver.name:
                     self.driver = make_driver(params.general.driver, self.config.car)
                 est = VehicleEstimate(speed=self.status.speed, steering=self.status.steering)
-                self.request = self.driver.step(scan, params, est)
+                req = self.driver.step(scan, params, est)
             except Exception as exc:
                 log.exception("driver %s failed on a scan; braking", self.driver.name)
-                self.request = None
-                self.stage_error = f"{self.driver.name}: {type(exc).__name__}: {exc}"
-                self.stage_errors += 1
-                self.driver.reset()
+                self._stage_fault(f"{type(exc).__name__}: {exc}")
+                continue
+            if not finite_request(req):
+                # Caught here, not only in the control tick: the next scan could replace
+                # it before a late tick ever sees it.
+                log.error("driver %s asked for %r; braking", self.driver.name, req)
+                self._stage_fault("non-finite drive request")
+                continue
+            self.request = req
+
+    def _stage_fault(self, what: str) -> None:
+        self.request = None
+        self.stage_error = f"{self.driver.name}: {what}"
+        self.stage_errors += 1
+        self.driver.reset()
 
     def _inputs(self) -> SafetyInputs:
         return SafetyInputs(

@@ -109,7 +109,7 @@ def test_every_fault_brakes_and_needs_a_fresh_press() -> None:
         (lidar, "LiDAR scan", 0.11),
         (vesc, "VESC state", 0.21),
         (vesc_fault, "VESC fault", 0.0),
-        (driver, "exception in the pipeline", 0.0),
+        (driver, "pipeline fault", 0.0),
         (nan, "non-finite", 0.0),
     ]
     for inject, reason, delay in cases:

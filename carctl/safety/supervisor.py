@@ -35,7 +35,7 @@ class SafetyInputs:
     vesc: VescState | None = None
     vesc_connected: bool = False
     request: DriveRequest | None = None
-    stage_errors: int = 0  # exceptions in pipeline stages so far
+    stage_errors: int = 0  # pipeline faults so far (exceptions, non-finite requests)
     stage_error: str = ""
     speed: float = 0.0  # commanded speed of the last tick
     steering: float = 0.0  # commanded steering of the last tick
@@ -111,7 +111,7 @@ class Supervisor:
             faults.append("gamepad lost while holding the dead-man")
         if inp.stage_errors > self._seen_errors:
             self._seen_errors = inp.stage_errors
-            faults.append(f"exception in the pipeline: {inp.stage_error}")
+            faults.append(f"pipeline fault: {inp.stage_error}")
         if dm.autonomous and inp.request is not None and not finite_request(inp.request):
             faults.append("non-finite drive request")
         if self.battery.cutoff and not self._was_cutoff:
