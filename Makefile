@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 sim: $(STAMP)
-	$(BIN)/carctl sim --autodrive $(SIM_ARGS)
+	$(BIN)/carctl sim $(SIM_ARGS)
 
 test: lint typecheck unit
 

@@ -1,7 +1,7 @@
 """Screenshots of the HUD for the README: a phone (390×844, also sideways) and a laptop (1366×768).
 
 Runs the HUD on 127.0.0.1 fed by the tests' fake runtime (or, with ``--sim``, by
-bench/hud_sim.py's real-time simulator, driven by holding the button) and photographs it in Debian's
+`carctl sim`'s real-time simulator, driven by holding the button) and photographs it in Debian's
 headless chromium through Python playwright (no browser download). Run from the checkout:
 ``.venv/bin/python bench/hud_screenshots.py [--sim]`` → docs/hud-phone.png,
 docs/hud-phone-landscape.png and docs/hud-laptop.png.
@@ -57,15 +57,17 @@ async def _shoot(browser: Any, url: str, out: Path, hold: float) -> None:
 
 
 async def _sim_url(port: int) -> tuple[asyncio.subprocess.Process, str]:
+    config = Path(tempfile.mkdtemp()) / "hud.toml"
+    config.write_text(f'[web]\nport = {port}\ntoken = "{TOKEN}"\n')
     sim = await asyncio.create_subprocess_exec(
-        sys.executable, str(ROOT / "bench" / "hud_sim.py"), "--port", str(port),
-        "--token", TOKEN, stdout=asyncio.subprocess.PIPE,
+        sys.executable, "-m", "carctl", "sim", "--config", str(config),
+        stdout=asyncio.subprocess.PIPE,
     )  # fmt: skip
     assert sim.stdout is not None
     while line := (await sim.stdout.readline()).decode():
         if line.startswith("HUD: "):
             return sim, line.removeprefix("HUD: ").strip()
-    raise RuntimeError("bench/hud_sim.py ended before serving the HUD")
+    raise RuntimeError("carctl sim ended before serving the HUD")
 
 
 async def main() -> int:

@@ -157,10 +157,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 sink.close()
         _report(result, args.json, out)
         return 0
-    if not (args.autodrive or args.headless or args.devices_only):
+    hud = not (args.headless or args.devices_only) and config.web.enabled
+    autodrive = args.autodrive or args.headless
+    if not (autodrive or hud or args.devices_only):
         print(
-            "carctl sim: no dead-man source is held, so the car stays LOCKED; "
-            "pass --autodrive to let the simulator drive without one",
+            "carctl sim: [web] enabled = false and no --autodrive: nothing can hold the "
+            "dead-man, so the car would stay LOCKED",
             file=sys.stderr,
         )
         return 2
@@ -168,7 +170,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     out = sys.stderr if args.json else sys.stdout
     if not args.headless:
-        what = "devices only" if args.devices_only else driver_name
+        what: str = "devices only" if args.devices_only else driver_name
+        if hud and not autodrive:
+            what += ", drives while the HUD's hold-to-drive is held"
         print(
             f"Simulating {track.name} ({track.length:.1f} m), {what}, mu={mu}; Ctrl-C stops",
             file=out,
@@ -180,13 +184,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
             config,
             store,
             referee,
-            autodrive=True,  # --headless and --autodrive: the simulator holds the dead-man
+            autodrive=autodrive,  # the simulator holds the dead-man (simulation only)
             devices_only=args.devices_only,
             until_done=args.headless or args.laps is not None,
             lidar_port=args.lidar_port,
             status=not args.headless,
             out=out,
             telemetry=sink,
+            hud=hud,
         )
     )
     _report(result, args.json, out)
@@ -272,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"carctl: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a port in use, a device that cannot be opened, a full disk
+        print(f"carctl: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
     parser.error(f"unknown command {args.command!r}")

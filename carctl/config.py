@@ -263,6 +263,29 @@ class SafetyConfig(_Section):
         return self
 
 
+class WebConfig(_Section):
+    """The HUD: where it listens and who may change things."""
+
+    enabled: bool = Field(True, description="serve the HUD")
+    host: str = Field("127.0.0.1", description="bind address; 0.0.0.0 for the track's Wi-Fi")
+    port: int = Field(8080, ge=0, le=65535, description="TCP port (0 = any free port)")
+    token: str = Field("", description="access token; empty = generate at start and print")
+    allowed_origins: list[str] = Field(
+        default_factory=list, description="websocket/POST origins; empty = the page's own host"
+    )
+    presets_dir: str = Field("presets", description="parameter presets, under data_dir")
+    telemetry_hz: float = Field(30.0, gt=0.0, le=100.0, description="per-client send cap")
+    scan_hz: float = Field(15.0, gt=0.0, le=40.0, description="per-client scan send cap")
+    scan_points: int = Field(360, ge=10, le=1081, description="scan points sent to the HUD")
+    feed_interval: float = Field(
+        0.04, gt=0.0, le=0.05, description="s between HUD rows (<= 0.05 for >= 20 Hz)"
+    )
+
+    def resolved_presets_dir(self, paths: PathsConfig) -> Path:
+        p = Path(self.presets_dir).expanduser()
+        return p if p.is_absolute() else paths.resolved_data_dir() / p
+
+
 class Config(_Section):
     """The whole static configuration (config.toml)."""
 
@@ -274,6 +297,7 @@ class Config(_Section):
     paths: PathsConfig = PathsConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
     safety: SafetyConfig = SafetyConfig()
+    web: WebConfig = WebConfig()
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:

@@ -136,3 +136,58 @@ async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
     assert car.vesc.demand.mode == "brake"
     stop.set()
     await task
+
+
+async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() -> None:
+    import re
+
+    import aiohttp
+
+    config = CFG.model_copy(update={"web": CFG.web.model_copy(update={"port": 0})})
+    world = World(load_track("seed"), config, seed=3)
+    referee = Referee(world, 1, track_name="seed", driver_name="disparity")
+    stop = asyncio.Event()
+    ready: asyncio.Future[tuple[SimulatedCar, Runtime]] = asyncio.get_running_loop().create_future()
+    out = io.StringIO()
+
+    def on_ready(car: SimulatedCar, runtime: Runtime | None) -> None:
+        assert runtime is not None
+        ready.set_result((car, runtime))
+
+    task = asyncio.create_task(
+        run_protocol(
+            world,
+            config,
+            _store("disparity"),
+            referee,
+            autodrive=False,
+            until_done=False,
+            out=out,
+            stop=stop,
+            on_ready=on_ready,
+            hud=True,
+        )
+    )
+    car, runtime = await ready
+    match = re.search(r"HUD: (http://127\.0\.0\.1:\d+)/#token=(\S+)", out.getvalue())
+    assert match, out.getvalue()
+    base, token = match.group(1), match.group(2)
+    try:
+        async with aiohttp.ClientSession() as http:
+            async with http.get(base + "/") as page:
+                assert page.status == 200
+            await asyncio.sleep(0.5)
+            assert runtime.status.mode == "LOCKED" and world.distance < 0.05
+            async with http.ws_connect(base + "/ws", headers={"Origin": base}) as ws:
+                for _ in range(40):  # hold for 2 s
+                    await ws.send_json({"type": "deadman", "held": True, "token": token})
+                    await asyncio.sleep(0.05)
+                assert runtime.status.mode == "AUTONOMOUS", runtime.status
+                assert world.distance > 1.0
+                await ws.send_json({"type": "deadman", "held": False, "token": token})
+                await asyncio.sleep(0.1)
+                assert runtime.status.mode == "LOCKED"
+                assert car.vesc.demand.mode == "brake"
+    finally:
+        stop.set()
+        await task

@@ -141,29 +141,30 @@ async def hud_hold(page: Any, seconds: float) -> None:
     await page.mouse.up()
 
 
-async def test_hold_to_drive_moves_the_simulated_car(tmp_path: Path) -> None:
-    """The whole stack: simulator, runtime, safety supervisor, HUD, Chromium."""
+async def test_hold_to_drive_moves_the_simulated_car() -> None:
+    """The whole stack as `carctl sim` runs it: simulator, runtime, safety supervisor, the
+    HUD it serves, Chromium."""
     from playwright.async_api import async_playwright
 
-    from carctl.clock import MonotonicClock
     from carctl.config import Config
     from carctl.params import ParamStore
     from carctl.runtime import Runtime
     from carctl.sim.devices import SimulatedCar
     from carctl.sim.protocol import run_protocol
     from carctl.sim.runner import Referee
-    from carctl.sim.telemetry import with_sim_truth
     from carctl.sim.track import load_track
     from carctl.sim.world import World
-    from carctl.telemetry.stats import TelemetryStats
-    from carctl.web import HudHub, bound_port, create_app, start_site
-    from carctl.web.feed import feed
 
-    config, store, clock = Config(), ParamStore(), MonotonicClock()
+    base = Config()
+    config = base.model_copy(
+        update={"web": base.web.model_copy(update={"port": 0, "token": TOKEN})}
+    )
+    store = ParamStore()
     world = World(load_track("seed"), config, [], seed=0)
     referee = Referee(world, 1000, track_name="seed", driver_name="wf5")
     stop, ready = asyncio.Event(), asyncio.Event()
     runtimes: list[Runtime] = []
+    out = io.StringIO()
 
     def on_ready(car: SimulatedCar, runtime: Runtime | None) -> None:
         assert runtime is not None
@@ -173,32 +174,21 @@ async def test_hold_to_drive_moves_the_simulated_car(tmp_path: Path) -> None:
     sim = asyncio.create_task(
         run_protocol(
             world, config, store, referee, autodrive=False, until_done=False,
-            clock=clock, on_ready=on_ready, stop=stop, out=io.StringIO(),
+            on_ready=on_ready, stop=stop, out=out, hud=True,
         )
     )  # fmt: skip
-    runner = feeder = None
     try:
         await asyncio.wait_for(ready.wait(), 10.0)
         runtime = runtimes[0]
-        hub = HudHub()
-        app = create_app(
-            hub,
-            store=store,
-            token=TOKEN,
-            presets_dir=tmp_path,
-            on_heartbeat=runtime.heartbeat.beat,
-            on_release=runtime.heartbeat.release,
-            clock=clock.now,
-        )
-        runner = await start_site(app, "127.0.0.1", 0)
-        stats = TelemetryStats.for_config(config)
-        frame = lambda: with_sim_truth(runtime.telemetry_frame(), world)  # noqa: E731
-        feeder = asyncio.create_task(feed(hub, runtime, stats, 0.05, frame))
+        url = next(
+            line.removeprefix("HUD: ") for line in out.getvalue().splitlines()
+            if line.startswith("HUD: ")
+        )  # fmt: skip
         async with async_playwright() as pw:
             browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             try:
                 page = await browser.new_page(viewport={"width": 1366, "height": 768})
-                await page.goto(f"http://127.0.0.1:{bound_port(runner)}/#token={TOKEN}")
+                await page.goto(url)
                 await page.wait_for_selector("#conn.ok")
                 await page.wait_for_selector("body[data-ready='1']")
                 await eventually(lambda: runtime.status.mode == "LOCKED")
@@ -219,7 +209,3 @@ async def test_hold_to_drive_moves_the_simulated_car(tmp_path: Path) -> None:
     finally:
         stop.set()
         await asyncio.wait_for(sim, 10.0)
-        if feeder is not None:
-            feeder.cancel()
-        if runner is not None:
-            await runner.cleanup()

@@ -50,8 +50,28 @@ class VehiclePlant:
         return PlantReadings(erpm=erpm, motor_current=current)
 
 
+class WorldClock:
+    """The simulated world's time, for everything that runs against the simulated car.
+
+    The world advances in real time, but a stalled host (a busy laptop, a loaded CI
+    machine) pauses it instead of letting it jump: measured on this clock, the car's
+    software sees no stall either, so a scheduling hiccup of the host never looks like a
+    stale sensor. Sleeping is real time, since the world runs in real time.
+    """
+
+    def __init__(self, world: World) -> None:
+        self._world = world
+
+    def now(self) -> float:
+        return self._world.time
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds))
+
+
 class SimulatedCar:
-    """World + fake LiDAR + fake VESC, all in real time on ``clock``."""
+    """World + fake LiDAR + fake VESC. The world is paced by the real ``clock``; the fake
+    devices run on the world's own time (:class:`WorldClock`, see :attr:`device_clock`)."""
 
     def __init__(
         self,
@@ -64,10 +84,11 @@ class SimulatedCar:
     ) -> None:
         self.world = world
         self.clock = clock
-        self.lidar = FakeHokuyo(world.scan_ranges, clock, port=lidar_port)
+        self.device_clock = WorldClock(world)
+        self.lidar = FakeHokuyo(world.scan_ranges, self.device_clock, port=lidar_port)
         self.vesc = FakeVesc(
             VehiclePlant(world),
-            clock,
+            self.device_clock,
             timeout_msec=VESC_TIMEOUT_MS,
             timeout_brake_current=VESC_TIMEOUT_BRAKE_A,
             link=vesc_link,

@@ -25,6 +25,7 @@ from carctl.sim.runner import Referee, RunResult, lap_line
 from carctl.sim.telemetry import TelemetrySink, with_sim_truth
 from carctl.sim.world import World
 from carctl.tasks import cancel_and_wait
+from carctl.web.service import HudService, start_hud
 
 STATUS_PERIOD = 1.0
 
@@ -52,12 +53,13 @@ async def run_protocol(
     on_ready: Callable[[SimulatedCar, Runtime | None], None] | None = None,
     stop: asyncio.Event | None = None,
     telemetry: TelemetrySink | None = None,
+    hud: bool = False,
 ) -> RunResult:
     """Run the simulated car (and, unless ``devices_only``, the runtime) in real time.
 
     Setting ``stop`` (or SIGINT/SIGTERM) ends the run like the referee does.
     """
-    clock = clock or MonotonicClock()
+    real_clock = clock or MonotonicClock()  # paces the world
     done = stop or asyncio.Event()
 
     def on_step(events: list[LapEvent]) -> None:
@@ -67,7 +69,9 @@ async def run_protocol(
         if referee.done and until_done:
             done.set()
 
-    car = SimulatedCar(world, clock, lidar_port=lidar_port, on_step=on_step)
+    car = SimulatedCar(world, real_clock, lidar_port=lidar_port, on_step=on_step)
+    # The car's software runs on the simulated world's time, like the fake devices.
+    sim_clock: Clock = car.device_clock
     runtime: Runtime | None = None
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -75,20 +79,27 @@ async def run_protocol(
             loop.add_signal_handler(sig, done.set)
     printer: asyncio.Task[None] | None = None
     sampler: asyncio.Task[None] | None = None
+    service: HudService | None = None
     try:
         await car.start()
         print(f"LiDAR: {car.lidar_url}", file=out, flush=True)
         print(f"VESC: {car.vesc_port}", file=out, flush=True)
         if not devices_only:
-            runtime = Runtime(config_for_fakes(config, car), store, clock, autodrive=autodrive)
+            runtime = Runtime(config_for_fakes(config, car), store, sim_clock, autodrive=autodrive)
             await runtime.start()
+        if hud and runtime is not None:
+            rt = runtime
+            service = await start_hud(
+                config, store, rt, sim_clock, lambda: with_sim_truth(rt.telemetry_frame(), world)
+            )
+            print(f"HUD: {service.url}", file=out, flush=True)
         if on_ready is not None:
             on_ready(car, runtime)
         if status:
             printer = asyncio.create_task(_print_status(world, runtime, out), name="status")
         if telemetry is not None:
             sampler = asyncio.create_task(
-                _sample(telemetry, world, runtime, clock), name="telemetry"
+                _sample(telemetry, world, runtime, sim_clock), name="telemetry"
             )
         await done.wait()
     finally:
