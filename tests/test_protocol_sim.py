@@ -35,21 +35,19 @@ def _store(driver: str) -> ParamStore:
 async def test_protocol_lap_matches_fast_mode(tmp_path: Path) -> None:
     # The 3 % figure is measured by bench/protocol_laps.py on an idle machine; here a
     # loaded CI machine only has to show the same car on the same pace.
-    # The disparity extender: far from the friction limit, so timing jitter of a loaded
-    # machine cannot turn a lap into a crash; bench/protocol_laps.py measures WF5 too.
     track = load_track("seed")
     fast_world = World(track, CFG, seed=0)
-    store = _store("disparity")
-    pilot = StackPilot(make_driver("disparity", CFG.car), store, Controller(CFG.car))
-    fast = run_session(SimSession(fast_world, pilot, 1, track_name="seed", driver_name="disparity"))
+    store = _store("wf5")
+    pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
+    fast = run_session(SimSession(fast_world, pilot, 1, track_name="seed", driver_name="wf5"))
 
     world = World(track, CFG, seed=0)
-    referee = Referee(world, 1, track_name="seed", driver_name="disparity")
+    referee = Referee(world, 1, track_name="seed", driver_name="wf5")
     out = io.StringIO()
     csv = tmp_path / "protocol.csv"
     sink = TelemetrySink(CFG, csv, datetime.now())
     real = await run_protocol(
-        world, CFG, _store("disparity"), referee, autodrive=True, out=out, telemetry=sink
+        world, CFG, _store("wf5"), referee, autodrive=True, out=out, telemetry=sink
     )
     assert "LiDAR: tcp://127.0.0.1:" in out.getvalue()
     assert "VESC: /dev/pts/" in out.getvalue()
@@ -88,7 +86,7 @@ async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop()
     clock = MonotonicClock()
     # An outside controller: carctl's runtime as `carctl run` would start it, configured
     # with the addresses the simulator printed.
-    outside = Runtime(config_for_fakes(CFG, car), _store("disparity"), clock, autodrive=True)
+    outside = Runtime(config_for_fakes(CFG, car), _store("wf5"), clock, autodrive=True)
     await outside.start()
     try:
         await asyncio.sleep(2.5)
@@ -145,7 +143,7 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
 
     config = CFG.model_copy(update={"web": CFG.web.model_copy(update={"port": 0})})
     world = World(load_track("seed"), config, seed=3)
-    referee = Referee(world, 1, track_name="seed", driver_name="disparity")
+    referee = Referee(world, 1, track_name="seed", driver_name="wf5")
     stop = asyncio.Event()
     ready: asyncio.Future[tuple[SimulatedCar, Runtime]] = asyncio.get_running_loop().create_future()
     out = io.StringIO()
@@ -158,7 +156,7 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
         run_protocol(
             world,
             config,
-            _store("disparity"),
+            _store("wf5"),
             referee,
             autodrive=False,
             until_done=False,
