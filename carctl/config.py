@@ -226,9 +226,8 @@ class SafetyConfig(_Section):
         0.5, ge=0.0, le=2.0, description="m/s, teleop cap once the battery is at cut-off"
     )
     emergency_stop: bool = Field(
-        False,
-        description="autonomous: brake for objects in the corridor within stopping distance "
-        "(off by default: disparity holds straight at corners while a flank is close)",
+        True,
+        description="autonomous: brake for objects in the corridor within stopping distance",
     )
     estop_margin: float = Field(
         0.3, ge=0.0, le=5.0, description="m added to the stopping distance v^2/(2 mu g)"

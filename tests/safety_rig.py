@@ -80,12 +80,14 @@ class Rig:
     def __init__(
         self, tmp_path: Path, *, config: Config | None = None, pad: bool = True, seed: int = 3
     ) -> None:
-        self.clock = MonotonicClock()
         self.base = config or base_config()
         self.world = World(load_track("seed"), self.base, seed=seed)
         self.car = SimulatedCar(
-            self.world, self.clock, lidar_port=free_port(), vesc_link=tmp_path / "vesc"
+            self.world, MonotonicClock(), lidar_port=free_port(), vesc_link=tmp_path / "vesc"
         )
+        # As in `carctl sim`: the car's software runs on the simulated world's time, so a
+        # stall of this shared machine pauses the world instead of ageing a scan.
+        self.clock = self.car.device_clock
         self.pads: list[ScriptedSource] = [ScriptedSource(xbox_info())] if pad else []
         self.sent: list[Sent] = []
         self.runtime: Runtime | None = None

@@ -86,11 +86,17 @@
   }
 
   const handlers = {
-    hello(m) { state.client = m.client; },
+    hello(m) { state.client = m.client; pendingIds.clear(); },
     telemetry(m) { onTelemetry(m); },
     scan(m) { state.scan = m; state.dirtyScan = true; schedule(); },
     params(m) { onParams(m); },
-    accepted() { /* the echo that follows updates the controls */ },
+    accepted(m) {
+      // The echo came first; once the last change of a control is confirmed, show the
+      // server's value (it may have been changed elsewhere meanwhile).
+      const name = pendingIds.get(m.id);
+      pendingIds.delete(m.id);
+      if (name) applyServer(name);
+    },
     refused(m) { onRefused(m); },
     pong() {},
   };
@@ -404,9 +410,15 @@
     return " (" + p.min + "…" + p.max + (p.unit ? " " + p.unit : "") + ", step " + p.step + ", default " + p.default + ")";
   }
 
+  function inFlight(name) {
+    for (const n of pendingIds.values()) if (n === name) return true;
+    return false;
+  }
   function applyServer(name) {
     const w = state.byName.get(name);
-    if (!w || state.editing.has(name) || !(name in state.values)) return;
+    // Neither while the user holds the control nor while its own changes are on the way:
+    // an echo of an older value must not make the slider jump back.
+    if (!w || state.editing.has(name) || inFlight(name) || !(name in state.values)) return;
     const v = state.values[name];
     w.set(v);
     w.row.classList.toggle("changed", v !== w.p.default);
