@@ -93,11 +93,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def build_store(args: argparse.Namespace) -> ParamStore:
+def build_store(args: argparse.Namespace, persist_to: Path | None = None) -> ParamStore:
+    """Defaults, then the persisted file (``persist_to``, the car's), then ``--params``,
+    then ``--set``; with ``persist_to`` every later change is written back atomically."""
     values = LiveParams()
+    if persist_to is not None and persist_to.exists():
+        values = read_params_file(persist_to, values)
     if args.params is not None:
         values = read_params_file(args.params, values)
-    store = ParamStore(values)
+    store = ParamStore(values, persist_to=persist_to)
     changes: dict[str, Any] = {}
     for item in args.set:
         name, sep, value = item.partition("=")
@@ -263,7 +267,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sim":
             return cmd_sim(args)
         if args.command == "run":
-            return cmd_run(args, build_store(args))
+            config = load_config(args.config)
+            store = build_store(args, persist_to=config.paths.resolved_params_file())
+            return cmd_run(args, store, config)
         if args.command == "track":
             return cmd_track_info(args)
         if args.command == "bench":

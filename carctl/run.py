@@ -21,6 +21,8 @@ from carctl.hw.gamepad import Gamepad
 from carctl.params import ParamStore
 from carctl.runtime import Runtime
 from carctl.sim.telemetry import TelemetrySink
+from carctl.tasks import cancel_and_wait
+from carctl.web.service import HudService, start_hud
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -45,6 +47,7 @@ async def run_car(
             loop.add_signal_handler(sig, done.set)
     runtime = Runtime(config, store, clock, gamepad=gamepad)
     sampler: asyncio.Task[None] | None = None
+    hud: HudService | None = None
     try:
         await runtime.start()
         s = config.safety
@@ -55,6 +58,9 @@ async def run_car(
             file=out,
             flush=True,
         )
+        if config.web.enabled:
+            hud = await start_hud(config, store, runtime, clock)
+            print(f"HUD: {hud.url}", file=out, flush=True)
         if telemetry is not None:
             sampler = asyncio.create_task(_sample(telemetry, runtime, clock), name="telemetry")
         if on_ready is not None:
@@ -62,10 +68,9 @@ async def run_car(
         await done.wait()
     finally:
         await runtime.stop()  # brakes first, then the devices
-        if sampler is not None:
-            sampler.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await sampler
+        if hud is not None:
+            await hud.close()
+        await cancel_and_wait(sampler)
         if telemetry is not None:
             telemetry.sample(runtime.telemetry_frame())
             telemetry.close()
@@ -81,7 +86,7 @@ async def _sample(sink: TelemetrySink, runtime: Runtime, clock: Clock) -> None:
         await clock.sleep(sink.interval)
 
 
-def cmd_run(args: argparse.Namespace, store: ParamStore) -> int:
-    config = load_config(args.config)
+def cmd_run(args: argparse.Namespace, store: ParamStore, config: Config | None = None) -> int:
+    config = config or load_config(args.config)
     sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
     return asyncio.run(run_car(config, store, telemetry=sink))

@@ -72,6 +72,8 @@ def base_config(**safety: Any) -> Config:
             "lidar": cfg.lidar.model_copy(update={"reconnect_max": 0.2, "scan_timeout": 0.3}),
             "vesc": cfg.vesc.model_copy(update={"reconnect_max": 0.2}),
             "gamepad": cfg.gamepad.model_copy(update={"rescan_interval": 0.05}),
+            # `carctl run` serves the HUD; any free loopback port, so tests never collide.
+            "web": cfg.web.model_copy(update={"port": 0}),
         }
     )
 

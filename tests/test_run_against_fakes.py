@@ -1,0 +1,72 @@
+"""`carctl run` as on the car, against `carctl sim --devices-only` in another process: the
+same executables, the real protocols, only loopback and a pty between them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _read_until(proc: subprocess.Popen[str], prefix: str, timeout: float = 20.0) -> str:
+    assert proc.stdout is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if line.startswith(prefix):
+            return line.removeprefix(prefix).strip()
+    raise AssertionError(f"no line starting with {prefix!r}")
+
+
+def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
+    tmp_path: Path,
+) -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "carctl", "sim", "--devices-only"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env,
+    )  # fmt: skip
+    run: subprocess.Popen[str] | None = None
+    try:
+        lidar = _read_until(sim, "LiDAR: tcp://")
+        vesc = _read_until(sim, "VESC: ")
+        host, port = lidar.rsplit(":", 1)
+        assert host == "127.0.0.1"
+        config = tmp_path / "car.toml"
+        config.write_text(
+            f'[lidar]\nhost = "127.0.0.1"\nport = {port}\n[vesc]\nport = "{vesc}"\n'
+            f'[web]\nport = 0\n[paths]\ndata_dir = "{tmp_path / "data"}"\n'
+        )
+        csv = tmp_path / "run.csv"
+        run = subprocess.Popen(
+            [sys.executable, "-m", "carctl", "run", "--config", str(config),
+             "--telemetry", str(csv)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )  # fmt: skip
+        hud = _read_until(run, "HUD: ")
+        assert hud.startswith("http://127.0.0.1:")
+        time.sleep(2.0)  # connected, streaming, polling; nobody holds a dead-man
+        run.send_signal(signal.SIGTERM)
+        assert run.wait(timeout=10) == 0
+        lines = csv.read_text().splitlines()
+        header = lines[0].split(";")
+        rows = [dict(zip(header, line.split(";"), strict=True)) for line in lines[1:]]
+        assert len(rows) > 20
+        assert {r["DriveMode"] for r in rows} == {"LOCKED"}  # no dead-man: never moved
+        assert any(r["Safety"].startswith("ready") for r in rows), {r["Safety"] for r in rows}
+        volts = [float(r["VIn"]) for r in rows if r["VIn"]]
+        assert volts and min(volts) > 10.0  # the fake VESC's battery, read over the pty
+    finally:
+        for proc in (run, sim):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+    assert sim.returncode == 0
