@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import asyncio
 import io
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -18,7 +20,7 @@ from carctl.pipeline.registry import make_driver
 from carctl.runtime import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.protocol import config_for_fakes, run_protocol
-from carctl.sim.runner import Referee, SimSession, StackPilot, run_session
+from carctl.sim.runner import Referee, RunResult, SimSession, StackPilot, run_session
 from carctl.sim.telemetry import TelemetrySink
 from carctl.sim.track import load_track
 from carctl.sim.world import World
@@ -106,8 +108,26 @@ async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop()
     assert result.ended == "stopped" and result.crashes == 0
 
 
-async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
-    world = World(load_track("seed"), CFG, seed=2)
+@dataclass
+class Running:
+    """A protocol-mode run in the background, stopped by setting ``stop``."""
+
+    world: World
+    car: SimulatedCar
+    runtime: Runtime
+    stop: asyncio.Event
+    task: asyncio.Task[RunResult]
+
+    async def finish(self) -> RunResult:
+        self.stop.set()
+        return await self.task
+
+
+async def start_run(
+    config: Config, *, seed: int, autodrive: bool, out: io.StringIO | None = None, **kw: Any
+) -> Running:
+    """Start the simulated car with carctl's runtime against it; return once it is up."""
+    world = World(load_track("seed"), config, seed=seed)
     referee = Referee(world, 1, track_name="seed", driver_name="wf5")
     stop = asyncio.Event()
     ready: asyncio.Future[tuple[SimulatedCar, Runtime]] = asyncio.get_running_loop().create_future()
@@ -118,26 +138,23 @@ async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
 
     task = asyncio.create_task(
         run_protocol(
-            world,
-            CFG,
-            _store("wf5"),
-            referee,
-            autodrive=True,
-            until_done=False,
-            out=io.StringIO(),
-            stop=stop,
-            on_ready=on_ready,
+            world, config, _store("wf5"), referee, autodrive=autodrive, until_done=False,
+            out=out or io.StringIO(), stop=stop, on_ready=on_ready, **kw,
         )
-    )
+    )  # fmt: skip
     car, runtime = await ready
+    return Running(world, car, runtime, stop, task)
+
+
+async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
+    run = await start_run(CFG, seed=2, autodrive=True)
     await asyncio.sleep(1.5)
-    assert runtime.status.mode == "AUTONOMOUS"
-    await car.lidar.stop()  # the sensor's server dies
+    assert run.runtime.status.mode == "AUTONOMOUS"
+    await run.car.lidar.stop()  # the sensor's server dies
     await asyncio.sleep(0.1 + 0.05)
-    assert runtime.status.mode == "LOCKED" and "LiDAR" in runtime.status.reason
-    assert car.vesc.demand.mode == "brake"
-    stop.set()
-    await task
+    assert run.runtime.status.mode == "LOCKED" and "LiDAR" in run.runtime.status.reason
+    assert run.car.vesc.demand.mode == "brake"
+    await run.finish()
 
 
 async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() -> None:
@@ -146,31 +163,9 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
     import aiohttp
 
     config = CFG.model_copy(update={"web": CFG.web.model_copy(update={"port": 0})})
-    world = World(load_track("seed"), config, seed=3)
-    referee = Referee(world, 1, track_name="seed", driver_name="wf5")
-    stop = asyncio.Event()
-    ready: asyncio.Future[tuple[SimulatedCar, Runtime]] = asyncio.get_running_loop().create_future()
     out = io.StringIO()
-
-    def on_ready(car: SimulatedCar, runtime: Runtime | None) -> None:
-        assert runtime is not None
-        ready.set_result((car, runtime))
-
-    task = asyncio.create_task(
-        run_protocol(
-            world,
-            config,
-            _store("wf5"),
-            referee,
-            autodrive=False,
-            until_done=False,
-            out=out,
-            stop=stop,
-            on_ready=on_ready,
-            hud=True,
-        )
-    )
-    car, runtime = await ready
+    run = await start_run(config, seed=3, autodrive=False, out=out, hud=True)
+    runtime, world = run.runtime, run.world
     match = re.search(r"HUD: (http://127\.0\.0\.1:\d+)/#token=(\S+)", out.getvalue())
     assert match, out.getvalue()
     base, token = match.group(1), match.group(2)
@@ -189,7 +184,6 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
                 await ws.send_json({"type": "deadman", "held": False, "token": token})
                 await asyncio.sleep(0.1)
                 assert runtime.status.mode == "LOCKED"
-                assert car.vesc.demand.mode == "brake"
+                assert run.car.vesc.demand.mode == "brake"
     finally:
-        stop.set()
-        await task
+        await run.finish()
