@@ -137,7 +137,7 @@ async def check_gamepad(
                     for event in await src.read():
                         mapper.handle(event)
         except TimeoutError:
-            pass
+            pass  # the watch window is over: what was pressed in it is in the mapper
         except OSError as exc:
             _line(out, "Gamepad", FAIL, f"{info.name}: {exc}", "reconnect the pad")
             return False
