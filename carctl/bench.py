@@ -87,6 +87,12 @@ def headless_rss_mb(laps: int) -> float:
     return max(before, after) / 1024.0
 
 
+def voxel_params(params: LiveParams) -> LiveParams:
+    """``params`` with WF5 taking its walls from the recognition chain (``use_voxel``)."""
+    wf = params.wall_following.model_copy(update={"use_voxel": True})
+    return params.model_copy(update={"wall_following": wf})
+
+
 def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     config = Config()
     params = LiveParams()
@@ -95,6 +101,10 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     latency = {}
     for name in DRIVERS:
         latency[name] = stage_timings(make_driver(name, config.car), scan, params, n=n)
+    if "wf5" in DRIVERS:
+        latency["wf5_voxel"] = stage_timings(
+            make_driver("wf5", config.car), scan, voxel_params(params), n=n
+        )
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {
         name: closed_loop(config, name, 1 if quick else 3)

@@ -397,3 +397,98 @@ def test_longitudinal_room_against_hand_values() -> None:
     room = physics.longitudinal_room(5.0, 0.05, 0.9, 0.325)
     assert room == pytest.approx(math.sqrt(grip * grip - lateral * lateral))
     assert physics.longitudinal_room(9.0, 0.3, 0.9, 0.325, 0.3) == pytest.approx(0.3 * grip)
+
+
+# --- use_voxel: walls from the recognition chain -----------------------------------
+
+
+def _voxel_params(use_voxel: bool = True) -> LiveParams:
+    base = LiveParams()
+    wf = base.wall_following.model_copy(update={"use_voxel": use_voxel})
+    return base.model_copy(update={"wall_following": wf})
+
+
+@pytest.mark.parametrize(
+    "segments",
+    [
+        g.corridor(),
+        g.corridor(offset=0.3),
+        g.corridor(offset=-0.3),
+        g.curve(5.0, left=True),
+        g.curve(5.0, left=False),
+    ],
+    ids=["corridor", "offset-left", "offset-right", "curve-left", "curve-right"],
+)
+def test_use_voxel_steers_like_the_split(segments: np.ndarray) -> None:  # type: ignore[type-arg]
+    scan = g.cast(segments, noise=0.01)
+    plain = _step(scan, params=_voxel_params(False))
+    voxel = _step(scan, params=_voxel_params(True))
+    if abs(plain.steering) > 0.02:
+        assert np.sign(voxel.steering) == np.sign(plain.steering)
+    else:
+        assert abs(voxel.steering) < 0.02
+    assert voxel.limited_by == plain.limited_by
+    assert voxel.speed > 0.0
+
+
+def test_use_voxel_off_is_the_split() -> None:
+    scan = g.cast(g.curve(5.0), noise=0.01)
+    a = _step(scan, params=LiveParams())
+    b = _step(scan, params=_voxel_params(False))
+    assert (a.speed, a.steering, a.limited_by) == (b.speed, b.steering, b.limited_by)
+    assert a.debug == b.debug
+
+
+def _cluttered_corridor(seed: int) -> Scan:
+    scan = g.cast(g.corridor(), noise=0.01)
+    rng = np.random.default_rng(seed)
+    ranges = scan.ranges.copy()
+    k = rng.choice(ranges.size, ranges.size // 50, replace=False)
+    ranges[k] = rng.uniform(0.3, 3.0, k.size)  # short returns between the walls
+    return Scan(ranges, scan.angle_min, scan.angle_increment, scan.stamp)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_use_voxel_finds_the_walls_among_spurious_returns(seed: int) -> None:
+    scan = _cluttered_corridor(seed)
+    params = _voxel_params(True)
+    p = params.wall_following
+    points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
+    walls = wf5.recognised_walls(points, params)
+    size = params.boxing.voxel_size
+    assert walls.left_x.size >= wf5.WALL_MIN_POINTS
+    assert walls.right_x.size >= wf5.WALL_MIN_POINTS
+    on_left = np.abs(walls.left_y - 0.7) <= size
+    on_right = np.abs(walls.right_y + 0.7) <= size
+    assert on_left.mean() >= 0.8
+    assert on_right.mean() >= 0.8
+    assert abs(float(np.median(walls.left_y)) - 0.7) <= size / 2.0
+    assert abs(float(np.median(walls.right_y)) + 0.7) <= size / 2.0
+    request = _step(scan, params=params)
+    assert request.speed > 0.0
+    assert request.limited_by != "no walls"
+
+
+def test_use_voxel_marks_the_recognition_stages() -> None:
+    from carctl.pipeline.profile import stage_timings
+
+    scan = g.cast(g.corridor(), noise=0.01)
+    out = stage_timings(Wf5Driver(CarConfig()), scan, _voxel_params(True), n=5, warmup=1)
+    stages = out["stages"]
+    assert isinstance(stages, dict)
+    assert {"points", "voxels", "clusters", "walls", "circles", "speed"} <= set(stages)
+
+
+def test_bench_times_the_voxel_chain_per_stage() -> None:
+    from carctl.bench import voxel_params
+    from carctl.pipeline.profile import stage_timings
+
+    base = LiveParams()
+    params = voxel_params(base)
+    assert params.wall_following.use_voxel and not base.wall_following.use_voxel
+    scan = g.cast(g.curve(5.0), noise=0.01)
+    voxel = stage_timings(make_driver("wf5", CarConfig()), scan, params, n=3, warmup=1)
+    plain = stage_timings(make_driver("wf5", CarConfig()), scan, base, n=3, warmup=1)
+    assert isinstance(voxel["stages"], dict) and isinstance(plain["stages"], dict)
+    assert {"voxels", "clusters"} <= set(voxel["stages"])
+    assert not {"voxels", "clusters"} & set(plain["stages"])

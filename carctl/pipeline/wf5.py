@@ -24,6 +24,7 @@ from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.profile import NULL_PROBE, Probe
+from carctl.pipeline.recognition import recognise
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
 from carctl.pipeline.walls import Walls, split_walls
 
@@ -185,6 +186,14 @@ def _thin(x: FloatArray, y: FloatArray) -> list[list[float]]:
     return np.column_stack((x[::step], y[::step])).tolist()  # type: ignore[no-any-return]
 
 
+def recognised_walls(points: Points, params: LiveParams, probe: Probe = NULL_PROBE) -> Walls:
+    """The left/right walls of the recognition chain (``use_voxel``): voxel centres of the
+    wall clusters, ordered right to left like the split's points. The chain marks its own
+    stages (voxels, clusters, walls) on ``probe``."""
+    rec = recognise(points, params, probe)
+    return Walls(rec.left.x, rec.left.y, rec.right.x, rec.right.y)
+
+
 @dataclass(frozen=True)
 class SpeedDecision:
     speed: float
@@ -211,8 +220,11 @@ class Wf5Driver:
         probe = self.probe
         points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
         probe.mark("points")
-        walls = split_walls(points, p.usable_laser_range_wall_detection)
-        probe.mark("walls")
+        if p.use_voxel:
+            walls = recognised_walls(points, params, probe)
+        else:
+            walls = split_walls(points, p.usable_laser_range_wall_detection)
+            probe.mark("walls")
         left = wall_circle(walls.left_x, walls.left_y)
         right = wall_circle(walls.right_x, walls.right_y)
         probe.mark("circles")
