@@ -145,6 +145,9 @@ class SimConfig(_Section):
     lidar_rate: float = Field(40.0, gt=0.0, le=200.0, description="Hz")
     lidar_noise: float = Field(0.01, ge=0.0, le=1.0, description="m, Gaussian range noise (1σ)")
     lidar_dropout: float = Field(0.0, ge=0.0, le=1.0, description="fraction of invalid returns")
+    lidar_spurious: float = Field(
+        0.0, ge=0.0, le=1.0, description="fraction of beams with a short spurious return"
+    )
     tyres: TyreConfig = TyreConfig()
 
 

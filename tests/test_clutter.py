@@ -91,3 +91,52 @@ def test_same_seed_same_clutter_on_a_simulator_scan() -> None:
 def test_invalid_shares_are_refused(kwargs: dict[str, object]) -> None:
     with pytest.raises(ValueError):
         Clutter(np.random.default_rng(0), **kwargs)  # type: ignore[arg-type]
+
+
+def _sim_config(**sim: float) -> Config:
+    base = Config()
+    return base.model_copy(update={"sim": base.sim.model_copy(update=sim)})
+
+
+def _world_scans(config: Config, seed: int, n: int) -> np.ndarray:
+    """``n`` scans of a world at ``seed``, the car moved along the centreline between them."""
+    world = World(load_track("seed"), config, seed=seed)
+    scans = []
+    for k in range(n):
+        p, t = world.track.point_at(1.5 * k)
+        world.vehicle.reset(float(p[0]), float(p[1]), float(np.arctan2(t[1], t[0])))
+        scans.append(world.scan_ranges())
+    return np.array(scans)
+
+
+def test_world_adds_spurious_returns_at_the_configured_rate() -> None:
+    clean = _world_scans(_sim_config(lidar_noise=0.0), 3, 40)
+    cluttered = _world_scans(_sim_config(lidar_noise=0.0, lidar_spurious=0.02), 3, 40)
+    shorter = cluttered < clean - 1e-9
+    # A spurious return, uniform in [0.1, 3] m, shows only where it is shorter than the wall.
+    lo, hi = 0.1, 3.0
+    reach = np.clip((np.where(np.isfinite(clean), clean, hi) - lo) / (hi - lo), 0.0, 1.0)
+    expected = 0.02 * float(reach.mean())
+    assert expected > 0.005
+    assert abs(float(shorter.mean()) - expected) < 0.25 * expected
+    assert float(cluttered[shorter].max()) <= hi
+    assert np.array_equal(cluttered[~shorter], clean[~shorter])
+
+
+def test_world_clutter_is_deterministic_under_the_seed() -> None:
+    config = _sim_config(lidar_spurious=0.02, lidar_dropout=0.05)
+    a, b = _world_scans(config, 11, 5), _world_scans(config, 11, 5)
+    other = _world_scans(config, 12, 5)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, other)
+    lost = np.isinf(a) & np.isfinite(_world_scans(_sim_config(lidar_noise=0.0), 11, 5))
+    assert 0.03 < float(lost.mean()) < 0.07
+
+
+def test_default_world_scan_has_no_clutter() -> None:
+    assert Config().sim.lidar_spurious == 0.0
+    noisy = _world_scans(Config(), 0, 3)
+    clean = _world_scans(_sim_config(lidar_noise=0.0), 0, 3)
+    finite = np.isfinite(clean)
+    assert np.array_equal(np.isfinite(noisy), finite)
+    assert float(np.abs(noisy[finite] - clean[finite]).max()) < 0.1

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from carctl.config import Config
-from carctl.messages import MotorCommand, Scan
+from carctl.messages import FloatArray, MotorCommand, Scan
+from carctl.sim.clutter import Clutter
 from carctl.sim.collision import SegmentGrid, rectangle_hits
 from carctl.sim.laptimer import LapEvent, LapTimer
 from carctl.sim.lidar import LidarGeometry, LidarNoise, RayCaster
@@ -53,7 +54,17 @@ class World:
         self.grid = SegmentGrid(self.segments)
         self.rng = np.random.default_rng(seed)
         sim = config.sim
-        self.noise = LidarNoise(self.rng, sim.lidar_noise, sim.lidar_dropout)
+        self.noise = LidarNoise(self.rng, sim.lidar_noise)
+        self.clutter = Clutter(
+            self.rng,
+            spurious=sim.lidar_spurious,
+            dropout=sim.lidar_dropout,
+            range_max=self.lidar.geometry.range_max,
+        )
+        g = self.lidar.geometry
+        self._beam_angles: FloatArray = np.asarray(
+            g.angle_min + g.angle_increment * np.arange(g.n_beams), dtype=np.float64
+        )
         self.vehicle = Vehicle(config.car, sim, mu)
         self.timer = LapTimer(track.gates())
         self.time = 0.0
@@ -100,9 +111,16 @@ class World:
         return s.x + mx * math.cos(s.yaw), s.y + mx * math.sin(s.yaw), s.yaw
 
     def scan_ranges(self) -> np.ndarray:
-        """One noisy revolution in metres (``inf`` = no echo), as the sensor would measure."""
-        x, y, yaw = self.lidar_pose()
-        return self.noise.apply(self.lidar.cast(x, y, yaw), self.lidar.geometry)
+        """One noisy revolution in metres (``inf`` = no echo), as the sensor would measure:
+        range noise, then the clutter (``lidar_spurious`` short returns, ``lidar_dropout``
+        lost ones), all drawn from the world's generator."""
+        pose = self.lidar_pose()
+        x, y, yaw = pose
+        ranges = self.noise.apply(self.lidar.cast(x, y, yaw), self.lidar.geometry)
+        c = self.clutter
+        if c.spurious > 0.0 or c.dropout > 0.0 or c.reflective:
+            ranges = c.apply(ranges, self._beam_angles, pose)
+        return ranges
 
     def scan(self) -> Scan:
         g = self.lidar.geometry
