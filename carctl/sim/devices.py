@@ -125,7 +125,10 @@ class SimulatedCar:
             now = self.clock.now()
             dt, last = now - last, now
             if dt > MAX_CATCH_UP:
-                log.warning("simulation stalled for %.3f s; skipping ahead", dt)
+                # Harmless (the car's software runs on this world's clock), so only a long
+                # stall is worth a warning.
+                level = logging.WARNING if dt > 0.5 else logging.DEBUG
+                log.log(level, "host stalled the simulation for %.3f s; it pauses", dt)
                 dt = MAX_CATCH_UP
             events = self.world.advance(dt)
             if self._on_step is not None:
