@@ -151,7 +151,13 @@ async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
     await asyncio.sleep(1.5)
     assert run.runtime.status.mode == "AUTONOMOUS"
     await run.car.lidar.stop()  # the sensor's server dies
-    await asyncio.sleep(0.1 + 0.05)
+    # The bound is on the car's clock (the world's): wait 100 ms of it plus two ticks.
+    deadline = run.world.time + 0.1 + 0.02
+    for _ in range(400):  # at most 2 s of wall time
+        if run.world.time >= deadline:
+            break
+        await asyncio.sleep(0.005)
+    await asyncio.sleep(0.01)
     assert run.runtime.status.mode == "LOCKED" and "LiDAR" in run.runtime.status.reason
     assert run.car.vesc.demand.mode == "brake"
     await run.finish()
