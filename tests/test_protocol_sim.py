@@ -188,7 +188,12 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
                 assert runtime.status.mode == "AUTONOMOUS", runtime.status
                 assert world.distance > 1.0
                 await ws.send_json({"type": "deadman", "held": False, "token": token})
-                await asyncio.sleep(0.1)
+                await asyncio.sleep(0.05)
+                released = world.time + 0.03  # a few ticks on the car's (the world's) clock
+                for _ in range(400):
+                    if world.time >= released:
+                        break
+                    await asyncio.sleep(0.005)
                 assert runtime.status.mode == "LOCKED"
                 assert run.car.vesc.demand.mode == "brake"
     finally:
