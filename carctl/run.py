@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
-import signal
 import sys
 from datetime import datetime
 from typing import TextIO
@@ -20,11 +18,9 @@ from carctl.config import Config, load_config
 from carctl.hw.gamepad import Gamepad
 from carctl.params import ParamStore
 from carctl.runtime import Runtime
-from carctl.sim.telemetry import TelemetrySink
-from carctl.tasks import cancel_and_wait
+from carctl.sim.telemetry import TelemetrySink, sample_forever
+from carctl.tasks import cancel_and_wait, stop_on_signals
 from carctl.web.service import HudService, start_hud
-
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 async def run_car(
@@ -41,49 +37,39 @@ async def run_car(
     """Drive until ``stop`` is set or a signal arrives; brakes first on the way out."""
     clock = clock or MonotonicClock()
     done = stop or asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in SIGNALS:
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, done.set)
     runtime = Runtime(config, store, clock, gamepad=gamepad)
     sampler: asyncio.Task[None] | None = None
     hud: HudService | None = None
-    try:
-        await runtime.start()
-        s = config.safety
-        print(
-            f"carctl run: LiDAR {config.lidar.host}:{config.lidar.port}, VESC {config.vesc.port}"
-            f"; hold {s.manual_button.upper()} to drive by hand, "
-            f"{s.autonomous_button.upper()} to let {runtime.driver.name} drive",
-            file=out,
-            flush=True,
-        )
-        if config.web.enabled:
-            hud = await start_hud(config, store, runtime, clock)
-            print(f"HUD: {hud.url}", file=out, flush=True)
-        if telemetry is not None:
-            sampler = asyncio.create_task(_sample(telemetry, runtime, clock), name="telemetry")
-        if on_ready is not None:
-            on_ready.set_result(runtime)
-        await done.wait()
-    finally:
-        await runtime.stop()  # brakes first, then the devices
-        if hud is not None:
-            await hud.close()
-        await cancel_and_wait(sampler)
-        if telemetry is not None:
-            telemetry.sample(runtime.telemetry_frame())
-            telemetry.close()
-        for sig in SIGNALS:
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.remove_signal_handler(sig)
+    with stop_on_signals(done):
+        try:
+            await runtime.start()
+            s = config.safety
+            print(
+                f"carctl run: LiDAR {config.lidar.host}:{config.lidar.port}, "
+                f"VESC {config.vesc.port}; hold {s.manual_button.upper()} to drive by hand, "
+                f"{s.autonomous_button.upper()} to let {runtime.driver.name} drive",
+                file=out,
+                flush=True,
+            )
+            if config.web.enabled:
+                hud = await start_hud(config, store, runtime, clock)
+                print(f"HUD: {hud.url}", file=out, flush=True)
+            if telemetry is not None:
+                sampler = asyncio.create_task(
+                    sample_forever(telemetry, runtime.telemetry_frame, clock), name="telemetry"
+                )
+            if on_ready is not None:
+                on_ready.set_result(runtime)
+            await done.wait()
+        finally:
+            await runtime.stop()  # brakes first, then the devices
+            if hud is not None:
+                await hud.close()
+            await cancel_and_wait(sampler)
+            if telemetry is not None:
+                telemetry.sample(runtime.telemetry_frame())
+                telemetry.close()
     return 0
-
-
-async def _sample(sink: TelemetrySink, runtime: Runtime, clock: Clock) -> None:
-    while True:
-        sink.sample(runtime.telemetry_frame())
-        await clock.sleep(sink.interval)
 
 
 def cmd_run(args: argparse.Namespace, store: ParamStore, config: Config | None = None) -> int:

@@ -198,3 +198,22 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
                 assert run.car.vesc.demand.mode == "brake"
     finally:
         await run.finish()
+
+
+async def test_the_hud_closes_with_the_run() -> None:
+    import re
+
+    import aiohttp
+
+    config = CFG.model_copy(update={"web": CFG.web.model_copy(update={"port": 0})})
+    out = io.StringIO()
+    run = await start_run(config, seed=4, autodrive=False, out=out, hud=True)
+    match = re.search(r"HUD: (http://127\.0\.0\.1:\d+)/", out.getvalue())
+    assert match, out.getvalue()
+    async with aiohttp.ClientSession() as http:
+        async with http.get(match.group(1) + "/") as page:
+            assert page.status == 200
+        await run.finish()
+        with pytest.raises(aiohttp.ClientConnectionError):
+            async with http.get(match.group(1) + "/"):
+                pass  # nothing listens any more

@@ -9,8 +9,6 @@ the runtime brakes before anything is torn down.
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import signal
 import sys
 from collections.abc import Callable
 from typing import TextIO
@@ -22,9 +20,10 @@ from carctl.runtime import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.runner import Referee, RunResult, lap_line
-from carctl.sim.telemetry import TelemetrySink, with_sim_truth
+from carctl.sim.telemetry import TelemetrySink, sample_forever, with_sim_truth
 from carctl.sim.world import World
-from carctl.tasks import cancel_and_wait
+from carctl.tasks import cancel_and_wait, stop_on_signals
+from carctl.telemetry import TelemetryFrame
 from carctl.web.service import HudService, start_hud
 
 STATUS_PERIOD = 1.0
@@ -73,48 +72,49 @@ async def run_protocol(
     # The car's software runs on the simulated world's time, like the fake devices.
     sim_clock: Clock = car.device_clock
     runtime: Runtime | None = None
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, done.set)
     printer: asyncio.Task[None] | None = None
     sampler: asyncio.Task[None] | None = None
     service: HudService | None = None
-    try:
-        await car.start()
-        print(f"LiDAR: {car.lidar_url}", file=out, flush=True)
-        print(f"VESC: {car.vesc_port}", file=out, flush=True)
-        if not devices_only:
-            runtime = Runtime(config_for_fakes(config, car), store, sim_clock, autodrive=autodrive)
-            await runtime.start()
-        if hud and runtime is not None:
-            rt = runtime
-            service = await start_hud(
-                config, store, rt, sim_clock, lambda: with_sim_truth(rt.telemetry_frame(), world)
-            )
-            print(f"HUD: {service.url}", file=out, flush=True)
-        if on_ready is not None:
-            on_ready(car, runtime)
-        if status:
-            printer = asyncio.create_task(_print_status(world, runtime, out), name="status")
-        if telemetry is not None:
-            sampler = asyncio.create_task(
-                _sample(telemetry, world, runtime, sim_clock), name="telemetry"
-            )
-        await done.wait()
-    finally:
-        await cancel_and_wait(sampler)
-        if telemetry is not None:
-            if runtime is not None:  # the last row holds the end of the run
-                telemetry.sample(with_sim_truth(runtime.telemetry_frame(), world))
-            telemetry.close()
-        if runtime is not None:
-            await runtime.stop()  # brakes first
-        await cancel_and_wait(printer)
-        await car.stop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.remove_signal_handler(sig)
+    with stop_on_signals(done):
+        try:
+            await car.start()
+            print(f"LiDAR: {car.lidar_url}", file=out, flush=True)
+            print(f"VESC: {car.vesc_port}", file=out, flush=True)
+            if not devices_only:
+                runtime = Runtime(
+                    config_for_fakes(config, car), store, sim_clock, autodrive=autodrive
+                )
+                await runtime.start()
+            if runtime is not None:
+                rt = runtime
+
+                def frame() -> TelemetryFrame:
+                    return with_sim_truth(rt.telemetry_frame(), world)
+
+                if hud:
+                    service = await start_hud(config, store, rt, sim_clock, frame)
+                    print(f"HUD: {service.url}", file=out, flush=True)
+                if telemetry is not None:
+                    sampler = asyncio.create_task(
+                        sample_forever(telemetry, frame, sim_clock), name="telemetry"
+                    )
+            if on_ready is not None:
+                on_ready(car, runtime)
+            if status:
+                printer = asyncio.create_task(_print_status(world, runtime, out), name="status")
+            await done.wait()
+        finally:
+            await cancel_and_wait(sampler)
+            if telemetry is not None:
+                if runtime is not None:  # the last row holds the end of the run
+                    telemetry.sample(with_sim_truth(runtime.telemetry_frame(), world))
+                telemetry.close()
+            if runtime is not None:
+                await runtime.stop()  # brakes first
+            if service is not None:
+                await service.close()
+            await cancel_and_wait(printer)
+            await car.stop()
     if not referee.ended:
         referee.ended = "stopped"
     return referee.result()
@@ -132,11 +132,3 @@ async def _print_status(world: World, runtime: Runtime | None, out: TextIO) -> N
             file=out,
             flush=True,
         )
-
-
-async def _sample(sink: TelemetrySink, world: World, runtime: Runtime | None, clock: Clock) -> None:
-    """Telemetry every interval from what the runtime knows, plus the simulator's truth."""
-    while True:
-        if runtime is not None:
-            sink.sample(with_sim_truth(runtime.telemetry_frame(), world))
-        await clock.sleep(sink.interval)

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
+from carctl.clock import Clock
 from carctl.config import Config
 from carctl.control import ControlOutput
 from carctl.messages import DriveRequest
@@ -75,3 +77,12 @@ class TelemetrySink:
 
     def close(self) -> None:
         self.log.close()
+
+
+async def sample_forever(
+    sink: TelemetrySink, frame: Callable[[], TelemetryFrame], clock: Clock
+) -> None:
+    """A row every ``sink.interval`` on ``clock`` until cancelled (real-time runs)."""
+    while True:
+        sink.sample(frame())
+        await clock.sleep(sink.interval)
