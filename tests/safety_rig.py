@@ -66,6 +66,9 @@ def record(name: str, seconds: float, ticks: int | None = None, note: str = "") 
 
 def base_config(**safety: Any) -> Config:
     cfg = Config()
+    # Each test injects one fault and checks that it is the one that braked; the emergency
+    # stop (on by default, tested on its own) must not brake first near a wall.
+    safety = {"emergency_stop": False, **safety}
     return cfg.model_copy(
         update={
             "safety": cfg.safety.model_copy(update=safety),
