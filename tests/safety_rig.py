@@ -97,6 +97,7 @@ class Rig:
         self.sent: list[Sent] = []
         self.runtime: Runtime | None = None
         self.braked_at = float("inf")  # the first brake command after the fault
+        self.braked_tick = 1 << 62  # its tick: the order of commands, exact on any clock
         self.brake_fault = ""
 
     @property
@@ -241,7 +242,11 @@ class Rig:
 
         def first() -> Sent | None:
             return next(
-                (s for s in self.sent if s.t >= t0 and s.braking and (cause is None or cause(s))),
+                (
+                    s
+                    for s in self.sent
+                    if s.tick >= tick0 and s.t >= t0 and s.braking and (cause is None or cause(s))
+                ),
                 None,
             )
 
@@ -249,6 +254,7 @@ class Rig:
         s = first()
         assert s is not None
         self.braked_at = s.t
+        self.braked_tick = s.tick
         self.brake_fault = s.fault
         return s.t - t0, s.tick - tick0 + 1
 
@@ -265,7 +271,9 @@ class Rig:
         return any(not s.braking for s in self.sent if s.t >= t0)
 
     def moved_after_brake(self) -> bool:
-        return self.moved_since(self.braked_at)
+        # By tick, not time: on the world's clock two ticks can share a timestamp, and the
+        # driving tick just before the brake must not count as one after it.
+        return any(not s.braking for s in self.sent if s.tick > self.braked_tick)
 
     async def stays_braked(self, seconds: float = 0.5) -> None:
         """Since the fault's brake, whatever came back: no motor command moved the car."""

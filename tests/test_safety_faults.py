@@ -170,7 +170,7 @@ async def test_battery_sag_below_cut_off(tmp_path: Path) -> None:
         rig.throttle(1.0)
         await rig.resume("lb")
         await asyncio.sleep(0.6)
-        since = [s.speed for s in rig.sent if s.t >= rig.braked_at]
+        since = [s.speed for s in rig.sent if s.tick >= rig.braked_tick]
         assert 0.0 < max(since) <= config.safety.crawl_speed + 1e-6
 
 
