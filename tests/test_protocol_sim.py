@@ -55,10 +55,11 @@ async def test_protocol_lap_matches_fast_mode(tmp_path: Path) -> None:
     assert "VESC: /dev/pts/" in out.getvalue()
     assert fast.completed == real.completed == 1
     assert real.crashes == 0
-    assert real.laps[0] == pytest.approx(fast.laps[0], rel=0.10)
     # Telemetry came from the runtime (commands, VESC readings) plus the simulator's truth.
     lines = csv.read_text().splitlines()
     header = lines[0].split(";")
+    safety = {line.split(";")[header.index("Safety")] for line in lines[1:]}
+    assert real.laps[0] == pytest.approx(fast.laps[0], rel=0.10), safety
     last = dict(zip(header, lines[-1].split(";"), strict=True))
     assert len(lines) > real.sim_time_s / 0.05 * 0.9
     assert last["Lap"] == "1" and float(last["VIn"]) > 10.0

@@ -182,6 +182,11 @@ def test_estop_lets_the_car_steer_round_a_wall_at_turn_in() -> None:
     assert estop().update(scan_with(wall), 3.0, 0.9, 0.0, steering=0.0)
     # ...but the driver is turning in, and a tighter line within grip is free.
     assert not estop().update(scan_with(wall), 3.0, 0.9, 0.0, steering=0.1)
+    # A small angle still bends the path: 0.011 rad moves it 0.16 m left over 3 m, so at
+    # 7 m/s the edge of a wall on the right 3 m ahead is in the straight corridor only.
+    ahead = [(bumper + 3.0, y) for y in np.linspace(-1.0, -0.05, 40)]
+    assert estop().update(scan_with(ahead), 7.0, 0.9, 0.0, steering=0.0)
+    assert not estop().update(scan_with(ahead), 7.0, 0.9, 0.0, steering=0.011)
     # Closed on every side within the stopping distance: nowhere to go.
     box = [(bumper + 0.7, y) for y in np.linspace(-1.5, 1.5, 80)]
     assert estop().update(scan_with(box), 3.0, 0.9, 0.0, steering=0.1)

@@ -83,7 +83,9 @@ class EmergencyStop:
         to the tightest the tyres allow on that side: the driver's steering is a momentary
         correction, not a promise to hold one arc for metres."""
         if abs(steering) < STRAIGHT:
-            return self._nearest_in_corridor(scan, 0.0)
+            # No side to turn to yet, but even a small angle bends the path: 0.01 rad moves
+            # it 0.15 m sideways over 3 m, about half the car's width.
+            return max(self._nearest_in_corridor(scan, a) for a in (steering, 0.0))
         limit = min(self.car.max_steering_angle, steering_limit(speed, mu, self.car.wheelbase))
         tightest = math.copysign(max(limit, abs(steering)), steering)
         arcs = [steering, *np.linspace(0.0, tightest, TIGHTER_ARCS).tolist()]
