@@ -3,7 +3,7 @@
 Runs the HUD on 127.0.0.1 fed by the tests' fake runtime (or, with ``--sim``, by
 `carctl sim`'s real-time simulator, driven by holding the button) and photographs it in Debian's
 headless chromium through Python playwright (no browser download). Run from the checkout:
-``.venv/bin/python bench/hud_screenshots.py [--sim]`` → docs/hud-phone.png,
+``.venv/bin/python bench/hud_screenshots.py [--sim [--voxel]]`` → docs/hud-phone.png,
 docs/hud-phone-landscape.png and docs/hud-laptop.png.
 """
 
@@ -56,11 +56,11 @@ async def _shoot(browser: Any, url: str, out: Path, hold: float) -> None:
         await page.close()
 
 
-async def _sim_url(port: int) -> tuple[asyncio.subprocess.Process, str]:
+async def _sim_url(port: int, extra: list[str]) -> tuple[asyncio.subprocess.Process, str]:
     config = Path(tempfile.mkdtemp()) / "hud.toml"
     config.write_text(f'[web]\nport = {port}\ntoken = "{TOKEN}"\n')
     sim = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "carctl", "sim", "--config", str(config),
+        sys.executable, "-m", "carctl", "sim", "--config", str(config), *extra,
         stdout=asyncio.subprocess.PIPE,
     )  # fmt: skip
     assert sim.stdout is not None
@@ -74,6 +74,11 @@ async def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sim", action="store_true", help="photograph the real-time simulator")
     ap.add_argument("--port", type=int, default=18080)
+    ap.add_argument(
+        "--voxel",
+        action="store_true",
+        help="with --sim: WF5 on the recognition chain (use_voxel), so voxels show",
+    )
     args = ap.parse_args()
     why = missing()
     if why:
@@ -87,7 +92,8 @@ async def main() -> int:
         browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
             if args.sim:
-                sim, url = await _sim_url(args.port)
+                extra = ["--set", "use_voxel=true"] if args.voxel else []
+                sim, url = await _sim_url(args.port, extra)
                 try:
                     await _shoot(browser, url, out, hold=6.0)
                 finally:

@@ -20,6 +20,7 @@ from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.profile import stage_timings
 from carctl.pipeline.registry import DRIVERS, make_driver
 from carctl.sim.lidar import RayCaster
+from carctl.sim.obstacles import Box
 from carctl.sim.runner import StackPilot, run_fast
 from carctl.sim.track import Track, load_track
 from carctl.sim.world import World
@@ -64,6 +65,17 @@ def _sample_scan(config: Config) -> Any:
     return world.scan()
 
 
+def _obstacle_scan(config: Config) -> Any:
+    """The start of the seed track with a 0.5 × 0.3 m box 3 m ahead on the centre line:
+    the avoidance has a blocked line to plan around, its costly case."""
+    track = load_track("seed")
+    start = World(track, config, seed=0).state
+    s0, _ = track.progress(start.x, start.y)
+    p, t = track.point_at(s0 + 3.0)
+    box = Box(float(p[0]), float(p[1]), 0.5, 0.3, float(np.arctan2(t[1], t[0])))
+    return World(track, config, obstacles=[box], seed=0).scan()
+
+
 def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
     track = load_track("seed")
     world = World(track, config, seed=0)
@@ -104,6 +116,13 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     if "wf5" in DRIVERS:
         latency["wf5_voxel"] = stage_timings(
             make_driver("wf5", config.car), scan, voxel_params(params), n=n
+        )
+        wf = params.wall_following.model_copy(update={"use_obstacle_avoidance": True})
+        latency["wf5_avoid"] = stage_timings(
+            make_driver("wf5", config.car),
+            _obstacle_scan(config),
+            params.model_copy(update={"wall_following": wf}),
+            n=n,
         )
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {

@@ -16,9 +16,13 @@ from typing import Any, TextIO
 
 from carctl.config import Config, load_config
 from carctl.control import Controller
+from carctl.daemon.logs import LEVELS, configure_logging
 from carctl.errors import UsageError
+from carctl.learn.cli import add_parser as add_learn_parser
 from carctl.params import LiveParams, ParamStore, parse_value, read_params_file
 from carctl.pipeline.registry import DRIVERS, make_driver
+from carctl.recording import check_record_path, record_fast_mode
+from carctl.replay_cmd import add_parser as add_replay_parser
 from carctl.run import cmd_run
 from carctl.sim.obstacles import parse_obstacles
 from carctl.sim.runner import Referee, RunResult, SimSession, StackPilot, run_session
@@ -31,6 +35,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="configuration file (TOML)")
     p.add_argument("--params", type=Path, help="live parameter file (JSON) to start from")
     p.add_argument("--telemetry", type=Path, help="write the telemetry CSV to this file")
+    p.add_argument("--record", type=Path, help="record the run into this MCAP file")
+    p.add_argument(
+        "--log-level",
+        choices=LEVELS,
+        help="log level (default: [log] level for run, warning for sim)",
+    )
     p.add_argument(
         "--set",
         action="append",
@@ -87,9 +97,33 @@ def build_parser() -> argparse.ArgumentParser:
     doctor = sub.add_parser("doctor", help="check that the LiDAR, VESC and gamepad answer")
     doctor.add_argument("--config", type=Path, help="configuration file (TOML)")
 
+    svc = sub.add_parser(
+        "install-service", help="install the systemd unit, udev rules and /etc/carctl config"
+    )
+    svc.add_argument("--root", type=Path, default=Path("/"), help="stage under this folder")
+    svc.add_argument("--dry-run", action="store_true", help="only say what would change")
+    svc.add_argument("--no-enable", action="store_true", help="do not enable at boot")
+    svc.add_argument("--start", action="store_true", help="(re)start the service afterwards")
+
+    add_replay_parser(sub)
+    add_learn_parser(sub)
+
     bench = sub.add_parser("bench", help="latency and throughput benchmarks")
     bench.add_argument("--json", action="store_true", help="JSON output")
     bench.add_argument("--quick", action="store_true", help="fewer repetitions")
+
+    cert = sub.add_parser("cert", help="self-signed TLS certificate and key for the HUD")
+    cert.add_argument("--config", type=Path, help="configuration file (TOML)")
+    cert.add_argument("--out", type=Path, help="folder for the files (default: data_dir/tls)")
+    cert.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="host name or IP address the car is reached by (repeatable)",
+    )
+    cert.add_argument("--days", type=int, default=825, help="validity in days")
+    cert.add_argument("--force", action="store_true", help="replace existing files")
     return parser
 
 
@@ -124,6 +158,8 @@ def _mu(args: argparse.Namespace, config: Config) -> float:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     config = load_config(args.config)
+    if args.record is not None:
+        check_record_path(args.record)
     store = build_store(args)
     track = load_track(args.track)
     obstacles = parse_obstacles(args.obstacles, track)
@@ -153,9 +189,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
             driver_name=driver_name,
             observer=observe if sink else None,
         )
+        recorder = (
+            record_fast_mode(args.record, config, store, pilot, world) if args.record else None
+        )
         try:
             result = run_session(session, lambda line: print(line, file=out, flush=True))
         finally:
+            if recorder is not None:
+                recorder.close()  # waits for the file's summary
             if sink is not None:  # the last row holds the end of the run (its final lap)
                 sink.sample(fast_mode_frame(world, pilot.output, pilot.request, config))
                 sink.close()
@@ -196,6 +237,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             out=out,
             telemetry=sink,
             hud=hud,
+            record=args.record,
         )
     )
     _report(result, args.json, out)
@@ -247,6 +289,19 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     return asyncio.run(run_doctor(config, sys.stdout))
 
 
+def cmd_install_service(args: argparse.Namespace) -> int:
+    from carctl.daemon.install import install_service
+
+    plan = install_service(
+        root=args.root, dry_run=args.dry_run, enable=not args.no_enable, start=args.start
+    )
+    for line in plan.lines:
+        print(line)
+    if args.root == Path("/") and not args.dry_run:
+        print("next: sudo -u carctl carctl doctor --config /etc/carctl/config.toml")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from carctl.bench import run_benchmarks
 
@@ -265,10 +320,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "sim":
+            configure_logging(args.log_level or "warning")
             return cmd_sim(args)
         if args.command == "run":
             config = load_config(args.config)
+            configure_logging(args.log_level or config.log.level, config.log.levels)
             store = build_store(args, persist_to=config.paths.resolved_params_file())
+            if args.record is not None:
+                check_record_path(args.record)
             return cmd_run(args, store, config)
         if args.command == "track":
             return cmd_track_info(args)
@@ -276,6 +335,20 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_bench(args)
         if args.command == "doctor":
             return cmd_doctor(args)
+        if args.command == "install-service":
+            return cmd_install_service(args)
+        if args.command == "cert":
+            from carctl.web.tls import cmd_cert
+
+            return cmd_cert(args.config, args.out, args.host, force=args.force, days=args.days)
+        if args.command == "learn":
+            from carctl.learn.cli import cmd_learn
+
+            return cmd_learn(args)
+        if args.command == "replay":
+            from carctl.replay_cmd import cmd_replay
+
+            return cmd_replay(args)
         if args.command == "report":
             from carctl.report.cli import cmd_report
 

@@ -101,6 +101,11 @@ class VescConfig(_Section):
     )
 
 
+ButtonName = Literal[
+    "a", "b", "x", "y", "lb", "rb", "view", "menu", "xbox", "left_stick", "right_stick"
+]
+
+
 class GamepadConfig(_Section):
     """Which evdev device is the gamepad and how its axes map (PROTOCOLS.md)."""
 
@@ -112,6 +117,9 @@ class GamepadConfig(_Section):
     dead_zone: float = Field(0.08, ge=0.0, le=0.5, description="stick fraction read as 0")
     rescan_interval: float = Field(
         1.0, gt=0.0, le=60.0, description="s between searches while no pad is connected"
+    )
+    record_button: ButtonName | Literal[""] = Field(
+        "view", description="press to start/stop a recording; empty = no button"
     )
 
 
@@ -204,11 +212,6 @@ class TelemetryConfig(_Section):
         return int(self.min_free_mb * 1e6)
 
 
-ButtonName = Literal[
-    "a", "b", "x", "y", "lb", "rb", "view", "menu", "xbox", "left_stick", "right_stick"
-]
-
-
 class SafetyConfig(_Section):
     """The safety supervisor (carctl.safety): dead-man roles, teleop caps, filter limits."""
 
@@ -271,7 +274,16 @@ class WebConfig(_Section):
     enabled: bool = Field(True, description="serve the HUD")
     host: str = Field("127.0.0.1", description="bind address; 0.0.0.0 for the track's Wi-Fi")
     port: int = Field(8080, ge=0, le=65535, description="TCP port (0 = any free port)")
-    token: str = Field("", description="access token; empty = generate at start and print")
+    token: str = Field(
+        "", description="access token; empty = generated at first start, kept in token_file"
+    )
+    token_file: str = Field(
+        "hud-token", min_length=1, description="the generated token, under data_dir (0600)"
+    )
+    tls_cert: str = Field(
+        "", description="PEM certificate (carctl cert), under data_dir; empty = plain http"
+    )
+    tls_key: str = Field("", description="PEM private key of tls_cert, under data_dir")
     allowed_origins: list[str] = Field(
         default_factory=list, description="websocket/POST origins; empty = the page's own host"
     )
@@ -287,6 +299,79 @@ class WebConfig(_Section):
         p = Path(self.presets_dir).expanduser()
         return p if p.is_absolute() else paths.resolved_data_dir() / p
 
+    @model_validator(mode="after")
+    def _check(self) -> WebConfig:
+        if bool(self.tls_cert) != bool(self.tls_key):
+            raise ValueError("tls_cert and tls_key must be set together (or both left empty)")
+        return self
+
+    @staticmethod
+    def _under(paths: PathsConfig, name: str) -> Path:
+        p = Path(name).expanduser()
+        return p if p.is_absolute() else paths.resolved_data_dir() / p
+
+    def resolved_token_file(self, paths: PathsConfig) -> Path:
+        return self._under(paths, self.token_file)
+
+    def resolved_tls(self, paths: PathsConfig) -> tuple[Path, Path] | None:
+        """(certificate, key) when TLS is configured, else None."""
+        if not self.tls_cert:
+            return None
+        return self._under(paths, self.tls_cert), self._under(paths, self.tls_key)
+
+
+class LogConfig(_Section):
+    """Logging: one line per event; under systemd the journal keeps them."""
+
+    level: Literal["debug", "info", "warning", "error"] = Field(
+        "info", description="level for all of carctl"
+    )
+    levels: dict[str, Literal["debug", "info", "warning", "error"]] = Field(
+        default_factory=dict,
+        description='per logger, e.g. {"carctl.hw.vesc" = "debug"}',
+    )
+
+
+class ServiceConfig(_Section):
+    """Running as a systemd service (``Type=notify``)."""
+
+    ready_timeout: float = Field(
+        20.0,
+        gt=0.0,
+        le=600.0,
+        description="s to wait for the LiDAR and the VESC before READY=1 anyway (degraded)",
+    )
+
+
+class RecordConfig(_Section):
+    """MCAP recordings (carctl.record): where, how they are named, how the writer buffers."""
+
+    subdir: str = Field(
+        "recordings",
+        pattern=r"^[A-Za-z0-9_.-]*$",
+        max_length=64,
+        description="folder under paths.data_dir; empty = data_dir itself",
+    )
+    prefix: str = Field(
+        "run",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        max_length=64,
+        description="file name prefix: {prefix}-{YYYYmmdd-HHMMSS}.mcap",
+    )
+    compression: Literal["lz4", "zstd", "none"] = Field("lz4", description="chunk compression")
+    max_queue: int = Field(
+        512, ge=16, le=100000, description="scans/states waiting for the writer before drops"
+    )
+    flush_interval: float = Field(
+        0.5, gt=0.0, le=5.0, description="s between writes to the file (a crash loses less)"
+    )
+    min_free_mb: float = Field(
+        200.0, ge=0.0, le=100000.0, description="MB free below which recording stops"
+    )
+
+    def resolved_dir(self, paths: PathsConfig) -> Path:
+        return paths.resolved_data_dir() / self.subdir
+
 
 class Config(_Section):
     """The whole static configuration (config.toml)."""
@@ -300,6 +385,16 @@ class Config(_Section):
     telemetry: TelemetryConfig = TelemetryConfig()
     safety: SafetyConfig = SafetyConfig()
     web: WebConfig = WebConfig()
+    record: RecordConfig = RecordConfig()
+    log: LogConfig = LogConfig()
+    service: ServiceConfig = ServiceConfig()
+
+    @model_validator(mode="after")
+    def _check_record_button(self) -> Config:
+        b = self.gamepad.record_button
+        if b and b in (self.safety.manual_button, self.safety.autonomous_button):
+            raise ValueError(f"gamepad.record_button {b!r} is a dead-man button")
+        return self
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:

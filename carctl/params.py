@@ -13,13 +13,35 @@ import os
 import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from carctl.errors import UsageError
 
-DriverName = Literal["wf5", "wf2", "disparity"]
+DriverName = Literal["wf5", "wf2", "disparity", "imitation", "ql"]
+DRIVER_LABELS = {
+    "wf5": "WF5: wall following 5",
+    "wf2": "WF2: wall following 2",
+    "disparity": "disparity extender",
+    "imitation": "imitation: MLP trained on WF5",
+    "ql": "QL hybrid: WF5 + learned deltas",
+}
+
+
+def _not_bool(value: Any) -> Any:
+    """``true`` equals 1 in Python, but it is no target method: refuse it instead of guessing."""
+    if isinstance(value, bool):
+        raise ValueError("expected one of the choices, not true/false")
+    return value
+
+
+TargetMethod = Annotated[Literal[0, 1, 2], BeforeValidator(_not_bool)]
+TARGET_METHOD_LABELS = {
+    0: "0: track centre",
+    1: "1: tangents to the widened wall circles",
+    2: "2: farthest straight line to a centre point",
+}
 
 
 def param(
@@ -30,11 +52,15 @@ def param(
     le: float | None = None,
     step: float | None = None,
     unit: str = "",
+    labels: Mapping[Any, str] | None = None,
 ) -> Any:
-    """A live parameter field; ``step`` and ``unit`` travel in the JSON schema for the HUD."""
+    """A live parameter field; ``step``, ``unit`` and the choices' ``labels`` travel in the
+    JSON schema for the HUD."""
     extra: dict[str, Any] = {"unit": unit}
     if step is not None:
         extra["step"] = step
+    if labels is not None:
+        extra["labels"] = {str(k): v for k, v in labels.items()}
     return Field(default, ge=ge, le=le, description=description, json_schema_extra=extra)
 
 
@@ -47,7 +73,9 @@ class ParamGroup(BaseModel):
 class GeneralParams(ParamGroup):
     """Which driver runs, and the physics every driver shares."""
 
-    driver: DriverName = param("wf5", "Driving algorithm that runs on every scan")
+    driver: DriverName = param(
+        "wf5", "Driving algorithm that runs on every scan", labels=DRIVER_LABELS
+    )
     dynamic_friction: float = param(
         0.9,
         "Friction coefficient μ the driver assumes for corner speeds, braking and the "
@@ -118,17 +146,17 @@ class WallFollowingParams(ParamGroup):
     max_laser_range: float = param(
         30.0, "Returns farther than this are dropped", ge=0.0, le=30.0, step=0.1, unit="m"
     )
-    target_method: int = param(
+    target_method: TargetMethod = param(
         0,
-        "0 = track centre, 1 = tangents to the widened wall circles, 2 = farthest "
-        "straight line to a centre point",
-        ge=0,
-        le=2,
-        step=1,
+        "Where the car aims: 0 = track centre, 1 = tangents to the widened wall circles, "
+        "2 = farthest straight line to a centre point",
+        labels=TARGET_METHOD_LABELS,
     )
     use_voxel: bool = param(False, "Take the walls from the recognition pipeline (section 7)")
     use_obstacle_avoidance: bool = param(
-        False, "Replace the wall on the narrower side of an obstacle by a virtual wall"
+        False,
+        "Steer through the free gap when something blocks the line ahead (takes the walls "
+        "from the recognition chain, as use_voxel does)",
     )
     safety_wall_distance: float = param(
         0.3,
@@ -440,8 +468,10 @@ def schema() -> list[dict[str, Any]]:
             ann = finfo.annotation
             choices = get_args(ann) if getattr(ann, "__origin__", None) is Literal else ()
             if choices:
+                labels = prop.get("labels", {})
                 entry["type"] = "enum"
                 entry["choices"] = list(choices)
+                entry["labels"] = [labels.get(str(c), str(c)) for c in choices]
             elif ann is bool:
                 entry["type"] = "bool"
             else:

@@ -26,9 +26,9 @@ from carctl.hw.vesc import VescClient
 from carctl.messages import DriveRequest, MotorCommand
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
-from carctl.pipeline.registry import make_driver
+from carctl.pipeline.step import ScanStepper
+from carctl.recording import RunRecorder
 from carctl.safety import Decision, HeartbeatSource, SafetyInputs, Supervisor
-from carctl.safety.supervisor import finite_request
 from carctl.telemetry import TelemetryFrame
 
 log = logging.getLogger(__name__)
@@ -100,7 +100,10 @@ class Runtime:
             config, autodrive=autodrive, heartbeat=self.heartbeat
         )
         self.controller = Controller(config.car)
-        self.driver: Driver = make_driver(store.current.general.driver, config.car)
+        self.stepper = ScanStepper(config.car, store.current.general.driver)
+        self.recorder = RunRecorder(config, store, clock.now)
+        self.recorder.driver_fresh = lambda: self.stepper.steps_since_reset == 0
+        self.scan_steps = 0
         self.request: DriveRequest | None = None
         self.stage_errors = 0
         self.stage_error = ""
@@ -135,6 +138,7 @@ class Runtime:
         await asyncio.sleep(BRAKE_FLUSH)
         await asyncio.gather(self.lidar.stop(), self.gamepad.stop())
         await self.vesc.close()
+        await asyncio.to_thread(self.recorder.close)  # the car is braked: finish the file
 
     def _brake_now(self, reason: str) -> None:
         out = self.controller.brake()
@@ -159,32 +163,25 @@ class Runtime:
             speed_measured=vesc.speed if vesc else None,
         )
 
+    @property
+    def driver(self) -> Driver:
+        return self.stepper.driver
+
     async def _pipeline(self) -> None:
         while True:
             scan = await self.lidar.next_scan()
-            params = self.store.current
-            try:
-                if params.general.driver != self.driver.name:
-                    self.driver = make_driver(params.general.driver, self.config.car)
-                est = VehicleEstimate(speed=self.status.speed, steering=self.status.steering)
-                req = self.driver.step(scan, params, est)
-            except Exception as exc:
-                log.exception("driver %s failed on a scan; braking", self.driver.name)
-                self._stage_fault(f"{type(exc).__name__}: {exc}")
+            est = VehicleEstimate(speed=self.status.speed, steering=self.status.steering)
+            # Exceptions and non-finite requests are caught here, not only in the control
+            # tick: the next scan could replace them before a late tick ever sees them.
+            outcome = self.stepper.step(scan, self.store.current, est)
+            self.scan_steps += 1
+            self.recorder.on_step(self.scan_steps, scan, est, outcome)
+            if outcome.request is None:
+                self.request = None
+                self.stage_error = f"{outcome.driver}: {outcome.error}"
+                self.stage_errors += 1
                 continue
-            if not finite_request(req):
-                # Caught here, not only in the control tick: the next scan could replace
-                # it before a late tick ever sees it.
-                log.error("driver %s asked for %r; braking", self.driver.name, req)
-                self._stage_fault("non-finite drive request")
-                continue
-            self.request = req
-
-    def _stage_fault(self, what: str) -> None:
-        self.request = None
-        self.stage_error = f"{self.driver.name}: {what}"
-        self.stage_errors += 1
-        self.driver.reset()
+            self.request = outcome.request
 
     def _inputs(self) -> SafetyInputs:
         return SafetyInputs(
@@ -225,6 +222,7 @@ class Runtime:
             self.clock.now(),
             decision.filters,
         )
+        self.recorder.on_tick(self.gamepad.latest, self.vesc.latest, self.status)
 
     async def _control(self) -> None:
         next_tick = self.clock.now()

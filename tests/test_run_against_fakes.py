@@ -3,12 +3,17 @@ same executables, the real protocols, only loopback and a pty between them."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import aiohttp
+
+from tests.notify_server import NotifyServer
 
 
 def _read_until(proc: subprocess.Popen[str], prefix: str, timeout: float = 20.0) -> str:
@@ -70,3 +75,75 @@ def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
                 except subprocess.TimeoutExpired:
                     proc.kill()
     assert sim.returncode == 0
+
+
+async def _ready_then_hold_to_drive(hud: str, token: str, server: NotifyServer) -> None:
+    await server.until(lambda: server.first("READY") is not None)
+    ready = server.first("READY")
+    assert ready is not None and "LiDAR ok, VESC ok" in ready["STATUS"]
+    await server.until(lambda: server.count("WATCHDOG") >= 2)
+    async with (
+        aiohttp.ClientSession() as http,
+        http.ws_connect(hud + "/ws", headers={"Origin": hud}) as ws,
+    ):
+        for _ in range(40):  # hold to drive for 2 s
+            await ws.send_json({"type": "deadman", "token": token, "held": True})
+            await asyncio.sleep(0.05)
+        await ws.send_json({"type": "deadman", "token": token, "held": False})
+
+
+def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
+    tmp_path: Path,
+) -> None:
+    """As systemd runs it: ``$NOTIFY_SOCKET`` (abstract) and ``$WATCHDOG_USEC`` set; the
+    HUD's hold-to-drive is the dead-man (no gamepad here)."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "carctl", "sim", "--devices-only"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env,
+    )  # fmt: skip
+    server = NotifyServer.abstract()
+    run: subprocess.Popen[str] | None = None
+    try:
+        port = _read_until(sim, "LiDAR: tcp://").rsplit(":", 1)[1]
+        vesc = _read_until(sim, "VESC: ")
+        config = tmp_path / "car.toml"
+        token = "track-day-token"
+        config.write_text(
+            f'[lidar]\nhost = "127.0.0.1"\nport = {port}\n[vesc]\nport = "{vesc}"\n'
+            f'[web]\nport = 0\ntoken = "{token}"\n[paths]\ndata_dir = "{tmp_path / "data"}"\n'
+        )
+        csv = tmp_path / "run.csv"
+        service_env = {**env, "NOTIFY_SOCKET": server.address, "WATCHDOG_USEC": "1000000"}
+        run = subprocess.Popen(
+            [sys.executable, "-m", "carctl", "run", "--config", str(config),
+             "--telemetry", str(csv)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=service_env,
+        )  # fmt: skip
+        hud = _read_until(run, "HUD: ").split("#")[0].rstrip("/")
+        asyncio.run(_ready_then_hold_to_drive(hud, token, server))
+
+        run.send_signal(signal.SIGTERM)
+        assert run.wait(timeout=10) == 0
+        server.drain()
+        assert server.messages[-1][1].get("STOPPING") == "1"
+        statuses = [m["STATUS"] for _, m in server.messages if "STATUS" in m]
+        assert any(s.startswith("AUTONOMOUS") for s in statuses), statuses
+        lines = csv.read_text().splitlines()
+        header = lines[0].split(";")
+        rows = [dict(zip(header, line.split(";"), strict=True)) for line in lines[1:]]
+        driving = [r for r in rows if r["DriveMode"] == "AUTONOMOUS"]
+        assert driving and max(float(r["Speed"]) for r in driving) > 0.5
+        assert rows[-1]["DriveMode"] == "LOCKED"  # braked on the way out
+        assert run.stderr is not None
+        log = run.stderr.read()
+        assert 'level=info logger=carctl.daemon.monitor msg="ready after' in log, log
+    finally:
+        server.close()
+        for proc in (run, sim):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()

@@ -9,21 +9,34 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from carctl.params import LiveParams
 from carctl.pipeline.clusters import Clusters, cluster
 from carctl.pipeline.points import Points
 from carctl.pipeline.profile import NULL_PROBE, Probe
-from carctl.pipeline.voxels import Voxels, voxelise
-from carctl.pipeline.walldetect import Obstacle, Wall, WallDetection, detect_walls
+from carctl.pipeline.voxels import BoolArray, Voxels, voxelise
+from carctl.pipeline.walldetect import (
+    ROLE_NOISE,
+    ROLE_OUTSIDE,
+    Obstacle,
+    Wall,
+    WallDetection,
+    detect_walls,
+)
 
 STAGE_VOXELS = "voxels"
 STAGE_CLUSTERS = "clusters"
 STAGE_WALLS = "walls"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Recognition:
-    """All stage outputs of one scan; ``left``/``right``/``obstacles`` are what drivers use."""
+    """All stage outputs of one scan; ``left``/``right``/``obstacles`` are what drivers use.
+
+    Compared by identity (its arrays have no single truth value): WF5 passes it in its
+    request's ``debug`` and the HUD thins it only when a client watches.
+    """
 
     voxels: Voxels
     clusters: Clusters
@@ -55,6 +68,13 @@ class Recognition:
             "left_circle": self.left.circle.as_dict() if self.left.circle.valid else None,
             "right_circle": self.right.circle.as_dict() if self.right.circle.valid else None,
         }
+
+
+def solid_voxels(rec: Recognition) -> BoolArray:
+    """Voxels something stands in: every role but noise and what was seen through a gap
+    beyond a wall."""
+    roles = rec.detection.roles
+    return np.asarray((roles != ROLE_NOISE) & (roles != ROLE_OUTSIDE), dtype=np.bool_)
 
 
 def recognise(points: Points, params: LiveParams, probe: Probe | None = None) -> Recognition:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from carctl.config import CarConfig
+from carctl.learn.drivers import ImitationDriver, QlDriver
 from carctl.pipeline.base import Driver
 from carctl.pipeline.disparity import DisparityDriver
 from carctl.pipeline.wf2 import Wf2Driver
@@ -14,6 +15,8 @@ DRIVERS: dict[str, Callable[[CarConfig], Driver]] = {
     "wf5": Wf5Driver,
     "wf2": Wf2Driver,
     "disparity": DisparityDriver,
+    "imitation": ImitationDriver,
+    "ql": QlDriver,
 }
 
 

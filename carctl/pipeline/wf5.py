@@ -18,13 +18,14 @@ from carctl.config import CarConfig
 from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
+from carctl.pipeline.avoidance import Pass, plan_pass
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace_centre
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.profile import NULL_PROBE, Probe
-from carctl.pipeline.recognition import recognise
+from carctl.pipeline.recognition import Recognition, recognise, solid_voxels
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
 from carctl.pipeline.walls import Walls, split_walls
 
@@ -57,6 +58,13 @@ DEBUG_POINTS = 60
 
 EMERGENCY_RATIO = 0.8
 """Target closer than this share of the predicted distance: an unexpected sharp curve."""
+
+SPECK_RANGE = 4.0
+"""m within which a voxel holding a single return is a speck, not a surface."""
+
+OBSTACLE_HORIZON = 3.0
+OBSTACLE_LOOKAHEAD_S = 1.2
+"""An obstacle counts once it is within max(3 m, 1.2 s of travel): room to move across."""
 
 FREE_DISTANCE_MARGIN = 0.2
 """Metres kept to a wall straight ahead on top of the braking margin."""
@@ -190,7 +198,25 @@ def recognised_walls(points: Points, params: LiveParams, probe: Probe = NULL_PRO
     """The left/right walls of the recognition chain (``use_voxel``): voxel centres of the
     wall clusters, ordered right to left like the split's points. The chain marks its own
     stages (voxels, clusters, walls) on ``probe``."""
-    rec = recognise(points, params, probe)
+    return walls_of(recognise(points, params, probe))
+
+
+def solid_points(rec: Recognition) -> Points:
+    """The recognition's solid voxel centres as points (for the free-distance term).
+
+    Within ``SPECK_RANGE`` a surface returns several beams per voxel (a 0.15 m voxel at
+    2 m spans 17 beams of 0.25°); a voxel of one return there is a speck — dust, a grazed
+    edge — that DBSCAN joined to the wall next to it, not something to brake for.
+    """
+    v = rec.voxels
+    near = np.hypot(v.x, v.y) < SPECK_RANGE
+    keep = solid_voxels(rec) & ~(near & (v.counts < 2))
+    x, y = rec.voxels.x[keep], rec.voxels.y[keep]
+    return Points(x, y, np.arctan2(y, x), np.hypot(x, y))
+
+
+def walls_of(rec: Recognition) -> Walls:
+    """The recognition's left/right walls in the split's layout."""
     return Walls(rec.left.x, rec.left.y, rec.right.x, rec.right.y)
 
 
@@ -209,10 +235,12 @@ class Wf5Driver:
     def __init__(self, car: CarConfig) -> None:
         self._car = car
         self._pid = Pid()
+        self._pass_offset: float | None = None  # the gap chosen on the scan before
         self.probe: Probe = NULL_PROBE
 
     def reset(self) -> None:
         self._pid.reset()
+        self._pass_offset = None
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         p = params.wall_following
@@ -220,8 +248,10 @@ class Wf5Driver:
         probe = self.probe
         points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
         probe.mark("points")
-        if p.use_voxel:
-            walls = recognised_walls(points, params, probe)
+        rec: Recognition | None = None
+        if p.use_voxel or p.use_obstacle_avoidance:  # obstacles come from the chain too
+            rec = recognise(points, params, probe)
+            walls = walls_of(rec)
         else:
             walls = split_walls(points, p.usable_laser_range_wall_detection)
             probe.mark("walls")
@@ -232,12 +262,37 @@ class Wf5Driver:
         probe.mark("curve")
         if not (curve.left.valid or curve.right.valid):
             self._pid.reset()
-            return DriveRequest(
-                0.0, 0.0, scan.stamp, 0.0, "no walls", {"curve": "none", "points": points.size}
-            )
+            why: dict[str, Any] = {"curve": "none", "points": points.size}
+            if rec is not None:
+                why["recognition"] = rec  # what the chain saw instead of walls
+            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls", why)
         speed_now = max(0.0, state.speed)
         distance = predicted_distance(speed_now, p.max_predicted_distance)
         tx, ty = self._target(p, curve, walls, points, distance)
+        passing: Pass | None = None
+        preview = trace_centre(walls)
+        # With the chain running, what stands ahead is its solid voxels: a spurious return
+        # or a dust speck is noise to DBSCAN, not a wall to brake for or to steer round.
+        ahead = points if rec is None else solid_points(rec)
+        if p.use_obstacle_avoidance and rec is not None:
+            passing = plan_pass(
+                preview.x,
+                preview.y,
+                ahead.x,
+                ahead.y,
+                (tx, ty),
+                mu=mu,
+                car_width=self._car.width,
+                horizon=max(OBSTACLE_HORIZON, OBSTACLE_LOOKAHEAD_S * speed_now),
+                grip=TURN_GRIP,
+                stop_margin=p.brake_safety_margin,
+                half_width=half_track_width(curve.left, curve.right),
+                front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
+                prefer=self._pass_offset,
+            )
+            if passing is not None:
+                tx, ty = passing.target
+        self._pass_offset = passing.offset if passing and passing.side != "none" else None
         probe.mark("target")
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0
@@ -245,13 +300,19 @@ class Wf5Driver:
         bound = steering_bound(p, self._car, speed_now, TURN_GRIP * mu)
         steering = max(-bound, min(bound, raw))
         probe.mark("steering")
-        preview = trace_centre(walls)
-        probe.mark("preview")
         decision = self._speed(
-            p, mu, speed_now, curve, points, preview, distance, target_distance, raw, steering
+            p, mu, speed_now, curve, ahead, preview, distance, target_distance, raw, steering
         )
+        if passing is not None and passing.speed < decision.speed:
+            floor = 0.0 if passing.side == "none" else min(p.min_speed, decision.speed)
+            terms = {**decision.terms, "obstacle": passing.speed}
+            decision = SpeedDecision(max(passing.speed, floor), "obstacle", terms)
         probe.mark("speed")
         debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
+        if passing is not None:
+            debug["obstacle_pass"] = passing.as_dict()
+        if rec is not None:
+            debug["recognition"] = rec  # a reference: the HUD thins it only if someone watches
         probe.mark("debug")
         return DriveRequest(
             decision.speed, steering, scan.stamp, decision.speed, decision.limited_by, debug

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import TextIO
 
 from carctl.clock import Clock, MonotonicClock
@@ -53,6 +54,7 @@ async def run_protocol(
     stop: asyncio.Event | None = None,
     telemetry: TelemetrySink | None = None,
     hud: bool = False,
+    record: Path | None = None,
 ) -> RunResult:
     """Run the simulated car (and, unless ``devices_only``, the runtime) in real time.
 
@@ -85,6 +87,8 @@ async def run_protocol(
                     config_for_fakes(config, car), store, sim_clock, autodrive=autodrive
                 )
                 await runtime.start()
+                if record is not None:
+                    print(f"Recording: {runtime.recorder.start(record)}", file=out, flush=True)
             if runtime is not None:
                 rt = runtime
 

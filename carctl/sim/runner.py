@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 from carctl.control import CONTROL_DT, Controller
-from carctl.messages import DriveRequest, MotorCommand
+from carctl.messages import DriveRequest, MotorCommand, Scan
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.registry import make_driver
@@ -41,6 +41,8 @@ class StackPilot:
         self.controller = controller
         self.request: DriveRequest | None = None
         self.output = controller.brake()
+        # Told each step (scan, estimate, request), e.g. to record it for replay.
+        self.on_step: Callable[[Scan, VehicleEstimate, DriveRequest], None] | None = None
 
     @property
     def commanded_speed(self) -> float:
@@ -52,7 +54,10 @@ class StackPilot:
             self.driver = make_driver(params.general.driver, self.controller.car)
         # Only what the car knows: its own commands, never the simulator's truth.
         est = VehicleEstimate(speed=self.output.speed, steering=self.output.steering)
-        self.request = self.driver.step(world.scan(), params, est)
+        scan = world.scan()
+        self.request = self.driver.step(scan, params, est)
+        if self.on_step is not None:
+            self.on_step(scan, est, self.request)
 
     def on_tick(self, world: World, dt: float) -> MotorCommand:
         mu = self.store.current.general.dynamic_friction

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from carctl.messages import DriveRequest, Scan
+from carctl.pipeline.recognition import Recognition
 
 # The overlay keys of DriveRequest.debug the HUD draws (WF5's, see carctl/pipeline/wf5.py).
 POINT_LISTS = ("left_points", "right_points", "upper_points")
@@ -21,6 +22,12 @@ CIRCLES = ("left_circle", "right_circle", "upper_circle")
 POINTS = ("curve_entry", "predicted", "target")
 SCALARS = ("curve", "error", "steering_limit", "speed_limit", "limited_by")
 MAX_OVERLAY_POINTS = 120
+# The recognition chain (use_voxel): voxels as [x, y, score, cluster, role], thinned to this.
+MAX_VOXELS = 300
+MAX_OBSTACLES = 20
+OBSTACLE_KEYS = ("cx", "cy", "x_min", "x_max", "y_min", "y_max")  # centre and extent, m
+# Index = walldetect's ROLE_* value; the HUD's legend and colours follow these names.
+ROLE_NAMES = ("noise", "left", "right", "obstacle", "on_wall", "wall_piece", "outside")
 
 
 def _r(value: float) -> float:
@@ -64,6 +71,36 @@ def _scalar(value: Any) -> str | float | None:
     return None
 
 
+def recognition(rec: Recognition, max_voxels: int = MAX_VOXELS) -> dict[str, Any]:
+    """The chain's stage outputs, thinned: voxels (every n-th, cm), obstacles (centre and
+    extent), and how many there were, so the HUD can say what it left out."""
+    v = rec.voxels
+    step = max(1, math.ceil(v.n / max_voxels))
+    cols = np.column_stack(
+        (
+            np.round(v.x[::step], 2),
+            np.round(v.y[::step], 2),
+            np.round(v.scores[::step], 2),
+            rec.clusters.labels[::step],
+            rec.detection.roles[::step],
+        )
+    ).tolist()
+    voxels = [[x, y, s, int(c), int(r)] for x, y, s, c, r in cols]
+    obstacles = [
+        {k: _r(getattr(o, k)) for k in OBSTACLE_KEYS}
+        for o in rec.obstacles[:MAX_OBSTACLES]
+        if all(math.isfinite(getattr(o, k)) for k in OBSTACLE_KEYS)
+    ]
+    return {
+        "voxel_size": _r(v.size),
+        "voxels": voxels,
+        "voxel_count": v.n,
+        "clusters": rec.clusters.n_clusters,
+        "obstacles": obstacles,
+        "roles": list(ROLE_NAMES),
+    }
+
+
 def thin_points(scan: Scan, max_points: int) -> list[list[float]]:
     """Every n-th valid return as [x, y] in the car frame, at most ``max_points``."""
     ranges = scan.ranges
@@ -97,6 +134,9 @@ def overlay(request: DriveRequest | None) -> dict[str, Any]:
     for key in SCALARS:
         if key in debug:
             out[key] = _scalar(debug[key])
+    rec = debug.get("recognition")
+    if isinstance(rec, Recognition):
+        out["recognition"] = recognition(rec)
     out["speed"] = _scalar(request.speed)
     out["steering"] = _scalar(request.steering)
     return out

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import ssl
 from urllib.parse import quote
 
 from aiohttp import web
 
 
-async def start_site(app: web.Application, host: str, port: int) -> web.AppRunner:
-    """Start serving ``app`` on host:port; stop it with ``await runner.cleanup()``."""
+async def start_site(
+    app: web.Application, host: str, port: int, ssl_context: ssl.SSLContext | None = None
+) -> web.AppRunner:
+    """Start serving ``app`` on host:port (https with ``ssl_context``); stop it with
+    ``await runner.cleanup()``."""
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
     await runner.setup()
-    site = web.TCPSite(runner, host, port)
+    site = web.TCPSite(runner, host, port, ssl_context=ssl_context)
     await site.start()
     return runner
 
@@ -24,9 +28,10 @@ def bound_port(runner: web.AppRunner) -> int:
     raise RuntimeError("the HUD is not listening")
 
 
-def hud_url(host: str, port: int, token: str) -> str:
+def hud_url(host: str, port: int, token: str, *, tls: bool = False) -> str:
     """The ready-to-open URL; the token rides in the fragment, which browsers never send."""
     shown = "127.0.0.1" if host in ("", "0.0.0.0") else host
     if ":" in shown:
         shown = f"[{shown}]"
-    return f"http://{shown}:{port}/#token={quote(token, safe='')}"
+    scheme = "https" if tls else "http"
+    return f"{scheme}://{shown}:{port}/#token={quote(token, safe='')}"

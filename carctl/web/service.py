@@ -17,10 +17,12 @@ from carctl.tasks import cancel_and_wait
 from carctl.telemetry import TelemetryFrame
 from carctl.telemetry.stats import TelemetryStats
 from carctl.web.app import create_app
-from carctl.web.auth import generate_token
 from carctl.web.feed import feed
 from carctl.web.hub import HudHub
+from carctl.web.hudtoken import hud_token
+from carctl.web.runs import add_runs_routes, runs_settings
 from carctl.web.serve import bound_port, hud_url, start_site
+from carctl.web.tls import server_context
 
 
 @dataclass
@@ -49,13 +51,15 @@ async def start_hud(
     clock: Clock,
     frame: Callable[[], TelemetryFrame] | None = None,
 ) -> HudService:
-    """Serve the HUD for ``runtime`` on ``[web] host:port``; raises OSError if it cannot bind.
+    """Serve the HUD for ``runtime`` on ``[web] host:port``; raises OSError if it cannot bind
+    and ConfigError when the token file or the TLS files are unusable.
 
     The heartbeats go to the runtime's dead-man source and are judged on ``clock``, the
     clock the safety supervisor uses.
     """
     w = config.web
-    token = w.token or generate_token()
+    token, _ = hud_token(config)  # configured, or kept under data_dir since the first start
+    tls = server_context(config)  # before binding: a bad certificate fails the start cleanly
     hub = HudHub(scan_points=w.scan_points, clock=clock.now)
     app = create_app(
         hub,
@@ -69,10 +73,12 @@ async def start_hud(
         telemetry_hz=w.telemetry_hz,
         scan_hz=w.scan_hz,
     )
-    runner = await start_site(app, w.host, w.port)
+    add_runs_routes(app, runs_settings(config, runtime.recorder))
+    runner = await start_site(app, w.host, w.port, tls)
     port = bound_port(runner)
     feeder = asyncio.create_task(
         feed(hub, runtime, TelemetryStats.for_config(config), w.feed_interval, frame),
         name="hud feed",
     )
-    return HudService(hub, runner, feeder, hud_url(w.host, port, token), port)
+    url = hud_url(w.host, port, token, tls=tls is not None)
+    return HudService(hub, runner, feeder, url, port)

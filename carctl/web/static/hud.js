@@ -272,6 +272,7 @@
     };
     dot(m.points || [], "#9aa4b1", 2.5);
     const o = m.overlay || {};
+    drawRecognition(o.recognition, X, Y, scale, dpr);
     dot(o.left_points || [], "#4aa3ff", 3.5);
     dot(o.right_points || [], "#ef5350", 3.5);
     dot(o.upper_points || [], "#3ec46d", 3.5);
@@ -294,8 +295,48 @@
     ctx.fillStyle = "#8b95a3"; ctx.font = 12 * dpr + "px system-ui";
     const info = [o.curve ? "curve " + o.curve : "", o.limited_by ? "limit: " + o.limited_by : ""];
     ctx.fillText(info.filter(Boolean).join("  ·  "), 8 * dpr, 16 * dpr);
+    const rec = o.recognition;
+    if (rec) {
+      const shown = (rec.voxels || []).length;
+      ctx.fillText(rec.voxel_count + " voxels" + (shown < rec.voxel_count ? " (" + shown + " drawn)" : "") +
+        " · " + rec.clusters + " clusters · " + (rec.obstacles || []).length + " obstacles", 8 * dpr, 32 * dpr);
+    }
+    $("rec-legend").hidden = !rec || voxelMode() === "off";
   }
   $("scan-range").addEventListener("change", () => { state.dirtyScan = true; schedule(); });
+  $("scan-voxels").addEventListener("change", () => { state.dirtyScan = true; schedule(); });
+
+  // The recognition chain (WF5 with use_voxel): voxels shaded by score, coloured by their
+  // wall/obstacle role or by cluster, and each obstacle's box with its centre.
+  const ROLE_COLORS = {
+    noise: "#5c6673", left: "#4aa3ff", right: "#ef5350", obstacle: "#ff9f1c",
+    on_wall: "#9b8cff", wall_piece: "#c7a17a", outside: "#3b4450",
+  };
+  const CLUSTER_COLORS = ["#4aa3ff", "#ef5350", "#3ec46d", "#f0b429", "#c678dd", "#35d0d0", "#ff9f1c", "#e6e9ee"];
+  const voxelMode = () => $("scan-voxels").value;
+  function drawRecognition(rec, X, Y, scale, dpr) {
+    if (!rec || voxelMode() === "off") return;
+    const roles = rec.roles || [];
+    const side = Math.max(2 * dpr, (rec.voxel_size || 0.1) * scale * 0.9);
+    for (const v of rec.voxels || []) {
+      const [x, y, score, cluster, role] = v;
+      ctx.globalAlpha = 0.3 + 0.7 * Math.max(0, Math.min(1, score));
+      ctx.fillStyle = voxelMode() === "cluster"
+        ? (cluster < 0 ? ROLE_COLORS.noise : CLUSTER_COLORS[cluster % CLUSTER_COLORS.length])
+        : ROLE_COLORS[roles[role]] || ROLE_COLORS.noise;
+      ctx.fillRect(X([x, y]) - side / 2, Y([x, y]) - side / 2, side, side);
+    }
+    ctx.globalAlpha = 1;
+    ctx.strokeStyle = ROLE_COLORS.obstacle; ctx.lineWidth = 2 * dpr;
+    for (const b of rec.obstacles || []) {
+      // Car frame: x forward (up on the canvas), y left; the box's left edge is y_max.
+      const left = X([0, b.y_max]), top = Y([b.x_max, 0]);
+      ctx.strokeRect(left, top, X([0, b.y_min]) - left, Y([b.x_min, 0]) - top);
+      const c = [X([b.cx, b.cy]), Y([b.cx, b.cy])], r = 5 * dpr;
+      ctx.beginPath(); ctx.moveTo(c[0] - r, c[1]); ctx.lineTo(c[0] + r, c[1]);
+      ctx.moveTo(c[0], c[1] - r); ctx.lineTo(c[0], c[1] + r); ctx.stroke();
+    }
+  }
 
   let frameQueued = false;
   function schedule() {
@@ -361,10 +402,18 @@
       w.set = (v) => { sw.checked = !!v; };
       ctl.append(sw);
     } else if (p.type === "enum") {
-      const sel = el("select", { "aria-label": p.name });
-      for (const c of p.choices) sel.append(el("option", { value: c, text: c }));
-      sel.addEventListener("change", () => queueParam(name, sel.value, true));
-      w.set = (v) => { sel.value = v; };
+      // Option values are indices into p.choices, so a numeric choice goes back as a number.
+      const sel = el("select", { class: "choice", "aria-label": p.name });
+      p.choices.forEach((c, i) => {
+        sel.append(el("option", { value: String(i), text: (p.labels && p.labels[i]) || String(c) }));
+      });
+      sel.addEventListener("focus", () => state.editing.add(name));
+      sel.addEventListener("blur", () => { state.editing.delete(name); applyServer(name); });
+      sel.addEventListener("change", () => queueParam(name, p.choices[Number(sel.value)], true));
+      w.set = (v) => {
+        const i = p.choices.indexOf(v);
+        sel.value = i >= 0 ? String(i) : "";
+      };
       ctl.append(sel);
     } else {
       const step = p.step || (p.type === "int" ? 1 : "any");

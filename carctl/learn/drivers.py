@@ -1,0 +1,147 @@
+"""The learned drivers as the registry knows them: ``imitation`` and ``ql``.
+
+Both load their weights once per process from ``carctl/learn/models`` (or a given file)
+and then cost one feature extraction and one small forward pass per scan.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from carctl.config import CarConfig
+from carctl.learn.features import FeatureSpec, extract
+from carctl.learn.mlp import Mlp, load_model
+from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.params import LiveParams
+from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.wf5 import TURN_GRIP, Wf5Driver, steering_bound
+
+MODELS = Path(__file__).resolve().parent / "models"
+IMITATION_MODEL = MODELS / "imitation"
+QL_MODEL = MODELS / "ql"
+
+STEER_DELTAS = (-0.15, 0.0, 0.15)
+"""Steering added to WF5's, rad (ALGORITHMS.md section 11)."""
+SPEED_DELTAS = (0.0, 1.0)
+"""Speed added to WF5's, m/s."""
+N_ACTIONS = len(STEER_DELTAS) * len(SPEED_DELTAS)
+NO_DELTA = 2
+"""The action that adds nothing to WF5 (steering 0, speed 0)."""
+
+Policy = Callable[[FloatArray], int]
+
+
+def decode_action(action: int) -> tuple[float, float]:
+    """Action index 0..5 -> (steering delta, speed delta); speed varies fastest."""
+    if not 0 <= action < N_ACTIONS:
+        raise ValueError(f"action {action} outside 0..{N_ACTIONS - 1}")
+    return STEER_DELTAS[action // len(SPEED_DELTAS)], SPEED_DELTAS[action % len(SPEED_DELTAS)]
+
+
+@lru_cache(maxsize=8)
+def _cached(path: str) -> tuple[Mlp, dict[str, Any]]:
+    return load_model(Path(path))
+
+
+def forget_models() -> None:
+    """Drop the cached models, e.g. after training wrote a new file at the same path."""
+    _cached.cache_clear()
+
+
+def shipped(path: Path) -> tuple[Mlp, dict[str, Any]]:
+    """A model file, read once per process (drivers are re-created on every switch)."""
+    return _cached(str(path.resolve()))
+
+
+class ImitationDriver:
+    """An MLP trained on WF5's outputs: features -> (steering, speed), nothing else."""
+
+    name = "imitation"
+
+    def __init__(self, car: CarConfig, model: Path | None = None) -> None:
+        self._car = car
+        self.net, self.meta = shipped(model or IMITATION_MODEL)
+        self.spec = FeatureSpec.from_json(self.meta["features"])
+        self._scale = np.asarray(self.meta["output_scale"], dtype=np.float64)
+
+    def reset(self) -> None:
+        """Stateless: nothing to forget."""
+
+    def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
+        out = self.net.forward(extract(scan, state.speed, self.spec)) * self._scale
+        limit = self._car.max_steering_angle
+        steering = max(-limit, min(limit, float(out[0])))
+        top = params.wall_following.max_speed
+        speed = max(0.0, min(top, float(out[1])))
+        return DriveRequest(speed, steering, scan.stamp, speed, "imitation", {"raw": out.tolist()})
+
+
+class QlDriver:
+    """WF5 plus a learned correction: one of 6 (steering, speed) deltas, held for a few scans.
+
+    Holding an action for ``hold_scans`` scans gives each decision a visible effect on the
+    car (the servo slews and the speed ramps over tens of milliseconds) and cuts the number
+    of decisions per lap, which is what makes credit assignment learnable in minutes.
+    """
+
+    name = "ql"
+
+    def __init__(
+        self,
+        car: CarConfig,
+        model: Path | None = None,
+        *,
+        net: Mlp | None = None,
+        meta: dict[str, Any] | None = None,
+        policy: Policy | None = None,
+    ) -> None:
+        self._car = car
+        self.base = Wf5Driver(car)
+        if net is None or meta is None:
+            net, meta = shipped(model or QL_MODEL)
+        self.net, self.meta = net, meta
+        self.spec = FeatureSpec.from_json(meta["features"])
+        self.hold = int(meta["hold_scans"])
+        self.margin = float(meta.get("margin", 0.0))
+        self.policy: Policy = policy or self.greedy
+        self.action = 0
+        self._count = 0
+
+    def greedy(self, features: FloatArray) -> int:
+        """The best action, unless it beats "no delta" by no more than the model's margin:
+        a Q estimate is noisy, and WF5 alone never crashes, so a delta must earn its place."""
+        q = self.net.forward(features)
+        best = int(np.argmax(q))
+        return best if q[best] - q[NO_DELTA] > self.margin else NO_DELTA
+
+    def reset(self) -> None:
+        self.base.reset()
+        self._count = 0
+
+    def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
+        req = self.base.step(scan, params, state)
+        if req.limited_by == "no walls":
+            return req  # WF5 stops the car; no correction may move it
+        if self._count % self.hold == 0:
+            self.action = self.policy(extract(scan, state.speed, self.spec))
+        self._count += 1
+        d_steer, d_speed = decode_action(self.action)
+        # The friction limit binds the sum as it binds WF5 (ALGORITHMS.md section 2): 0.15 rad
+        # more at 8 m/s would ask the tyres for three times the grip they have.
+        mu = params.general.dynamic_friction
+        limit = steering_bound(
+            params.wall_following, self._car, max(0.0, state.speed), TURN_GRIP * mu
+        )
+        steering = max(-limit, min(limit, req.steering + d_steer))
+        speed = req.speed + d_speed
+        why = req.limited_by + "+ql" if d_speed > 0.0 else req.limited_by
+        debug = {**req.debug, "ql_action": self.action}
+        return replace(
+            req, speed=speed, steering=steering, speed_limit=speed, limited_by=why, debug=debug
+        )

@@ -1,0 +1,557 @@
+"""The Q-learning hybrid (ALGORITHMS.md section 11): a small network picks one of 6
+(steering, speed) deltas that are added to WF5's output.
+
+Design choices, and why:
+
+* The network is numpy (:mod:`carctl.learn.mlp`), not ``MLPRegressor.partial_fit``: a
+  Q update must move only the output of the action taken, needs a frozen target copy
+  (Double DQN) and a Huber loss, and driving needs a forward pass of microseconds. All
+  of that is a few lines with our own backprop and awkward through scikit-learn.
+* A decision holds for ``hold_scans`` scans (8: 0.2 s). Per scan (40 Hz) one delta has
+  too little effect to be told apart from the noise of the Q estimates, and a sector takes
+  ~90 scans, so its reward would have to travel back through ~90 discounted steps; with
+  the hold it is ~11 steps, which a discount of 0.9 spans.
+* One simulator process: Q-learning learns from every transition as it comes, so a second
+  process would need a learner/actor split; the 2-core machine is shared and the whole
+  curriculum fits the 30-minute budget in one process.
+
+Reward per sector: R = ((T_ref - T + 1 - 0.05)^3 - 1) / 5 plus a clean-sector bonus; a
+crash gives 0 and ends the episode, so crashing forfeits every later bonus.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from carctl.config import Config
+from carctl.learn.drivers import N_ACTIONS, NO_DELTA, QlDriver
+from carctl.learn.episodes import GateClock, Reference, make_pilot, reference_run
+from carctl.learn.features import FeatureSpec, extract
+from carctl.learn.mlp import Adam, Mlp, save_model, train_selected
+from carctl.messages import FloatArray
+from carctl.pipeline.wf5 import Wf5Driver
+from carctl.sim.runner import SimSession, StackPilot
+from carctl.sim.track import Track
+from carctl.sim.world import World
+
+MARGIN = 0.05
+"""The seed's 0.05 s: a sector only earns a positive reward when clearly faster than WF5."""
+CLEAN_BONUS = 0.5
+"""Added for every sector finished without a crash. Larger than any time reward a risky
+delta can win in one sector, so the learner first learns to survive; the seed's cubic
+reward then ranks the survivors by time."""
+QL_FEATURES = FeatureSpec(n_ranges=8, fov_deg=140.0, window=4, range_clip=10.0, speed_scale=10.0)
+"""8 ranges from -70 to +70 degrees (20 degrees apart) and the speed: 9 inputs."""
+HIDDEN = (64, 32)
+MARGINS = (0.0, 0.05, 0.1)
+"""Greedy margins tried at each evaluation (see :meth:`QlDriver.greedy`)."""
+
+
+def sector_reward(t_ref: float, t: float) -> float:
+    """The seed's reward for a sector driven in ``t`` seconds where WF5 needed ``t_ref``."""
+    return ((t_ref - t + 1.0 - MARGIN) ** 3 - 1.0) / 5.0
+
+
+class ReplayMemory:
+    """A ring buffer of transitions (s, a, r, s', done) with uniform sampling."""
+
+    def __init__(self, capacity: int, state_size: int) -> None:
+        self.capacity = capacity
+        self.states = np.zeros((capacity, state_size))
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity)
+        self.next_states = np.zeros((capacity, state_size))
+        self.dones = np.zeros(capacity)
+        self.size = 0
+        self.head = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def push(self, s: FloatArray, a: int, r: float, s2: FloatArray, done: bool) -> None:
+        i = self.head
+        self.states[i], self.actions[i], self.rewards[i] = s, a, r
+        self.next_states[i], self.dones[i] = s2, float(done)
+        self.head = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(
+        self, n: int, rng: np.random.Generator
+    ) -> tuple[FloatArray, np.ndarray, FloatArray, FloatArray, FloatArray]:
+        idx = rng.integers(0, self.size, n)
+        return (
+            self.states[idx],
+            self.actions[idx],
+            self.rewards[idx],
+            self.next_states[idx],
+            self.dones[idx],
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "mem_s": self.states[: self.size],
+            "mem_a": self.actions[: self.size],
+            "mem_r": self.rewards[: self.size],
+            "mem_s2": self.next_states[: self.size],
+            "mem_d": self.dones[: self.size],
+        }
+
+    def restore(self, data: dict[str, np.ndarray], head: int) -> None:
+        n = data["mem_a"].shape[0]
+        self.states[:n], self.actions[:n], self.rewards[:n] = (
+            data["mem_s"],
+            data["mem_a"],
+            data["mem_r"],
+        )
+        self.next_states[:n], self.dones[:n] = data["mem_s2"], data["mem_d"]
+        self.size, self.head = n, head
+
+
+@dataclass
+class AgentConfig:
+    gamma: float = 0.9
+    lr: float = 3e-4
+    batch: int = 64
+    capacity: int = 100_000
+    warmup: int = 300
+    target_sync: int = 300
+    updates_per_decision: int = 4
+    prior: float = 0.5
+    seed: int = 0
+
+
+class Agent:
+    """Double DQN: ε-greedy actions from the online net, targets from a frozen copy."""
+
+    def __init__(self, state_size: int, n_actions: int, cfg: AgentConfig) -> None:
+        self.cfg = cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        self.online = Mlp.create([state_size, *HIDDEN, n_actions], self.rng)
+        # Start as WF5: a random network's favourite action would crash in every episode and
+        # teach nothing; a small output layer with a head start for "no delta" means the
+        # agent explores around the base driver and learns where a delta pays.
+        self.online.weights[-1] *= 0.1
+        self.online.biases[-1][NO_DELTA] = cfg.prior
+        self.target = self.online.copy()
+        self.opt = Adam(lr=cfg.lr)
+        self.memory = ReplayMemory(cfg.capacity, state_size)
+        self.updates = 0
+        self.last_loss = math.nan
+
+    def act(self, s: FloatArray, epsilon: float) -> int:
+        if self.rng.random() < epsilon:
+            return int(self.rng.integers(0, self.online.sizes[-1]))
+        return int(np.argmax(self.online.forward(s)))
+
+    def remember(self, s: FloatArray, a: int, r: float, s2: FloatArray, done: bool) -> None:
+        self.memory.push(s, a, r, s2, done)
+
+    def learn(self) -> None:
+        """One minibatch update once the memory holds ``warmup`` transitions."""
+        cfg = self.cfg
+        if len(self.memory) < max(cfg.warmup, cfg.batch):
+            return
+        s, a, r, s2, d = self.memory.sample(cfg.batch, self.rng)
+        best = np.argmax(self.online.forward(s2), axis=1)
+        q2 = self.target.forward(s2)[np.arange(cfg.batch), best]
+        y = r + cfg.gamma * (1.0 - d) * q2
+        self.last_loss = train_selected(self.online, self.opt, s, a, y)
+        self.updates += 1
+        if self.updates % cfg.target_sync == 0:
+            self.target = self.online.copy()
+
+
+@dataclass
+class Curriculum:
+    """The seed's order: single sectors, then whole laps, then three laps."""
+
+    sector_episodes: int = 3000
+    lap_episodes: int = 500
+    three_lap_episodes: int = 60
+    sectors_per_episode: int = 2
+    eps_start: float = 0.05
+    eps_end: float = 0.01
+
+    @property
+    def total(self) -> int:
+        return self.sector_episodes + self.lap_episodes + self.three_lap_episodes
+
+    def phase(self, episode: int) -> str:
+        if episode < self.sector_episodes:
+            return "sector"
+        if episode < self.sector_episodes + self.lap_episodes:
+            return "lap"
+        return "3laps"
+
+    def epsilon(self, episode: int) -> float:
+        """Linear decay over the sector and lap phases, then the floor."""
+        span = max(1, self.sector_episodes + self.lap_episodes)
+        k = min(1.0, episode / span)
+        return self.eps_start + (self.eps_end - self.eps_start) * k
+
+
+@dataclass
+class EpisodeLog:
+    episode: int
+    phase: str
+    reward: float
+    sectors: int
+    crashed: bool
+    epsilon: float
+
+
+@dataclass
+class EvalResult:
+    laps: list[float]
+    crashed: bool
+    ended: str
+
+    @property
+    def average(self) -> float:
+        return sum(self.laps) / len(self.laps) if self.laps else math.inf
+
+
+@dataclass
+class TrainState:
+    episode: int = 0
+    history: list[EpisodeLog] = field(default_factory=list)
+    evals: list[dict[str, Any]] = field(default_factory=list)
+    best_average: float = math.inf
+    best_episode: int = -1
+    best_margin: float = 0.0
+    wall_s: float = 0.0
+
+
+def meta_for(hold: int, extra: dict[str, Any] | None = None, margin: float = 0.0) -> dict[str, Any]:
+    """Everything a driver needs besides the weights: features, actions, hold, base driver."""
+    return {
+        "kind": "ql",
+        "base": "wf5",
+        "features": QL_FEATURES.to_json(),
+        "hold_scans": hold,
+        "margin": margin,
+        "actions": "index = steering_index * 2 + speed_index",
+        "steer_deltas": [-0.15, 0.0, 0.15],
+        "speed_deltas": [0.0, 1.0],
+        **(extra or {}),
+    }
+
+
+class Trainer:
+    """Runs the curriculum on the simulator, with checkpoints to resume from."""
+
+    def __init__(
+        self,
+        track: Track,
+        config: Config,
+        curriculum: Curriculum,
+        agent_cfg: AgentConfig,
+        *,
+        hold: int = 8,
+        train_seeds: tuple[int, ...] = (1, 2, 3),
+        eval_seed: int = 4,
+        eval_laps: int = 5,
+        eval_every: int = 25,
+        ref_laps: int = 3,
+        out: TextIO = sys.stderr,
+    ) -> None:
+        self.track = track
+        self.config = config
+        self.curriculum = curriculum
+        self.agent = Agent(QL_FEATURES.size, N_ACTIONS, agent_cfg)
+        self.hold = hold
+        self.train_seeds = train_seeds
+        self.eval_seed = eval_seed
+        self.eval_laps = eval_laps
+        self.eval_every = eval_every
+        self.ref_laps = ref_laps
+        self.out = out
+        self.state = TrainState()
+        self.best: Mlp | None = None
+        self.refs: dict[int, Reference] = {}
+
+    # -- references -------------------------------------------------------------------
+    def references(self) -> None:
+        """WF5's runs (3 laps) on the training seeds: sector times and starting snapshots."""
+        for seed in self.train_seeds:
+            if seed not in self.refs:
+                driver = Wf5Driver(self.config.car)
+                self.refs[seed] = reference_run(
+                    self.track, self.config, driver, seed, self.ref_laps
+                )
+
+    # -- episodes ---------------------------------------------------------------------
+    def _driver(self, policy: Callable[[FloatArray], int], base: Wf5Driver | None) -> QlDriver:
+        ql = QlDriver(
+            self.config.car, net=self.agent.online, meta=meta_for(self.hold), policy=policy
+        )
+        if base is not None:
+            ql.base = base
+        return ql
+
+    def episode(self, episode: int) -> EpisodeLog:
+        """One training episode of the phase ``episode`` falls in."""
+        cur = self.curriculum
+        phase = cur.phase(episode)
+        eps = cur.epsilon(episode)
+        agent = self.agent
+        rng = agent.rng
+        ref = self.refs[self.train_seeds[int(rng.integers(0, len(self.train_seeds)))]]
+        if phase == "sector":
+            snap = ref.snapshots[int(rng.integers(0, len(ref.snapshots)))]
+            session, clock = copy.deepcopy((snap.session, snap.clock))
+            world = session.world
+            pilot = session.pilot
+            assert isinstance(pilot, StackPilot)
+            base = pilot.driver
+            assert isinstance(base, Wf5Driver)
+            n_sectors = min(cur.sectors_per_episode, len(ref.times) - 1 - snap.index)
+        else:
+            world = World(self.track, self.config, seed=ref.seed)
+            base = Wf5Driver(self.config.car)
+            pilot = make_pilot(base, self.config)
+            clock = GateClock(self.track.gates())
+            n_sectors = len(clock.gates) * (1 if phase == "lap" else 3)
+            session = SimSession(world, pilot, 1, track_name=self.track.name, driver_name="ql")
+        pending = 0.0
+        total = 0.0
+        prev: tuple[FloatArray, int] | None = None
+
+        def decide(s: FloatArray) -> int:
+            nonlocal pending, prev
+            if prev is not None:
+                agent.remember(prev[0], prev[1], pending, s, False)
+                for _ in range(agent.cfg.updates_per_decision):
+                    agent.learn()
+            pending = 0.0
+            a = agent.act(s, eps)
+            prev = (s, a)
+            return a
+
+        ql = self._driver(decide, base)
+        pilot.driver = ql
+        pilot.store.update({"general.driver": "ql"}, "learn")
+        start = len(clock.times)  # crossings already made before the learner drove
+        first = max(0, start - 1)  # the first sector the learner drives from its start
+        session.referee.laps = 10_000  # the episode ends after its sectors, not by laps
+        session.referee.cap = world.time + 8.0 * n_sectors + 10.0
+        done_sectors = 0
+        while not session.done and done_sectors < n_sectors:
+            session.step()
+            k = len(clock.times) - 1  # the sector that ends if a gate is crossed now
+            if clock.update(world) and k >= first and k >= 0 and len(clock.times) >= 2:
+                t = clock.times[-1] - clock.times[-2]
+                r = sector_reward(ref.sector_time(k % (len(ref.times) - 1)), t) + CLEAN_BONUS
+                pending += r
+                total += r
+                done_sectors += 1
+        crashed = session.done and done_sectors < n_sectors
+        if prev is not None:
+            if crashed:
+                agent.remember(prev[0], prev[1], pending, prev[0], True)
+            else:
+                s_end = extract(world.scan(), pilot.output.speed, QL_FEATURES)
+                agent.remember(prev[0], prev[1], pending, s_end, False)
+            agent.learn()
+        return EpisodeLog(episode, phase, total, done_sectors, crashed, eps)
+
+    def evaluate(self, net: Mlp, seed: int, laps: int, margin: float = 0.0) -> EvalResult:
+        """Greedy laps from the start on ``seed``: what ``--driver ql`` would do."""
+        meta = meta_for(self.hold, margin=margin)
+        return evaluate_ql(self.track, self.config, net, meta, seed, laps)
+
+    # -- the loop ---------------------------------------------------------------------
+    def train(
+        self,
+        checkpoint: Path | None = None,
+        every: int = 50,
+        max_minutes: float | None = None,
+        model_out: Path | None = None,
+    ) -> TrainState:
+        t0 = time.perf_counter() - self.state.wall_s
+        self.references()
+        base = reference_run(
+            self.track,
+            self.config,
+            Wf5Driver(self.config.car),
+            self.eval_seed,
+            self.eval_laps,
+            snapshots=False,
+        )
+        laps = [b - a for a, b in zip(base.times[::9], base.times[9::9], strict=False)]
+        print(f"WF5 on the evaluation seed: laps {[round(x, 2) for x in laps]}", file=self.out)
+        cur = self.curriculum
+        st = self.state
+        while st.episode < cur.total:
+            log = self.episode(st.episode)
+            st.history.append(log)
+            st.episode += 1
+            st.wall_s = time.perf_counter() - t0
+            if st.episode % 10 == 0 or st.episode == cur.total:
+                recent = st.history[-10:]
+                mean = sum(h.reward for h in recent) / len(recent)
+                crashes = sum(h.crashed for h in recent)
+                print(
+                    f"episode {st.episode}/{cur.total} [{log.phase}] eps {log.epsilon:.3f} "
+                    f"reward(last10) {mean:+.3f} crashes {crashes}/10 "
+                    f"memory {len(self.agent.memory)} loss {self.agent.last_loss:.4f} "
+                    f"{st.wall_s / 60:.1f} min",
+                    file=self.out,
+                    flush=True,
+                )
+            due = st.episode == cur.sector_episodes or (
+                st.episode > cur.sector_episodes and st.episode % self.eval_every == 0
+            )
+            if due or st.episode == cur.total:
+                self._eval_and_keep(model_out)
+            if checkpoint is not None and (st.episode % every == 0 or st.episode == cur.total):
+                save_checkpoint(checkpoint, self)
+            if max_minutes is not None and st.wall_s >= max_minutes * 60.0:
+                print(f"time budget of {max_minutes} min reached", file=self.out, flush=True)
+                if checkpoint is not None:
+                    save_checkpoint(checkpoint, self)
+                break
+        return st
+
+    def _eval_and_keep(self, model_out: Path | None) -> None:
+        st = self.state
+        for margin in MARGINS:
+            res = self.evaluate(self.agent.online, self.eval_seed, self.eval_laps, margin)
+            entry = {
+                "episode": st.episode,
+                "margin": margin,
+                "laps": res.laps,
+                "crashed": res.crashed,
+            }
+            st.evals.append(entry)
+            clean = len(res.laps) == self.eval_laps and not res.crashed
+            better = clean and res.average < st.best_average
+            if better:
+                st.best_average, st.best_episode = res.average, st.episode
+                st.best_margin = margin
+                self.best = self.agent.online.copy()
+                if model_out is not None:
+                    self.save_best(model_out)
+            print(
+                f"eval after episode {st.episode} (margin {margin}): "
+                f"laps {[round(x, 2) for x in res.laps]} "
+                f"{'crash' if res.crashed else res.ended}{' (new best)' if better else ''}",
+                file=self.out,
+                flush=True,
+            )
+
+    def save_best(self, path: Path) -> None:
+        if self.best is None:
+            raise RuntimeError("no clean evaluation yet: nothing worth shipping")
+        st = self.state
+        extra = {
+            "trained_on": self.track.name,
+            "episodes": st.episode,
+            "best_episode": st.best_episode,
+            "eval_seed": self.eval_seed,
+            "eval_average_lap_s": round(st.best_average, 3),
+            "train_minutes": round(st.wall_s / 60.0, 2),
+            "curriculum": asdict(self.curriculum),
+            "agent": asdict(self.agent.cfg),
+        }
+        save_model(path, self.best, meta_for(self.hold, extra, st.best_margin))
+
+
+def evaluate_ql(
+    track: Track, config: Config, net: Mlp, meta: dict[str, Any], seed: int, laps: int
+) -> EvalResult:
+    """Greedy QL hybrid laps from the start line on one seed."""
+    world = World(track, config, seed=seed)
+    pilot = make_pilot(QlDriver(config.car, net=net, meta=meta), config)
+    session = SimSession(world, pilot, laps, track_name=track.name, driver_name="ql")
+    while not session.done:
+        session.step()
+    return EvalResult(list(world.timer.laps), world.crash is not None, session.ended)
+
+
+# -- checkpoints ----------------------------------------------------------------------
+def _net_arrays(prefix: str, net: Mlp) -> dict[str, np.ndarray]:
+    out = {f"{prefix}w{i}": w for i, w in enumerate(net.weights)}
+    out.update({f"{prefix}b{i}": b for i, b in enumerate(net.biases)})
+    return out
+
+
+def _net_from(prefix: str, data: dict[str, np.ndarray], n: int) -> Mlp:
+    return Mlp([data[f"{prefix}w{i}"] for i in range(n)], [data[f"{prefix}b{i}"] for i in range(n)])
+
+
+def save_checkpoint(path: Path, trainer: Trainer) -> None:
+    """Everything needed to resume: networks, optimiser, memory, counters, RNG, history."""
+    path.mkdir(parents=True, exist_ok=True)
+    agent = trainer.agent
+    arrays = {**_net_arrays("on_", agent.online), **_net_arrays("tg_", agent.target)}
+    if trainer.best is not None:
+        arrays.update(_net_arrays("best_", trainer.best))
+    for i, (m, v) in enumerate(zip(agent.opt.m, agent.opt.v, strict=True)):
+        arrays[f"adam_m{i}"], arrays[f"adam_v{i}"] = m, v
+    arrays.update(agent.memory.arrays())
+    tmp = path / "state.npz.tmp"
+    with tmp.open("wb") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]
+    tmp.replace(path / "state.npz")
+    st = trainer.state
+    info = {
+        "episode": st.episode,
+        "history": [asdict(h) for h in st.history],
+        "evals": st.evals,
+        "best_average": st.best_average if math.isfinite(st.best_average) else None,
+        "best_episode": st.best_episode,
+        "best_margin": st.best_margin,
+        "wall_s": st.wall_s,
+        "updates": agent.updates,
+        "adam_t": agent.opt.t,
+        "adam_n": len(agent.opt.m),
+        "memory_head": agent.memory.head,
+        "rng": agent.rng.bit_generator.state,
+        "curriculum": asdict(trainer.curriculum),
+        "agent": asdict(agent.cfg),
+        "hold": trainer.hold,
+    }
+    tmp_json = path / "state.json.tmp"
+    tmp_json.write_text(json.dumps(info))
+    tmp_json.replace(path / "state.json")
+
+
+def load_checkpoint(path: Path, trainer: Trainer) -> None:
+    """Continue where :func:`save_checkpoint` left off."""
+    info = json.loads((path / "state.json").read_text())
+    n = len(HIDDEN) + 1
+    with np.load(path / "state.npz", allow_pickle=False) as npz:
+        data = {k: np.asarray(npz[k]) for k in npz.files}
+    agent = trainer.agent
+    agent.online = _net_from("on_", data, n)
+    agent.target = _net_from("tg_", data, n)
+    if "best_w0" in data:
+        trainer.best = _net_from("best_", data, n)
+    agent.opt.m = [data[f"adam_m{i}"] for i in range(info["adam_n"])]
+    agent.opt.v = [data[f"adam_v{i}"] for i in range(info["adam_n"])]
+    agent.opt.t = int(info["adam_t"])
+    agent.memory.restore(data, int(info["memory_head"]))
+    agent.updates = int(info["updates"])
+    agent.rng.bit_generator.state = info["rng"]
+    trainer.hold = int(info["hold"])
+    best = info["best_average"]
+    trainer.state = TrainState(
+        episode=int(info["episode"]),
+        history=[EpisodeLog(**h) for h in info["history"]],
+        evals=list(info["evals"]),
+        best_average=math.inf if best is None else float(best),
+        best_episode=int(info["best_episode"]),
+        best_margin=float(info["best_margin"]),
+        wall_s=float(info["wall_s"]),
+    )

@@ -1,0 +1,232 @@
+"""Obstacle avoidance for WF5 (``use_obstacle_avoidance``): drive through the free gap.
+
+The seed replaced the wall on the narrower side by a virtual wall through the obstacle's
+far edge and fitted circles to it. A circle through a wall with a box-shaped bump fits
+neither, so its target jumped and the car had to crawl; and a box standing near a wall
+falls into the wall's cluster (DBSCAN joins anything within ``cluster_epsilon``), so it is
+never an "obstacle" to begin with. Here the test is geometric and ignores the labels: the
+candidate lines are the track centre traced ahead (which follows bends), shifted sideways
+by a range of offsets; a line is blocked where any solid voxel — wall, wall piece or
+obstacle, noise excluded — comes within half the car plus a clearance. While the driver's
+own line (the one through its target) is clear for the look-ahead, nothing changes. When
+it is blocked, the target moves to the middle of the nearest clear band of offsets (the
+gap's centre) and the speed is what that sideways move needs: an S-shaped path that shifts
+Δy over the distance s (out and back to the line's heading) asks 4 Δy v² / s² of lateral
+grip. Where no line is clear, the car stops
+before the obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from carctl.messages import FloatArray
+from carctl.pipeline import physics
+
+STEP = 0.1
+"""m between the points of a candidate line (a voxel cannot slip between two of them)."""
+
+CLEARANCE = 0.05
+"""m kept between the car's side and a voxel centre (a voxel is 0.15 m: the real returns
+lie up to 0.075 m either side; the gap's centre leaves the margin)."""
+
+MAX_OFFSET = 1.5
+OFFSET_STEP = 0.02
+"""Candidate offsets from the track centre, m: at most ±1.5 m, and within the walls."""
+
+MIN_SHIFT_DISTANCE = 0.3
+"""m: the shortest distance a sideways move is spread over when computing its speed."""
+
+
+@dataclass(frozen=True)
+class Pass:
+    """The line around what blocks the driver's own; coordinates in the car frame."""
+
+    side: str  # "left" or "right" of the driver's line, "none" when no line is clear
+    offset: float  # m left of the track centre
+    blocked_at: float  # m along the driver's line to the first voxel in its way
+    free: float  # m the chosen line is clear for
+    target: tuple[float, float]
+    speed: float  # m/s the move allows
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "side": self.side,
+            "offset": self.offset,
+            "blocked_at": self.blocked_at,
+            "free": self.free,
+            "target": list(self.target),
+            "speed": self.speed,
+        }
+
+
+@dataclass(frozen=True)
+class Line:
+    """A polyline resampled every ``STEP``: points, arc length, unit tangents and normals."""
+
+    x: FloatArray
+    y: FloatArray
+    s: FloatArray
+    tx: FloatArray
+    ty: FloatArray
+
+    @property
+    def nx(self) -> FloatArray:
+        return -self.ty  # the normal points left of the direction of travel
+
+    @property
+    def ny(self) -> FloatArray:
+        return self.tx
+
+
+def resample(x: FloatArray, y: FloatArray, length: float) -> Line | None:
+    """``x, y`` every ``STEP`` up to ``length``, or ``None`` for fewer than two points."""
+    if x.shape[0] < 2:
+        return None
+    seg = np.hypot(np.diff(x), np.diff(y))
+    s_in = np.concatenate(([0.0], np.cumsum(seg)))
+    total = min(float(s_in[-1]), length)
+    if total < 2.0 * STEP:
+        return None
+    s = np.arange(0.0, total + 1e-9, STEP)
+    px, py = np.interp(s, s_in, x), np.interp(s, s_in, y)
+    dx, dy = np.gradient(px), np.gradient(py)
+    norm = np.maximum(np.hypot(dx, dy), 1e-12)
+    return Line(px, py, s, dx / norm, dy / norm)
+
+
+def blocked_bands(
+    line: Line, sx: FloatArray, sy: FloatArray, radius: float, offsets: FloatArray
+) -> FloatArray:
+    """For each offset, the arc length at which that shifted line is first blocked (inf
+    when clear). A voxel at along-distance a and lateral l from a centre point blocks the
+    offsets within sqrt(r² − a²) of l there — so every (point, voxel) pair near each other
+    gives one interval, and the offsets are tested against all intervals at once."""
+    first = np.full(offsets.shape[0], np.inf)
+    if sx.shape[0] == 0:
+        return first
+    dx = sx[None, :] - line.x[:, None]
+    dy = sy[None, :] - line.y[:, None]
+    along = dx * line.tx[:, None] + dy * line.ty[:, None]
+    near = np.abs(along) < radius
+    m_idx, v_idx = np.nonzero(near)
+    if m_idx.shape[0] == 0:
+        return first
+    lateral = dx[m_idx, v_idx] * line.nx[m_idx] + dy[m_idx, v_idx] * line.ny[m_idx]
+    half = np.sqrt(radius * radius - along[m_idx, v_idx] ** 2)
+    hit = np.abs(offsets[:, None] - lateral[None, :]) < half[None, :]
+    s_at = np.where(hit, line.s[m_idx][None, :], np.inf)
+    return np.asarray(s_at.min(axis=1), dtype=np.float64)
+
+
+def chord_block(
+    tx: float, ty: float, sx: FloatArray, sy: FloatArray, radius: float, front: float
+) -> float:
+    """Distance along the straight path from the car to (tx, ty) to the first voxel within
+    ``radius`` of it (inf when clear): the car steers toward its target, so it sweeps this
+    chord before it ever reaches the line beyond."""
+    length = math.hypot(tx, ty)
+    if length < 1e-6 or sx.shape[0] == 0:
+        return math.inf
+    ux, uy = tx / length, ty / length
+    along = sx * ux + sy * uy
+    lateral = np.abs(sy * ux - sx * uy)
+    hit = (sx > front) & (along > 0.0) & (along < length) & (lateral < radius)
+    return float(along[hit].min()) if bool(hit.any()) else math.inf
+
+
+def _offset_at(line: Line, px: float, py: float) -> tuple[int, float]:
+    """Index of the line point nearest (px, py) and the point's offset left of it."""
+    k = int(np.argmin((line.x - px) ** 2 + (line.y - py) ** 2))
+    off = (px - line.x[k]) * line.nx[k] + (py - line.y[k]) * line.ny[k]
+    return k, float(off)
+
+
+def plan_pass(
+    centre_x: FloatArray,
+    centre_y: FloatArray,
+    solid_x: FloatArray,
+    solid_y: FloatArray,
+    target: tuple[float, float],
+    *,
+    mu: float,
+    car_width: float,
+    horizon: float,
+    grip: float,
+    stop_margin: float,
+    half_width: float,
+    front: float,
+    prefer: float | None = None,
+) -> Pass | None:
+    """The line to take instead of the driver's, or ``None`` while the driver's is clear.
+
+    The driver's way is the chord from the car to its target, then the line parallel to
+    the centre through the target. ``front`` is the bumper's x in the car frame: what
+    stands beside or behind it is being passed, not run into. Candidates stay within
+    ``half_width`` (half the track's width at the car) less the car's half and the
+    clearance: a line beyond a wall meets no voxel and would look clear. ``prefer`` is
+    the offset chosen on the scan before: the band holding it wins, so two gaps of about
+    the same width do not make the car weave between them.
+    """
+    line = resample(centre_x, centre_y, horizon)
+    guessed = line is None
+    if line is None:
+        # No centre traced (one wall unseen, or a box joining both walls into one
+        # cluster): the straight line ahead of the car stands in for it.
+        straight = np.arange(0.0, horizon + 1e-9, STEP)
+        line = resample(straight, np.zeros_like(straight), horizon)
+        if line is None:
+            return None
+    ahead = line.x > front
+    if int(np.count_nonzero(ahead)) < 2:
+        return None
+    line = Line(line.x[ahead], line.y[ahead], line.s[ahead], line.tx[ahead], line.ty[ahead])
+    radius = car_width / 2.0 + CLEARANCE
+    k_t, own = _offset_at(line, *target)
+    limit = min(MAX_OFFSET, max(0.0, half_width - radius))
+    offsets = np.arange(-limit, limit + 1e-9, OFFSET_STEP)
+    firsts = blocked_bands(line, solid_x, solid_y, radius, np.append(offsets, own))
+    reach = float(line.s[-1])
+    blocked_at = min(float(firsts[-1]), chord_block(*target, solid_x, solid_y, radius, front))
+    if blocked_at > reach:
+        return None  # the driver's way is clear as far as the track is seen
+    firsts = firsts[:-1]
+    a = max(mu, 1e-3) * physics.G
+    _, car_offset = _offset_at(line, 0.0, 0.0)
+    clear = firsts > reach
+    if bool(clear.any()):
+        # Bands of consecutive clear offsets, nearest the driver's line first; the first
+        # whose middle the car can also reach straight from where it is.
+        edges = np.diff(np.concatenate(([0], clear.astype(np.int8), [0])))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+        lo, hi = offsets[starts], offsets[ends]
+        ref = own if prefer is None else prefer
+        distance = np.where(ref < lo, lo - ref, np.where(ref > hi, ref - hi, 0.0))
+        for band in np.argsort(distance, kind="stable").tolist():
+            chosen = float(0.5 * (lo[band] + hi[band]))
+            point = _point(line, k_t, chosen)
+            if chord_block(*point, solid_x, solid_y, radius, front) < math.inf:
+                continue
+            shift = abs(chosen - car_offset)
+            spread = max(blocked_at, MIN_SHIFT_DISTANCE)
+            # An S: turn out, then back to the line's heading — Δy = s² / (4 R) over s.
+            speed = math.inf if shift < 1e-3 else spread * math.sqrt(grip * a / (4.0 * shift))
+            side = "left" if chosen > own else "right"
+            return Pass(side, chosen, blocked_at, math.inf, point, speed)
+    if guessed:
+        return None  # a straight guess through a bend blocks everything: no reason to stop
+    best = int(np.argmax(firsts)) if firsts.shape[0] else 0
+    free = float(firsts[best]) if firsts.shape[0] else 0.0
+    free = min(free, blocked_at) if not math.isfinite(free) else free
+    room = max(0.0, min(free, blocked_at) - stop_margin)
+    offset = float(offsets[best]) if offsets.shape[0] else 0.0
+    k = min(k_t, int(np.searchsorted(line.s, free)))
+    return Pass("none", offset, blocked_at, free, _point(line, k, offset), math.sqrt(2 * a * room))
+
+
+def _point(line: Line, k: int, offset: float) -> tuple[float, float]:
+    k = max(0, min(k, line.x.shape[0] - 1))
+    return (float(line.x[k] + offset * line.nx[k]), float(line.y[k] + offset * line.ny[k]))

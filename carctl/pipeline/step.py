@@ -1,0 +1,61 @@
+"""The runtime's per-scan step, as one object the runtime and ``carctl replay`` share.
+
+Replay reproduces the car's outputs exactly only if it runs the very same sequence: swap
+the driver when the ``driver`` parameter changes, step it, and after an exception or a
+non-finite request forget the driver's controller state. Keeping that here, not inline
+in the runtime, makes the replay run the car's code instead of a copy of it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from carctl.config import CarConfig
+from carctl.messages import DriveRequest, Scan
+from carctl.params import LiveParams
+from carctl.pipeline.base import Driver, VehicleEstimate
+from carctl.pipeline.registry import make_driver
+from carctl.safety.supervisor import finite_request
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """One scan's result: the request, or why there is none (``error``)."""
+
+    driver: str
+    request: DriveRequest | None
+    error: str = ""
+
+
+class ScanStepper:
+    """Holds the current driver and runs one scan through it, faults included."""
+
+    def __init__(self, car: CarConfig, driver_name: str) -> None:
+        self.car = car
+        self.driver: Driver = make_driver(driver_name, car)
+        self.steps_since_reset = 0  # 0: the driver has no controller state yet
+
+    def step(self, scan: Scan, params: LiveParams, est: VehicleEstimate) -> StepOutcome:
+        """Never raises for a driver's fault: the outcome carries it and the driver is reset."""
+        try:
+            if params.general.driver != self.driver.name:
+                self.driver = make_driver(params.general.driver, self.car)
+                self.steps_since_reset = 0
+            self.steps_since_reset += 1
+            req = self.driver.step(scan, params, est)
+        except Exception as exc:
+            log.exception("driver %s failed on a scan; braking", self.driver.name)
+            return self._fault(f"{type(exc).__name__}: {exc}")
+        if not finite_request(req):
+            log.error("driver %s asked for %r; braking", self.driver.name, req)
+            return self._fault("non-finite drive request")
+        return StepOutcome(self.driver.name, req)
+
+    def _fault(self, what: str) -> StepOutcome:
+        name = self.driver.name
+        self.driver.reset()
+        self.steps_since_reset = 0
+        return StepOutcome(name, None, what)

@@ -1,0 +1,127 @@
+"""The ``carctl replay`` command: options, the optional HUD, and the printed report."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from carctl.config import Config, load_config
+from carctl.errors import UsageError
+from carctl.messages import DriveRequest
+from carctl.params import GROUPS, parse_value, read_params_file, resolve
+from carctl.record.reader import Step, read_recording
+from carctl.replay import Replayer, ReplayReport, car_of, print_report, replay_paced, run_through
+
+
+def add_parser(sub: Any) -> None:
+    """``carctl replay``'s options (``sub`` is the CLI's subparsers object)."""
+    p: argparse.ArgumentParser = sub.add_parser(
+        "replay", help="re-run the pipeline on a recording and show what changed"
+    )
+    p.add_argument("file", type=Path, help="the recording (.mcap)")
+    p.add_argument("--config", type=Path, help="configuration file (TOML), for the HUD")
+    p.add_argument(
+        "--params", type=Path, help="parameter file (JSON) overriding the recorded values"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a recorded parameter (repeatable)",
+    )
+    p.add_argument("--driver", help="replay with this driver instead of the recorded one")
+    p.add_argument("--realtime", action="store_true", help="pace to the recorded scan times")
+    p.add_argument("--hud", action="store_true", help="serve the HUD (real time) while replaying")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
+    """``--params`` (only the keys the file names), then ``--set``, then ``--driver``."""
+    out: dict[str, Any] = {}
+    if args.params:
+        path: Path = args.params
+        read_params_file(path)  # validates: a bad file fails here with file, key and reason
+        data = json.loads(path.read_text(encoding="utf-8"))
+        for key, value in data.items():
+            if key in GROUPS and isinstance(value, dict):
+                for name, v in value.items():
+                    out[f"{key}.{name}"] = v
+            else:
+                g, p = resolve(key, str(path))
+                out[f"{g}.{p}"] = value
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise UsageError("--set", item, "expected NAME=VALUE")
+        g, p = resolve(name.strip(), "--set")
+        out[f"{g}.{p}"] = parse_value(value.strip())
+    if args.driver:
+        out["general.driver"] = args.driver
+    return out
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    path: Path = args.file
+    if not path.is_file():
+        raise UsageError(str(path), "", "no such recording")
+    rec = read_recording(path)
+    rp = Replayer(rec, car_of(rec, config.car), overrides_from(args))
+    if args.hud:
+        report = asyncio.run(_with_hud(rp, config))
+    elif args.realtime:
+        report = asyncio.run(replay_paced(rp, realtime=True))
+    else:
+        report = run_through(rp)
+    print_report(report, args.json)
+    return 0
+
+
+async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
+    """The HUD shows each replayed scan with the new request; nothing can drive."""
+    from carctl.runtime import driver_limit
+    from carctl.telemetry import TelemetryFrame
+    from carctl.telemetry.stats import TelemetryStats
+    from carctl.web.app import create_app
+    from carctl.web.auth import generate_token
+    from carctl.web.feed import hud_row
+    from carctl.web.hub import HudHub
+    from carctl.web.serve import bound_port, hud_url, start_site
+
+    w = config.web
+    token = w.token or generate_token()
+    hub = HudHub(scan_points=w.scan_points)
+    app = create_app(
+        hub,
+        store=rp.store,
+        token=token,
+        allowed_origins=w.allowed_origins or None,
+        presets_dir=w.resolved_presets_dir(config.paths),
+        on_heartbeat=lambda client, now: False,  # a replay never drives
+    )
+    runner = await start_site(app, w.host, w.port)
+    print(f"HUD: {hud_url(w.host, bound_port(runner), token)}", file=sys.stderr, flush=True)
+    stats = TelemetryStats.for_config(config)
+
+    def show(step: Step, req: DriveRequest | None) -> None:
+        frame = TelemetryFrame(
+            time=step.time,
+            speed=req.speed if req else 0.0,
+            max_speed=driver_limit(req),
+            steering=req.steering if req else 0.0,
+            erpm=0.0,
+            drive_mode="REPLAY",
+            safety=f"replay of {rp.rec.path.name}",
+        )
+        hub.publish_telemetry(hud_row(stats.update(frame).as_dict(), {}))
+        hub.publish_scan(step.scan, req)
+
+    try:
+        return await replay_paced(rp, show, realtime=True)
+    finally:
+        await runner.cleanup()

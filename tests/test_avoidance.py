@@ -1,0 +1,179 @@
+"""Obstacle avoidance: when the driver's way is blocked, which line, where to aim, how
+fast — on constructed scenes, and in closed loop on the seed track."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carctl.config import Config
+from carctl.control import Controller
+from carctl.messages import FloatArray
+from carctl.params import LiveParams, ParamStore
+from carctl.pipeline.avoidance import CLEARANCE, Pass, chord_block, plan_pass, resample
+from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.physics import G
+from carctl.pipeline.recognition import recognise, solid_voxels
+from carctl.pipeline.registry import make_driver
+from carctl.sim.obstacles import Box, parse_obstacles
+from carctl.sim.runner import SimSession, StackPilot, run_session
+from carctl.sim.track import load_track
+from carctl.sim.world import World
+from tests.recognition_scenes import box, points, segment
+from tests.scangen import cast, polyline
+
+CFG = Config()
+WIDTH = CFG.car.width
+RADIUS = WIDTH / 2 + CLEARANCE
+CENTRE_X = np.arange(0.0, 8.01, 0.5)
+CENTRE_Y = np.zeros_like(CENTRE_X)
+
+
+def solids(*boxes: tuple[float, float, float, float], half: float = 1.0) -> FloatArray:
+    """Solid voxel centres of a straight track 2·half wide with boxes (x0, y0, l, w)."""
+    parts = [segment(-1.0, half, 9.0, half), segment(-1.0, -half, 9.0, -half)]
+    parts += [box(*b) for b in boxes]
+    rec = recognise(points(*parts), LiveParams())
+    keep = solid_voxels(rec)
+    return np.column_stack((rec.voxels.x[keep], rec.voxels.y[keep]))
+
+
+def plan(
+    sxy: FloatArray, target: tuple[float, float] = (1.5, 0.0), half: float = 1.0
+) -> Pass | None:
+    return plan_pass(
+        CENTRE_X,
+        CENTRE_Y,
+        sxy[:, 0],
+        sxy[:, 1],
+        target,
+        mu=0.9,
+        car_width=WIDTH,
+        horizon=5.0,
+        grip=0.75,
+        stop_margin=0.45,
+        half_width=half,
+        front=0.0,
+    )
+
+
+def test_a_clear_way_changes_nothing() -> None:
+    assert plan(solids()) is None
+    assert plan(solids((3.0, 0.5, 0.3, 0.3))) is None  # beside the driver's line
+
+
+def test_a_box_on_the_line_is_passed_through_the_middle_of_the_wider_gap() -> None:
+    # A box from y = -0.35 to 0.15, 3 m ahead, next to the right wall's cluster (so the
+    # chain files it under the wall): the labels do not matter, the voxels do.
+    p = plan(solids((3.0, -0.35, 0.3, 0.5)))
+    assert p is not None and p.side == "left"
+    assert 2.7 < p.blocked_at < 3.1
+    # The clear band of offsets runs from the box's edge + radius to the wall − radius.
+    assert 0.15 + RADIUS - 0.1 < p.offset < 1.0 - RADIUS + 0.1
+    assert p.offset == pytest.approx((0.15 + RADIUS + 0.975 - RADIUS) / 2, abs=0.1)
+    assert p.target == pytest.approx((1.5, p.offset), abs=0.06)
+    shift = abs(p.offset)  # the car sits on the centre line
+    assert p.speed == pytest.approx(p.blocked_at * math.sqrt(0.75 * 0.9 * G / (2 * shift)))
+
+
+def test_mirror_image_passes_on_the_right() -> None:
+    p = plan(solids((3.0, -0.15, 0.3, 0.5)))
+    assert p is not None and p.side == "right" and p.offset < -0.2
+
+
+def test_no_gap_for_the_car_means_stopping_before_the_box() -> None:
+    # 0.3 m each side of a 1.4 m box on a 2 m track: the car (0.3 m + clearance) fits
+    # nowhere; the speed lets it stop before the box, short of the margin.
+    p = plan(solids((3.0, -0.7, 0.3, 1.4)))
+    assert p is not None and p.side == "none"
+    assert p.speed == pytest.approx(math.sqrt(2 * 0.9 * G * max(0.0, p.free - 0.45)), rel=0.3)
+    assert p.free < 3.1
+
+
+def test_lines_beyond_the_walls_are_never_candidates() -> None:
+    # A wide-open field beyond the walls must not look like a way round.
+    p = plan(solids((3.0, -0.7, 0.3, 1.4)), half=1.0)
+    assert p is not None and abs(p.offset) <= 1.0 - RADIUS + 1e-9
+
+
+def test_the_chord_to_the_target_counts_not_only_the_line_beyond() -> None:
+    # A post between the car and a target far to the left: the line through the target
+    # is clear, the way there is not.
+    post = np.array([[1.0, 0.3]])
+    assert chord_block(2.0, 0.6, post[:, 0], post[:, 1], RADIUS, 0.0) == pytest.approx(
+        math.hypot(1.0, 0.3) * math.cos(math.atan2(0.3, 1.0) - math.atan2(0.6, 2.0)), abs=1e-6
+    )
+    assert chord_block(2.0, -0.6, post[:, 0], post[:, 1], RADIUS, 0.0) == math.inf
+    behind = np.array([[-0.3, 0.0]])
+    assert chord_block(2.0, 0.0, behind[:, 0], behind[:, 1], RADIUS, 0.0) == math.inf
+
+
+def test_resampling_gives_unit_tangents_and_left_normals() -> None:
+    t = np.linspace(0.0, math.pi / 2, 20)
+    line = resample(3.0 * np.sin(t), 3.0 - 3.0 * np.cos(t), 10.0)  # a left bend, r = 3
+    assert line is not None
+    assert np.allclose(np.hypot(line.tx, line.ty), 1.0)
+    assert np.allclose(np.diff(line.s), 0.1)
+    # The normal points toward the bend's centre (0, 3), i.e. left.
+    k = line.x.shape[0] // 2
+    to_centre = np.array([0.0 - line.x[k], 3.0 - line.y[k]])
+    assert float(to_centre @ np.array([line.nx[k], line.ny[k]])) > 2.9
+    assert resample(np.array([0.0]), np.array([0.0]), 5.0) is None
+
+
+def test_wf5_steers_for_the_gap_and_names_the_obstacle_term() -> None:
+    segments = np.vstack(
+        (
+            polyline([(-1.0, 1.0), (12.0, 1.0)]),
+            polyline([(-1.0, -1.0), (12.0, -1.0)]),
+            polyline([(2.5, -0.4), (2.8, -0.4), (2.8, 0.1), (2.5, 0.1), (2.5, -0.4)]),
+        )
+    )
+    estimate = VehicleEstimate(speed=4.0, steering=0.0)
+    store = ParamStore()
+    plain = make_driver("wf5", CFG.car).step(cast(segments), store.current, estimate)
+    store.set("wall_following.use_obstacle_avoidance", True)
+    req = make_driver("wf5", CFG.car).step(cast(segments), store.current, estimate)
+    assert req.debug is not None and req.debug["obstacle_pass"]["side"] == "left"
+    assert req.steering > plain.steering + 0.02  # toward the wider gap, on the left
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_closed_loop_passes_boxes_on_the_seed_track(seed: int) -> None:
+    track = load_track("seed")
+    boxes = parse_obstacles(f"auto:4:{seed}", track)
+    store = ParamStore()
+    store.set("wall_following.use_obstacle_avoidance", True)
+    world = World(track, CFG, obstacles=boxes, seed=0)
+    pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
+    result = run_session(SimSession(world, pilot, 1, track_name="seed", driver_name="wf5"))
+    assert result.completed == 1 and result.crashes == 0
+
+
+def test_boxes_in_a_row_on_both_sides_and_past_a_curve_entry() -> None:
+    """Four boxes 2.5 m apart, alternating sides, the last two past the first curve's
+    entry (8 m from the start): plain WF5 hits the first, avoidance passes them all."""
+    track = load_track("seed")
+    start = World(track, CFG, seed=0).state
+    s0, _ = track.progress(start.x, start.y)
+
+    def box_at(ds: float, offset: float) -> Box:
+        p, t = track.point_at(s0 + ds)
+        c = p + offset * np.array([-t[1], t[0]])
+        return Box(float(c[0]), float(c[1]), 0.5, 0.3, float(np.arctan2(t[1], t[0])))
+
+    boxes = [box_at(3.0, 0.3), box_at(5.5, -0.3), box_at(8.0, 0.3), box_at(10.5, -0.2)]
+    results = []
+    for avoid in (False, True):
+        store = ParamStore()
+        store.set("wall_following.use_obstacle_avoidance", avoid)
+        world = World(track, CFG, obstacles=boxes, seed=0)
+        pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
+        results.append(
+            run_session(SimSession(world, pilot, 1, track_name="seed", driver_name="wf5"))
+        )
+    plain, avoiding = results
+    assert plain.crashes == 1 and plain.crash is not None and plain.crash["time"] < 5.0
+    assert avoiding.completed == 1 and avoiding.crashes == 0

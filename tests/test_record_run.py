@@ -1,0 +1,105 @@
+"""``carctl run --record`` against the simulated car's fake devices (127.0.0.1, a pty):
+the file from the start replays exactly, the gamepad's record button starts and stops
+further recordings, and the HUD's switch does too."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+from collections.abc import Callable
+from pathlib import Path
+
+import aiohttp
+
+from carctl.clock import MonotonicClock
+from carctl.config import Config
+from carctl.hw.gamepad import EV_KEY, Gamepad, ScriptedSource, xbox_info
+from carctl.params import ParamStore
+from carctl.record import read_recording, schemas
+from carctl.replay import replay
+from carctl.run import run_car
+from carctl.runtime import Runtime
+from carctl.sim.devices import SimulatedCar
+from carctl.sim.protocol import config_for_fakes
+from carctl.sim.track import load_track
+from carctl.sim.world import World
+
+VIEW = 314  # the Xbox "view" button, the default gamepad.record_button
+
+
+async def eventually(cond: Callable[[], bool]) -> None:
+    async with asyncio.timeout(10.0):
+        while not cond():  # noqa: ASYNC110 - state of another task, polled
+            await asyncio.sleep(0.01)
+
+
+async def test_run_records_from_cli_gamepad_and_hud(tmp_path: Path) -> None:
+    base = Config.model_validate(
+        {"paths": {"data_dir": str(tmp_path)}, "web": {"port": 0, "token": "run-token-1234"}}
+    )
+    world = World(load_track("seed"), base, seed=0)
+    car = SimulatedCar(world, MonotonicClock())
+    await car.start()
+    cli_file = tmp_path / "cli.mcap"
+    out = io.StringIO()
+    try:
+        config = config_for_fakes(base, car)
+        clock = MonotonicClock()
+        pad_src = ScriptedSource(xbox_info())
+        pad = Gamepad(config.gamepad, clock, discover=lambda: [pad_src])
+        stop = asyncio.Event()
+        ready: asyncio.Future[Runtime] = asyncio.get_running_loop().create_future()
+        task = asyncio.create_task(
+            run_car(
+                config,
+                ParamStore(),
+                clock=clock,
+                gamepad=pad,
+                stop=stop,
+                on_ready=ready,
+                out=out,
+                record=cli_file,
+            )
+        )
+        rt = await asyncio.wait_for(ready, 20.0)
+        assert rt.recorder.recording and f"Recording: {cli_file}" in out.getvalue()
+        await eventually(lambda: rt.scan_steps > 30)
+        pad_src.push((EV_KEY, VIEW, 1))  # toggles: the CLI's recording stops
+        await eventually(lambda: not rt.recorder.recording)
+        pad_src.push((EV_KEY, VIEW, 0))
+        await asyncio.sleep(0.05)
+        pad_src.push((EV_KEY, VIEW, 1))  # and a new one starts under data_dir
+        await eventually(lambda: rt.recorder.recording)
+        pad_src.push((EV_KEY, VIEW, 0))
+        steps = rt.scan_steps
+        await eventually(lambda: rt.scan_steps > steps + 20)
+
+        hud = next(line for line in out.getvalue().splitlines() if line.startswith("HUD: "))
+        origin = hud.removeprefix("HUD: ").split("/#")[0]
+        auth = {"Authorization": "Bearer run-token-1234"}
+        async with aiohttp.ClientSession() as session:
+            async with session.post(f"{origin}/api/record", json={"action": "stop"}) as r:
+                assert r.status == 401
+            async with session.post(
+                f"{origin}/api/record", json={"action": "stop"}, headers=auth
+            ) as r:
+                assert r.status == 200 and (await r.json())["record"]["recording"] is False
+            assert not rt.recorder.recording
+        stop.set()
+        assert await asyncio.wait_for(task, 20.0) == 0
+    finally:
+        await car.stop()
+
+    first = read_recording(cli_file)
+    assert first.complete and len(first.steps) > 30
+    assert first.counts[schemas.GAMEPAD] >= 1 and first.counts[schemas.VESC] > 10
+    assert first.metadata["carctl"]["driver_fresh"] == "true"
+    report = replay(first, config.car)
+    assert report.identical and report.compared == len(first.steps)
+
+    later = sorted((tmp_path / "recordings").glob("run-*.mcap"))
+    assert len(later) == 1
+    second = read_recording(later[0])
+    assert second.complete and len(second.steps) > 20 and second.snapshot is not None
+    assert second.metadata["carctl"]["driver_fresh"] == "false"
+    assert any("mid-run" in note for note in replay(second, config.car).notes)
