@@ -160,7 +160,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     if args.record is not None:
         check_record_path(args.record)
-    store = build_store(args)
+    # Tuning from the HUD in the interactive simulator is kept across runs, like on the
+    # car but in a file of its own; headless runs start from the defaults, reproducibly.
+    interactive = not (args.headless or args.devices_only) and config.web.enabled
+    store = build_store(
+        args, persist_to=config.paths.resolved_sim_params_file() if interactive else None
+    )
     track = load_track(args.track)
     obstacles = parse_obstacles(args.obstacles, track)
     mu = _mu(args, config)

@@ -10,11 +10,23 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    model_validator,
+)
 
 from carctl.errors import ConfigError
+
+FileStem = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=64)]
+"""A file name prefix: starts with a letter or digit, no path separators."""
+SubFolder = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]*$", max_length=64)]
+"""One folder name under the data directory (empty: the data directory itself)."""
 
 
 class _Section(BaseModel):
@@ -164,6 +176,7 @@ class PathsConfig(_Section):
 
     data_dir: str = "~/.local/share/carctl"
     params_file: str = "params.json"
+    sim_params_file: str = "sim-params.json"
 
     def resolved_data_dir(self) -> Path:
         return Path(self.data_dir).expanduser()
@@ -172,22 +185,20 @@ class PathsConfig(_Section):
         p = Path(self.params_file).expanduser()
         return p if p.is_absolute() else self.resolved_data_dir() / p
 
+    def resolved_sim_params_file(self) -> Path:
+        p = Path(self.sim_params_file).expanduser()
+        return p if p.is_absolute() else self.resolved_data_dir() / p
+
 
 class TelemetryConfig(_Section):
     """The run's telemetry CSV (carctl.telemetry): windows, file naming, rotation, disk floor."""
 
     enabled: bool = Field(True, description="write a CSV per run under paths.data_dir")
-    prefix: str = Field(
-        "telemetry",
-        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
-        max_length=64,
-        description="file name prefix: {prefix}-{YYYYmmdd-HHMMSS}.csv",
+    prefix: FileStem = Field(
+        "telemetry", description="file name prefix: {prefix}-{YYYYmmdd-HHMMSS}.csv"
     )
-    subdir: str = Field(
-        "telemetry",
-        pattern=r"^[A-Za-z0-9_.-]*$",
-        max_length=64,
-        description="folder under paths.data_dir; empty = data_dir itself",
+    subdir: SubFolder = Field(
+        "telemetry", description="folder under paths.data_dir; empty = data_dir itself"
     )
     interval: float = Field(0.05, ge=0.01, le=1.0, description="s between samples (seed: 0.05)")
     length: int = Field(100, ge=1, le=100000, description="samples in the ...Time windows")
@@ -346,18 +357,10 @@ class ServiceConfig(_Section):
 class RecordConfig(_Section):
     """MCAP recordings (carctl.record): where, how they are named, how the writer buffers."""
 
-    subdir: str = Field(
-        "recordings",
-        pattern=r"^[A-Za-z0-9_.-]*$",
-        max_length=64,
-        description="folder under paths.data_dir; empty = data_dir itself",
+    subdir: SubFolder = Field(
+        "recordings", description="folder under paths.data_dir; empty = data_dir itself"
     )
-    prefix: str = Field(
-        "run",
-        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
-        max_length=64,
-        description="file name prefix: {prefix}-{YYYYmmdd-HHMMSS}.mcap",
-    )
+    prefix: FileStem = Field("run", description="file name prefix: {prefix}-{YYYYmmdd-HHMMSS}.mcap")
     compression: Literal["lz4", "zstd", "none"] = Field("lz4", description="chunk compression")
     max_queue: int = Field(
         512, ge=16, le=100000, description="scans/states waiting for the writer before drops"

@@ -527,13 +527,20 @@ def read_params_file(path: Path, base: LiveParams | None = None) -> LiveParams:
     return _apply(base or LiveParams(), changes, source)
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """Write via a temporary file, fsync and rename: a kill mid-write never corrupts ``path``."""
+def write_atomically(path: Path, data: str | bytes, mode: int | None = None) -> None:
+    """Write via a temporary file, fsync and rename: a kill mid-write never corrupts ``path``.
+
+    ``mode`` is set on the temporary file before the first byte (a private key is never
+    readable by others, not even for a moment); without it the file is 0600 (mkstemp's).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        if mode is not None:
+            os.fchmod(fd, mode)
+        raw = data.encode("utf-8") if isinstance(data, str) else data
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

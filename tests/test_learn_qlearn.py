@@ -106,7 +106,9 @@ def test_train_selected_matches_numerical_gradient() -> None:
 def _toy_run(seed: int) -> tuple[float, float, Mlp]:
     """A contextual bandit: the best action is the index of the largest of the first six
     inputs. Returns greedy accuracy before and after 1500 steps, and the network."""
-    cfg = AgentConfig(gamma=0.0, lr=3e-3, batch=32, warmup=64, target_sync=50, seed=seed)
+    cfg = AgentConfig(
+        gamma=0.0, lr=3e-3, batch=32, warmup=64, target_sync=50, margin=0.0, seed=seed
+    )
     agent = Agent(9, N_ACTIONS, cfg)
     rng = np.random.default_rng(seed + 100)
     test_x = rng.uniform(size=(300, 9))

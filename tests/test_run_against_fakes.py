@@ -28,6 +28,17 @@ def _read_until(proc: subprocess.Popen[str], prefix: str, timeout: float = 20.0)
     raise AssertionError(f"no line starting with {prefix!r}")
 
 
+def _stop(*procs: subprocess.Popen[str] | None) -> None:
+    """SIGTERM what still runs (the way systemd stops it), SIGKILL after 10 s."""
+    for proc in procs:
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
 def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
     tmp_path: Path,
 ) -> None:
@@ -67,13 +78,7 @@ def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
         volts = [float(r["VIn"]) for r in rows if r["VIn"]]
         assert volts and min(volts) > 10.0  # the fake VESC's battery, read over the pty
     finally:
-        for proc in (run, sim):
-            if proc is not None and proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        _stop(run, sim)
     assert sim.returncode == 0
 
 
@@ -127,23 +132,18 @@ def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
         assert run.wait(timeout=10) == 0
         server.drain()
         assert server.messages[-1][1].get("STOPPING") == "1"
-        statuses = [m["STATUS"] for _, m in server.messages if "STATUS" in m]
-        assert any(s.startswith("AUTONOMOUS") for s in statuses), statuses
         lines = csv.read_text().splitlines()
         header = lines[0].split(";")
         rows = [dict(zip(header, line.split(";"), strict=True)) for line in lines[1:]]
         driving = [r for r in rows if r["DriveMode"] == "AUTONOMOUS"]
         assert driving and max(float(r["Speed"]) for r in driving) > 0.5
         assert rows[-1]["DriveMode"] == "LOCKED"  # braked on the way out
+        # systemctl status told the mode as it changed.
+        statuses = [m["STATUS"] for _, m in server.messages if "STATUS" in m]
+        assert any(s.startswith("AUTONOMOUS") for s in statuses), statuses
         assert run.stderr is not None
         log = run.stderr.read()
         assert 'level=info logger=carctl.daemon.monitor msg="ready after' in log, log
     finally:
         server.close()
-        for proc in (run, sim):
-            if proc is not None and proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        _stop(run, sim)

@@ -1,11 +1,14 @@
 from __future__ import annotations
 
+import io
 import json
+import sys
 from pathlib import Path
 
 import pytest
 
 from carctl.cli import main
+from carctl.params import ParamStore
 from carctl.sim.obstacles import auto_obstacles, parse_obstacles
 from carctl.sim.track import load_track
 
@@ -207,3 +210,37 @@ def test_headless_telemetry_csv_and_report(
     report = tmp_path / "report.html"
     assert main(["report", str(csv), "-o", str(report)]) == 0
     assert "<svg" in report.read_text()
+
+
+def test_interactive_sim_keeps_hud_tuning_across_runs_headless_does_not(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import carctl.sim.protocol as protocol
+    from carctl.sim.runner import RunResult
+
+    seen: list[float] = []
+
+    async def fake_run(
+        world: object, config: object, store: ParamStore, *a: object, **k: object
+    ) -> RunResult:
+        seen.append(store.current.wall_following.max_speed)
+        store.set("wall_following.max_speed", 6.5)  # what a slider on the HUD does
+        return RunResult("seed", "wf5", ended="stopped")
+
+    monkeypatch.setattr(protocol, "run_protocol", fake_run)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[paths]\ndata_dir = "{tmp_path / "data"}"\n[web]\nport = 0\n')
+    assert main(["sim", "--config", str(cfg), "--laps", "1"]) == 0
+    assert main(["sim", "--config", str(cfg), "--laps", "1"]) == 0
+    assert seen == [ParamStore().current.wall_following.max_speed, 6.5]
+    saved = json.loads((tmp_path / "data" / "sim-params.json").read_text())
+    assert saved["wall_following"]["max_speed"] == 6.5
+    assert not (tmp_path / "data" / "params.json").exists()  # the car's file is untouched
+    # A headless run is reproducible: defaults, and it writes nothing.
+    out = io.StringIO()
+    monkeypatch.setattr(sys, "stdout", out)
+    assert (
+        main(["sim", "--config", str(cfg), "--headless", "--protocol", "--laps", "1", "--json"])
+        == 0
+    )
+    assert seen[-1] == ParamStore().current.wall_following.max_speed

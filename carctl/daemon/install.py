@@ -115,8 +115,7 @@ def _install_file(plan: Plan, target: Path, text: str, mode: int, *, keep: bool)
     else:
         plan.say(f"installed  {target}")
     if not plan.dry_run:
-        write_atomically(path, text)
-        os.chmod(path, mode)
+        write_atomically(path, text, mode)
     return True
 
 

@@ -57,6 +57,7 @@ class MonitorState:
     pings: int = 0
     missed: int = 0  # checks that found the loop stalled
     status: str = ""
+    mode: str = ""  # the drive mode the last STATUS told
 
 
 def device_words(runtime: Monitored) -> str:
@@ -124,7 +125,9 @@ class ServiceMonitor:
                 self._ping(now)
             if not self.state.ready and (self.devices_up() or now - started >= self.ready_timeout):
                 self._ready(now - started)
-            if self.state.ready and now >= next_status:
+            # A new drive mode shows at once; the rest (battery, devices) once a second.
+            moved = self.runtime.status.mode != self.state.mode
+            if self.state.ready and (moved or now >= next_status):
                 next_status = now + STATUS_PERIOD
                 self._status()
 
@@ -143,6 +146,7 @@ class ServiceMonitor:
         self.state.ready = True
         line = status_line(self.runtime)
         self.state.status = line
+        self.state.mode = self.runtime.status.mode
         if self.devices_up():
             log.info("ready after %.1f s: %s", after, line)
         else:
@@ -151,6 +155,7 @@ class ServiceMonitor:
 
     def _status(self) -> None:
         line = status_line(self.runtime)
+        self.state.mode = self.runtime.status.mode
         if line != self.state.status:
             self.state.status = line
             self.notifier.notify(STATUS=line)

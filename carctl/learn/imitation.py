@@ -34,13 +34,13 @@ IMITATION_FEATURES = FeatureSpec(
 
 @dataclass
 class ImitationConfig:
-    episodes: int = 40
-    dagger_rounds: int = 2
-    dagger_episodes: int = 20
+    episodes: int = 30
+    dagger_rounds: int = 4
+    dagger_episodes: int = 15
     duration: float = 25.0
-    learner_share: float = 0.7
+    learner_share: float = 1.0
     hidden: tuple[int, ...] = (64, 64)
-    alpha: float = 1e-4
+    alpha: float = 1e-3
     max_iter: int = 150
     heldout_share: float = 0.15
     eval_laps: int = 10

@@ -53,7 +53,7 @@ reward then ranks the survivors by time."""
 QL_FEATURES = FeatureSpec(n_ranges=8, fov_deg=140.0, window=4, range_clip=10.0, speed_scale=10.0)
 """8 ranges from -70 to +70 degrees (20 degrees apart) and the speed: 9 inputs."""
 HIDDEN = (64, 32)
-MARGINS = (0.0, 0.05, 0.1)
+MARGINS = (0.05, 0.1, 0.15)
 """Greedy margins tried at each evaluation (see :meth:`QlDriver.greedy`)."""
 
 
@@ -127,11 +127,19 @@ class AgentConfig:
     target_sync: int = 300
     updates_per_decision: int = 4
     prior: float = 0.5
+    margin: float = 0.05
+    polyak: float = 0.01
     seed: int = 0
 
 
 class Agent:
-    """Double DQN: ε-greedy actions from the online net, targets from a frozen copy."""
+    """Double DQN: ε-greedy actions from the online net, targets from a frozen copy.
+
+    The greedy part of the behaviour keeps WF5's output unless a delta beats it by
+    ``margin`` (as the shipped driver does), so training visits the states the driver will
+    see. ``average`` is a Polyak average of the online weights: what is evaluated and
+    shipped, because single Q snapshots are noisy and one bad decision crashes the car.
+    """
 
     def __init__(self, state_size: int, n_actions: int, cfg: AgentConfig) -> None:
         self.cfg = cfg
@@ -143,6 +151,7 @@ class Agent:
         self.online.weights[-1] *= 0.1
         self.online.biases[-1][NO_DELTA] = cfg.prior
         self.target = self.online.copy()
+        self.average = self.online.copy()
         self.opt = Adam(lr=cfg.lr)
         self.memory = ReplayMemory(cfg.capacity, state_size)
         self.updates = 0
@@ -151,7 +160,9 @@ class Agent:
     def act(self, s: FloatArray, epsilon: float) -> int:
         if self.rng.random() < epsilon:
             return int(self.rng.integers(0, self.online.sizes[-1]))
-        return int(np.argmax(self.online.forward(s)))
+        q = self.online.forward(s)
+        best = int(np.argmax(q))
+        return best if q[best] - q[NO_DELTA] > self.cfg.margin else NO_DELTA
 
     def remember(self, s: FloatArray, a: int, r: float, s2: FloatArray, done: bool) -> None:
         self.memory.push(s, a, r, s2, done)
@@ -167,6 +178,10 @@ class Agent:
         y = r + cfg.gamma * (1.0 - d) * q2
         self.last_loss = train_selected(self.online, self.opt, s, a, y)
         self.updates += 1
+        k = cfg.polyak
+        for avg, cur in zip(self.average.params(), self.online.params(), strict=True):
+            avg *= 1.0 - k
+            avg += k * cur
         if self.updates % cfg.target_sync == 0:
             self.target = self.online.copy()
 
@@ -426,7 +441,7 @@ class Trainer:
     def _eval_and_keep(self, model_out: Path | None) -> None:
         st = self.state
         for margin in MARGINS:
-            res = self.evaluate(self.agent.online, self.eval_seed, self.eval_laps, margin)
+            res = self.evaluate(self.agent.average, self.eval_seed, self.eval_laps, margin)
             entry = {
                 "episode": st.episode,
                 "margin": margin,
@@ -439,7 +454,7 @@ class Trainer:
             if better:
                 st.best_average, st.best_episode = res.average, st.episode
                 st.best_margin = margin
-                self.best = self.agent.online.copy()
+                self.best = self.agent.average.copy()
                 if model_out is not None:
                     self.save_best(model_out)
             print(
@@ -495,6 +510,7 @@ def save_checkpoint(path: Path, trainer: Trainer) -> None:
     path.mkdir(parents=True, exist_ok=True)
     agent = trainer.agent
     arrays = {**_net_arrays("on_", agent.online), **_net_arrays("tg_", agent.target)}
+    arrays.update(_net_arrays("av_", agent.average))
     if trainer.best is not None:
         arrays.update(_net_arrays("best_", trainer.best))
     for i, (m, v) in enumerate(zip(agent.opt.m, agent.opt.v, strict=True)):
@@ -536,6 +552,7 @@ def load_checkpoint(path: Path, trainer: Trainer) -> None:
     agent = trainer.agent
     agent.online = _net_from("on_", data, n)
     agent.target = _net_from("tg_", data, n)
+    agent.average = _net_from("av_", data, n)
     if "best_w0" in data:
         trainer.best = _net_from("best_", data, n)
     agent.opt.m = [data[f"adam_m{i}"] for i in range(info["adam_n"])]

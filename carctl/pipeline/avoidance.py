@@ -10,9 +10,8 @@ by a range of offsets; a line is blocked where any solid voxel — wall, wall pi
 obstacle, noise excluded — comes within half the car plus a clearance. While the driver's
 own line (the one through its target) is clear for the look-ahead, nothing changes. When
 it is blocked, the target moves to the middle of the nearest clear band of offsets (the
-gap's centre) and the speed is what that sideways move needs: an S-shaped path that shifts
-Δy over the distance s (out and back to the line's heading) asks 4 Δy v² / s² of lateral
-grip. Where no line is clear, the car stops
+gap's centre) and the speed is what that sideways move needs: an arc that shifts Δy over
+the distance s asks 2 Δy v² / s² of lateral grip. Where no line is clear, the car stops
 before the obstacle.
 """
 
@@ -159,7 +158,6 @@ def plan_pass(
     stop_margin: float,
     half_width: float,
     front: float,
-    prefer: float | None = None,
 ) -> Pass | None:
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
@@ -167,19 +165,11 @@ def plan_pass(
     the centre through the target. ``front`` is the bumper's x in the car frame: what
     stands beside or behind it is being passed, not run into. Candidates stay within
     ``half_width`` (half the track's width at the car) less the car's half and the
-    clearance: a line beyond a wall meets no voxel and would look clear. ``prefer`` is
-    the offset chosen on the scan before: the band holding it wins, so two gaps of about
-    the same width do not make the car weave between them.
+    clearance: a line beyond a wall meets no voxel and would look clear.
     """
     line = resample(centre_x, centre_y, horizon)
-    guessed = line is None
     if line is None:
-        # No centre traced (one wall unseen, or a box joining both walls into one
-        # cluster): the straight line ahead of the car stands in for it.
-        straight = np.arange(0.0, horizon + 1e-9, STEP)
-        line = resample(straight, np.zeros_like(straight), horizon)
-        if line is None:
-            return None
+        return None  # no centre traced: one wall unseen; the free-distance term remains
     ahead = line.x > front
     if int(np.count_nonzero(ahead)) < 2:
         return None
@@ -203,8 +193,7 @@ def plan_pass(
         edges = np.diff(np.concatenate(([0], clear.astype(np.int8), [0])))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
         lo, hi = offsets[starts], offsets[ends]
-        ref = own if prefer is None else prefer
-        distance = np.where(ref < lo, lo - ref, np.where(ref > hi, ref - hi, 0.0))
+        distance = np.where(own < lo, lo - own, np.where(own > hi, own - hi, 0.0))
         for band in np.argsort(distance, kind="stable").tolist():
             chosen = float(0.5 * (lo[band] + hi[band]))
             point = _point(line, k_t, chosen)
@@ -212,12 +201,10 @@ def plan_pass(
                 continue
             shift = abs(chosen - car_offset)
             spread = max(blocked_at, MIN_SHIFT_DISTANCE)
-            # An S: turn out, then back to the line's heading — Δy = s² / (4 R) over s.
-            speed = math.inf if shift < 1e-3 else spread * math.sqrt(grip * a / (4.0 * shift))
+            # One arc reaches Δy = s² / (2 R) over s; the line's own curvature does the rest.
+            speed = math.inf if shift < 1e-3 else spread * math.sqrt(grip * a / (2.0 * shift))
             side = "left" if chosen > own else "right"
             return Pass(side, chosen, blocked_at, math.inf, point, speed)
-    if guessed:
-        return None  # a straight guess through a bend blocks everything: no reason to stop
     best = int(np.argmax(firsts)) if firsts.shape[0] else 0
     free = float(firsts[best]) if firsts.shape[0] else 0.0
     free = min(free, blocked_at) if not math.isfinite(free) else free

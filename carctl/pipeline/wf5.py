@@ -235,12 +235,10 @@ class Wf5Driver:
     def __init__(self, car: CarConfig) -> None:
         self._car = car
         self._pid = Pid()
-        self._pass_offset: float | None = None  # the gap chosen on the scan before
         self.probe: Probe = NULL_PROBE
 
     def reset(self) -> None:
         self._pid.reset()
-        self._pass_offset = None
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         p = params.wall_following
@@ -288,11 +286,9 @@ class Wf5Driver:
                 stop_margin=p.brake_safety_margin,
                 half_width=half_track_width(curve.left, curve.right),
                 front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
-                prefer=self._pass_offset,
             )
             if passing is not None:
                 tx, ty = passing.target
-        self._pass_offset = passing.offset if passing and passing.side != "none" else None
         probe.mark("target")
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0

@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import datetime as dt
 import ipaddress
-import os
 import re
 import ssl
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +24,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from carctl.config import Config, load_config
 from carctl.errors import ConfigError, UsageError
+from carctl.params import write_atomically
 
 CERT_NAME = "hud-cert.pem"
 KEY_NAME = "hud-key.pem"
@@ -110,21 +109,6 @@ def make_certificate(names: tuple[str, ...], days: int = DEFAULT_DAYS) -> tuple[
     return cert.public_bytes(serialization.Encoding.PEM), key_pem
 
 
-def _write(path: Path, data: bytes, mode: int) -> None:
-    """Atomically, with ``mode`` from the first byte on (the key is never world-readable)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, mode)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_certificate(
     out_dir: Path, hosts: list[str], *, force: bool = False, days: int = DEFAULT_DAYS
 ) -> CertFiles:
@@ -142,8 +126,8 @@ def write_certificate(
     except OSError as exc:
         raise UsageError("--out", str(out_dir), f"cannot create: {exc.strerror or exc}") from None
     cert_pem, key_pem = make_certificate(names, days)
-    _write(key_path, key_pem, 0o600)
-    _write(cert_path, cert_pem, 0o644)
+    write_atomically(key_path, key_pem, 0o600)  # never readable by others, not for a moment
+    write_atomically(cert_path, cert_pem, 0o644)
     return CertFiles(cert_path, key_path, names)
 
 
