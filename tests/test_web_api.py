@@ -5,11 +5,12 @@ from __future__ import annotations
 import asyncio
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import aiohttp
 import pytest
 
+from carctl.params import DriverName
 from carctl.web import HudHub
 from carctl.web.scanview import scan_frame
 from tests.hud_fixtures import TOKEN, fake_scan, publish_forever, running_hud, telemetry_row
@@ -31,7 +32,8 @@ async def test_schema_and_values(tmp_path: Path) -> None:
         by_name = {f"{p['group']}.{p['name']}": p for p in schema}
         ms = by_name["wall_following.max_speed"]
         assert (ms["type"], ms["min"], ms["max"], ms["unit"]) == ("float", 0.0, 20.0, "m/s")
-        assert by_name["general.driver"]["choices"] == ["wf5", "wf2", "disparity"]
+        assert by_name["general.driver"]["choices"] == list(get_args(DriverName))
+        assert by_name["general.driver"]["choices"][:3] == ["wf5", "wf2", "disparity"]
         values = await (await hud.client.get("/api/params")).json()
         assert values["wall_following.max_speed"] == hud.store.current.wall_following.max_speed
         page = await hud.client.get("/")
