@@ -53,7 +53,7 @@ reward then ranks the survivors by time."""
 QL_FEATURES = FeatureSpec(n_ranges=8, fov_deg=140.0, window=4, range_clip=10.0, speed_scale=10.0)
 """8 ranges from -70 to +70 degrees (20 degrees apart) and the speed: 9 inputs."""
 HIDDEN = (64, 32)
-MARGINS = (0.05, 0.1, 0.15)
+MARGINS = (0.0, 0.05, 0.1)
 """Greedy margins tried at each evaluation (see :meth:`QlDriver.greedy`)."""
 
 
@@ -127,8 +127,7 @@ class AgentConfig:
     target_sync: int = 300
     updates_per_decision: int = 4
     prior: float = 0.5
-    margin: float = 0.05
-    polyak: float = 0.01
+    margin: float = 0.0
     seed: int = 0
 
 
@@ -137,8 +136,7 @@ class Agent:
 
     The greedy part of the behaviour keeps WF5's output unless a delta beats it by
     ``margin`` (as the shipped driver does), so training visits the states the driver will
-    see. ``average`` is a Polyak average of the online weights: what is evaluated and
-    shipped, because single Q snapshots are noisy and one bad decision crashes the car.
+    see (0 by default: plain ε-greedy).
     """
 
     def __init__(self, state_size: int, n_actions: int, cfg: AgentConfig) -> None:
@@ -151,7 +149,6 @@ class Agent:
         self.online.weights[-1] *= 0.1
         self.online.biases[-1][NO_DELTA] = cfg.prior
         self.target = self.online.copy()
-        self.average = self.online.copy()
         self.opt = Adam(lr=cfg.lr)
         self.memory = ReplayMemory(cfg.capacity, state_size)
         self.updates = 0
@@ -178,10 +175,6 @@ class Agent:
         y = r + cfg.gamma * (1.0 - d) * q2
         self.last_loss = train_selected(self.online, self.opt, s, a, y)
         self.updates += 1
-        k = cfg.polyak
-        for avg, cur in zip(self.average.params(), self.online.params(), strict=True):
-            avg *= 1.0 - k
-            avg += k * cur
         if self.updates % cfg.target_sync == 0:
             self.target = self.online.copy()
 
@@ -190,9 +183,9 @@ class Agent:
 class Curriculum:
     """The seed's order: single sectors, then whole laps, then three laps."""
 
-    sector_episodes: int = 3000
+    sector_episodes: int = 1500
     lap_episodes: int = 500
-    three_lap_episodes: int = 60
+    three_lap_episodes: int = 50
     sectors_per_episode: int = 2
     eps_start: float = 0.05
     eps_end: float = 0.01
@@ -276,7 +269,7 @@ class Trainer:
         train_seeds: tuple[int, ...] = (1, 2, 3),
         eval_seed: int = 4,
         eval_laps: int = 5,
-        eval_every: int = 25,
+        eval_every: int = 50,
         ref_laps: int = 3,
         out: TextIO = sys.stderr,
     ) -> None:
@@ -441,7 +434,7 @@ class Trainer:
     def _eval_and_keep(self, model_out: Path | None) -> None:
         st = self.state
         for margin in MARGINS:
-            res = self.evaluate(self.agent.average, self.eval_seed, self.eval_laps, margin)
+            res = self.evaluate(self.agent.online, self.eval_seed, self.eval_laps, margin)
             entry = {
                 "episode": st.episode,
                 "margin": margin,
@@ -454,7 +447,7 @@ class Trainer:
             if better:
                 st.best_average, st.best_episode = res.average, st.episode
                 st.best_margin = margin
-                self.best = self.agent.average.copy()
+                self.best = self.agent.online.copy()
                 if model_out is not None:
                     self.save_best(model_out)
             print(
@@ -510,7 +503,6 @@ def save_checkpoint(path: Path, trainer: Trainer) -> None:
     path.mkdir(parents=True, exist_ok=True)
     agent = trainer.agent
     arrays = {**_net_arrays("on_", agent.online), **_net_arrays("tg_", agent.target)}
-    arrays.update(_net_arrays("av_", agent.average))
     if trainer.best is not None:
         arrays.update(_net_arrays("best_", trainer.best))
     for i, (m, v) in enumerate(zip(agent.opt.m, agent.opt.v, strict=True)):
@@ -552,7 +544,6 @@ def load_checkpoint(path: Path, trainer: Trainer) -> None:
     agent = trainer.agent
     agent.online = _net_from("on_", data, n)
     agent.target = _net_from("tg_", data, n)
-    agent.average = _net_from("av_", data, n)
     if "best_w0" in data:
         trainer.best = _net_from("best_", data, n)
     agent.opt.m = [data[f"adam_m{i}"] for i in range(info["adam_n"])]
