@@ -238,8 +238,11 @@ class FakeHokuyo:
         while True:
             deadline += period
             await self._clock.sleep(deadline - self._clock.now())
-            if self._clock.now() - deadline > 5 * period:
-                deadline = self._clock.now()  # fell far behind: skip, as a spinning sensor does
+            if self._clock.now() - deadline > period / 2:
+                # Late (a stalled host): this scan goes now and the cadence restarts from
+                # here. Catching up would send scans back to back, which no spinning sensor
+                # does and which naive clients (one reply per read) merge into one.
+                deadline = self._clock.now()
             streaming = [s for s in self._sessions if s.stream is not None and not s.closed]
             if not streaming:
                 continue
