@@ -82,19 +82,43 @@ def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
     assert sim.returncode == 0
 
 
-async def _ready_then_hold_to_drive(hud: str, token: str, server: NotifyServer) -> None:
+async def _ready_then_hold_to_drive(hud: str, token: str, server: NotifyServer) -> list[str]:
+    """Wait for READY and pings, then drive by the HUD's hold-to-drive as an operator
+    would: hold, watch the HUD's own telemetry, and if a fault latched (a loaded machine
+    can age a scan past 100 ms) let go and press again. Returns the modes seen."""
     await server.until(lambda: server.first("READY") is not None)
     ready = server.first("READY")
     assert ready is not None and "LiDAR ok, VESC ok" in ready["STATUS"]
     await server.until(lambda: server.count("WATCHDOG") >= 2)
+    seen: list[str] = []
     async with (
         aiohttp.ClientSession() as http,
         http.ws_connect(hud + "/ws", headers={"Origin": hud}) as ws,
     ):
-        for _ in range(40):  # hold to drive for 2 s
-            await ws.send_json({"type": "deadman", "token": token, "held": True})
-            await asyncio.sleep(0.05)
-        await ws.send_json({"type": "deadman", "token": token, "held": False})
+
+        async def watch() -> None:
+            async for msg in ws:
+                data = msg.json()
+                if data.get("type") == "telemetry":
+                    seen.append(str(data["row"].get("DriveMode")))
+
+        watcher = asyncio.create_task(watch())
+        try:
+            for _ in range(3):  # presses
+                driven = 0
+                for _ in range(40):  # hold for up to 2 s
+                    await ws.send_json({"type": "deadman", "token": token, "held": True})
+                    await asyncio.sleep(0.05)
+                    driven = driven + 1 if seen and seen[-1] == "AUTONOMOUS" else driven
+                    if driven >= 20:  # a second of driving
+                        break
+                await ws.send_json({"type": "deadman", "token": token, "held": False})
+                if driven >= 20:
+                    break
+                await asyncio.sleep(0.3)  # let go before pressing again
+        finally:
+            watcher.cancel()
+    return seen
 
 
 def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
@@ -126,7 +150,8 @@ def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=service_env,
         )  # fmt: skip
         hud = _read_until(run, "HUD: ").split("#")[0].rstrip("/")
-        asyncio.run(_ready_then_hold_to_drive(hud, token, server))
+        modes = asyncio.run(_ready_then_hold_to_drive(hud, token, server))
+        assert "AUTONOMOUS" in modes, sorted(set(modes))
 
         run.send_signal(signal.SIGTERM)
         assert run.wait(timeout=10) == 0
@@ -136,7 +161,8 @@ def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
         header = lines[0].split(";")
         rows = [dict(zip(header, line.split(";"), strict=True)) for line in lines[1:]]
         driving = [r for r in rows if r["DriveMode"] == "AUTONOMOUS"]
-        assert driving and max(float(r["Speed"]) for r in driving) > 0.5
+        why = sorted({(r["DriveMode"], r["Safety"]) for r in rows})
+        assert driving and max(float(r["Speed"]) for r in driving) > 0.5, why
         assert rows[-1]["DriveMode"] == "LOCKED"  # braked on the way out
         # systemctl status told the mode as it changed.
         statuses = [m["STATUS"] for _, m in server.messages if "STATUS" in m]
