@@ -35,7 +35,7 @@ def test_datagrams_reach_plain_and_abstract_sockets(kind: str, tmp_path: Path) -
         assert notifier.notify(READY=1, STATUS="AUTONOMOUS (rb)\nsecond line")
         assert notifier.notify(WATCHDOG=1)
         server.drain()
-        assert [m for _, m in server.messages] == [
+        assert server.snapshot() == [
             {"READY": "1", "STATUS": "AUTONOMOUS (rb) second line"},
             {"WATCHDOG": "1"},
         ]
@@ -99,7 +99,7 @@ async def test_run_car_is_ready_after_its_devices_pings_while_ticking_and_says_s
         stop.set()
         assert await task == 0
         server.drain()
-        last = server.messages[-1][1]
+        last = server.snapshot()[-1]
         assert last["STOPPING"] == "1" and "braking" in last["STATUS"]
         assert rig.car.vesc.demand.mode == "brake"  # and the brake went out before that
     finally:

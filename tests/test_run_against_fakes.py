@@ -156,7 +156,7 @@ def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
         run.send_signal(signal.SIGTERM)
         assert run.wait(timeout=10) == 0
         server.drain()
-        assert server.messages[-1][1].get("STOPPING") == "1"
+        assert server.snapshot()[-1].get("STOPPING") == "1"
         lines = csv.read_text().splitlines()
         header = lines[0].split(";")
         rows = [dict(zip(header, line.split(";"), strict=True)) for line in lines[1:]]
@@ -165,7 +165,7 @@ def test_carctl_run_under_systemd_is_ready_drives_on_a_held_deadman_and_stops(
         assert driving and max(float(r["Speed"]) for r in driving) > 0.5, why
         assert rows[-1]["DriveMode"] == "LOCKED"  # braked on the way out
         # systemctl status told the mode as it changed.
-        statuses = [m["STATUS"] for _, m in server.messages if "STATUS" in m]
+        statuses = [m["STATUS"] for m in server.snapshot() if "STATUS" in m]
         assert any(s.startswith("AUTONOMOUS") for s in statuses), statuses
         assert run.stderr is not None
         log = run.stderr.read()
