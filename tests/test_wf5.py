@@ -492,3 +492,16 @@ def test_bench_times_the_voxel_chain_per_stage() -> None:
     assert isinstance(voxel["stages"], dict) and isinstance(plain["stages"], dict)
     assert {"voxels", "clusters"} <= set(voxel["stages"])
     assert not {"voxels", "clusters"} & set(plain["stages"])
+
+
+def test_on_the_recognition_chain_wf5_still_brakes_for_a_corner_and_a_chicane() -> None:
+    """``use_voxel`` (walls from voxels and DBSCAN, free distance from solid voxels) keeps
+    the plain driver's answers on the scenes that matter for speed."""
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0, use_voxel=True))
+    near = _step(g.cast(g.corner90(2.0)), speed=6.0, params=params)
+    assert near.debug["curve"] == "left" and near.speed < 6.0
+    assert near.limited_by.removesuffix("+grip") in ("braking", "free_distance", "corner")
+    chicane = _step(g.cast(g.chicane()), speed=6.0, params=params)
+    straight = _step(g.cast(g.corridor()), speed=6.0, params=params)
+    assert chicane.debug["speed_terms"]["preview"] < 0.7 * straight.debug["speed_terms"]["preview"]
+    assert chicane.speed < straight.speed
