@@ -207,7 +207,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 sink.close()
         _report(result, args.json, out)
         return 0
-    hud = not (args.headless or args.devices_only) and config.web.enabled
+    hud = interactive
     autodrive = args.autodrive or args.headless
     if not (autodrive or hud or args.devices_only):
         print(

@@ -181,13 +181,16 @@ class PathsConfig(_Section):
     def resolved_data_dir(self) -> Path:
         return Path(self.data_dir).expanduser()
 
-    def resolved_params_file(self) -> Path:
-        p = Path(self.params_file).expanduser()
+    def under(self, name: str) -> Path:
+        """``name`` as given when absolute (``~`` expanded), else under the data dir."""
+        p = Path(name).expanduser()
         return p if p.is_absolute() else self.resolved_data_dir() / p
 
+    def resolved_params_file(self) -> Path:
+        return self.under(self.params_file)
+
     def resolved_sim_params_file(self) -> Path:
-        p = Path(self.sim_params_file).expanduser()
-        return p if p.is_absolute() else self.resolved_data_dir() / p
+        return self.under(self.sim_params_file)
 
 
 class TelemetryConfig(_Section):
@@ -307,8 +310,7 @@ class WebConfig(_Section):
     )
 
     def resolved_presets_dir(self, paths: PathsConfig) -> Path:
-        p = Path(self.presets_dir).expanduser()
-        return p if p.is_absolute() else paths.resolved_data_dir() / p
+        return paths.under(self.presets_dir)
 
     @model_validator(mode="after")
     def _check(self) -> WebConfig:
@@ -316,28 +318,24 @@ class WebConfig(_Section):
             raise ValueError("tls_cert and tls_key must be set together (or both left empty)")
         return self
 
-    @staticmethod
-    def _under(paths: PathsConfig, name: str) -> Path:
-        p = Path(name).expanduser()
-        return p if p.is_absolute() else paths.resolved_data_dir() / p
-
     def resolved_token_file(self, paths: PathsConfig) -> Path:
-        return self._under(paths, self.token_file)
+        return paths.under(self.token_file)
 
     def resolved_tls(self, paths: PathsConfig) -> tuple[Path, Path] | None:
         """(certificate, key) when TLS is configured, else None."""
         if not self.tls_cert:
             return None
-        return self._under(paths, self.tls_cert), self._under(paths, self.tls_key)
+        return paths.under(self.tls_cert), paths.under(self.tls_key)
+
+
+LogLevel = Literal["debug", "info", "warning", "error"]
 
 
 class LogConfig(_Section):
     """Logging: one line per event; under systemd the journal keeps them."""
 
-    level: Literal["debug", "info", "warning", "error"] = Field(
-        "info", description="level for all of carctl"
-    )
-    levels: dict[str, Literal["debug", "info", "warning", "error"]] = Field(
+    level: LogLevel = Field("info", description="level for all of carctl")
+    levels: dict[str, LogLevel] = Field(
         default_factory=dict,
         description='per logger, e.g. {"carctl.hw.vesc" = "debug"}',
     )

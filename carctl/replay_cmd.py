@@ -88,13 +88,15 @@ async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
     from carctl.telemetry import TelemetryFrame
     from carctl.telemetry.stats import TelemetryStats
     from carctl.web.app import create_app
-    from carctl.web.auth import generate_token
     from carctl.web.feed import hud_row
     from carctl.web.hub import HudHub
+    from carctl.web.hudtoken import hud_token
     from carctl.web.serve import bound_port, hud_url, start_site
+    from carctl.web.tls import server_context
 
     w = config.web
-    token = w.token or generate_token()
+    token, _ = hud_token(config)  # the car's HUD token and TLS, as `carctl run` serves them
+    tls = server_context(config)
     hub = HudHub(scan_points=w.scan_points)
     app = create_app(
         hub,
@@ -104,8 +106,9 @@ async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
         presets_dir=w.resolved_presets_dir(config.paths),
         on_heartbeat=lambda client, now: False,  # a replay never drives
     )
-    runner = await start_site(app, w.host, w.port)
-    print(f"HUD: {hud_url(w.host, bound_port(runner), token)}", file=sys.stderr, flush=True)
+    runner = await start_site(app, w.host, w.port, tls)
+    url = hud_url(w.host, bound_port(runner), token, tls=tls is not None)
+    print(f"HUD: {url}", file=sys.stderr, flush=True)
     stats = TelemetryStats.for_config(config)
 
     def show(step: Step, req: DriveRequest | None) -> None:

@@ -15,6 +15,7 @@ from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import Circle, fit_circle
 from carctl.pipeline.curve import CurveDirection, analyse_curve, detect_curve, trace_centre
 from carctl.pipeline.points import scan_to_points
+from carctl.pipeline.recognition import recognise
 from carctl.pipeline.registry import make_driver
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target
 from carctl.pipeline.walls import Walls, split_walls
@@ -454,7 +455,7 @@ def test_use_voxel_finds_the_walls_among_spurious_returns(seed: int) -> None:
     params = _voxel_params(True)
     p = params.wall_following
     points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
-    walls = wf5.recognised_walls(points, params)
+    walls = wf5.walls_of(recognise(points, params))
     size = params.boxing.voxel_size
     assert walls.left_x.size >= wf5.WALL_MIN_POINTS
     assert walls.right_x.size >= wf5.WALL_MIN_POINTS

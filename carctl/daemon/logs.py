@@ -13,9 +13,11 @@ import os
 import sys
 from collections.abc import Mapping
 from datetime import UTC, datetime
-from typing import TextIO
+from typing import TextIO, get_args
 
-LEVELS = ("debug", "info", "warning", "error")
+from carctl.config import LogLevel
+
+LEVELS: tuple[str, ...] = get_args(LogLevel)  # what [log] accepts, for --log-level too
 SYSLOG_PRIORITY = {
     logging.DEBUG: 7,
     logging.INFO: 6,

@@ -64,7 +64,7 @@ class Notifier:
         target = "\0" + self.address[1:] if self.address.startswith("@") else self.address
         try:
             self._sock.sendto("\n".join(lines).encode(), target)
-        except (BlockingIOError, ConnectionRefusedError, FileNotFoundError, OSError) as exc:
+        except OSError as exc:  # full queue (EAGAIN), nobody listening, socket gone
             self.dropped += 1
             if self.dropped == 1 or self.dropped % 100 == 0:
                 log.warning(

@@ -205,11 +205,13 @@ def plan_pass(
             speed = math.inf if shift < 1e-3 else spread * math.sqrt(grip * a / (2.0 * shift))
             side = "left" if chosen > own else "right"
             return Pass(side, chosen, blocked_at, math.inf, point, speed)
-    best = int(np.argmax(firsts)) if firsts.shape[0] else 0
-    free = float(firsts[best]) if firsts.shape[0] else 0.0
-    free = min(free, blocked_at) if not math.isfinite(free) else free
+    # No band usable (offsets always holds at least the centre line, 0 ≤ limit).
+    best = int(np.argmax(firsts))
+    free = float(firsts[best])
+    if not math.isfinite(free):  # clear itself, but its chord was blocked
+        free = blocked_at
     room = max(0.0, min(free, blocked_at) - stop_margin)
-    offset = float(offsets[best]) if offsets.shape[0] else 0.0
+    offset = float(offsets[best])
     k = min(k_t, int(np.searchsorted(line.s, free)))
     return Pass("none", offset, blocked_at, free, _point(line, k, offset), math.sqrt(2 * a * room))
 

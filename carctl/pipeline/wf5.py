@@ -194,13 +194,6 @@ def _thin(x: FloatArray, y: FloatArray) -> list[list[float]]:
     return np.column_stack((x[::step], y[::step])).tolist()  # type: ignore[no-any-return]
 
 
-def recognised_walls(points: Points, params: LiveParams, probe: Probe = NULL_PROBE) -> Walls:
-    """The left/right walls of the recognition chain (``use_voxel``): voxel centres of the
-    wall clusters, ordered right to left like the split's points. The chain marks its own
-    stages (voxels, clusters, walls) on ``probe``."""
-    return walls_of(recognise(points, params, probe))
-
-
 def solid_points(rec: Recognition) -> Points:
     """The recognition's solid voxel centres as points (for the free-distance term).
 
@@ -211,7 +204,7 @@ def solid_points(rec: Recognition) -> Points:
     v = rec.voxels
     near = np.hypot(v.x, v.y) < SPECK_RANGE
     keep = solid_voxels(rec) & ~(near & (v.counts < 2))
-    x, y = rec.voxels.x[keep], rec.voxels.y[keep]
+    x, y = v.x[keep], v.y[keep]
     return Points(x, y, np.arctan2(y, x), np.hypot(x, y))
 
 
@@ -267,8 +260,10 @@ class Wf5Driver:
         speed_now = max(0.0, state.speed)
         distance = predicted_distance(speed_now, p.max_predicted_distance)
         tx, ty = self._target(p, curve, walls, points, distance)
-        passing: Pass | None = None
+        probe.mark("target")
         preview = trace_centre(walls)
+        probe.mark("preview")
+        passing: Pass | None = None
         # With the chain running, what stands ahead is its solid voxels: a spurious return
         # or a dust speck is noise to DBSCAN, not a wall to brake for or to steer round.
         ahead = points if rec is None else solid_points(rec)
@@ -289,7 +284,7 @@ class Wf5Driver:
             )
             if passing is not None:
                 tx, ty = passing.target
-        probe.mark("target")
+        probe.mark("avoidance")
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0
         raw = self._pid.step(error, scan.stamp, p.pid_p, p.pid_i, p.pid_d, p.anti_windup)
