@@ -33,12 +33,18 @@ def test_resumed_training_continues_exactly(tmp_path: Path) -> None:
         a.state.history.append(a.episode(e))
         a.state.episode += 1
     assert len(a.agent.memory) > 8 and a.agent.updates > 0  # it really learned something
+    a.state.candidates = [{"episode": 2, "average": 19.9}]  # kept for the final validation
+    a.nets = [a.agent.online.copy()]
     save_checkpoint(tmp_path / "ck", a)
     b = _trainer()
     b.refs = a.refs  # the same WF5 reference; episodes copy its snapshots
     load_checkpoint(tmp_path / "ck", b)
     assert b.state.episode == 3 and b.state.history == a.state.history
     assert b.agent.updates == a.agent.updates and len(b.agent.memory) == len(a.agent.memory)
+    assert b.state.candidates == a.state.candidates and len(b.nets) == 1
+    assert all(
+        np.array_equal(x, y) for x, y in zip(a.nets[0].weights, b.nets[0].weights, strict=True)
+    )
     # The next episode is the same whether training went on or was resumed.
     la, lb = a.episode(3), b.episode(3)
     assert la == lb

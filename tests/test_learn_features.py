@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from carctl.config import Config
 from carctl.learn.collect import LabellingDriver
@@ -38,6 +39,34 @@ def test_feature_geometry_and_scaling() -> None:
     centre_angle = scan.angle_min + scan.angle_increment * idx[1, 1]
     assert abs(centre_angle) < 1e-9
     assert QL_FEATURES.size == 9  # 8 ranges + speed: the network's 9 inputs
+
+
+def test_placed_beams_see_straight_ahead_and_round_trip() -> None:
+    scan = cast(corridor(width=2.0))
+    spec = FeatureSpec(
+        n_ranges=4,
+        fov_deg=0.0,
+        window=0,
+        range_clip=10.0,
+        speed_scale=10.0,
+        angles_deg=(-90.0, -3.0, 3.0, 90.0),
+    )
+    idx = beam_windows(spec, scan.ranges.shape[0], scan.angle_min, scan.angle_increment)
+    angles = np.degrees(scan.angle_min + scan.angle_increment * idx[:, 0])
+    assert np.allclose(angles, [-90.0, -3.0, 3.0, 90.0], atol=0.13)  # nearest beam, 0.25 deg
+    f = extract(scan, 0.0, spec)
+    # 3 degrees off the axis of a 2 m corridor the wall is 19 m away: clipped, "far".
+    assert f[1] == 1.0 and f[2] == 1.0 and abs(f[0] - 0.1) < 1e-3
+    assert FeatureSpec.from_json(spec.to_json()) == spec
+    assert "angles_deg" in QL_FEATURES.to_json()
+    even = FeatureSpec(n_ranges=3, fov_deg=180.0, window=1, range_clip=10.0, speed_scale=10.0)
+    assert "angles_deg" not in even.to_json()  # the files of evenly spread models read as before
+    assert FeatureSpec.from_json(even.to_json()) == even
+
+
+def test_placed_beams_must_match_their_count() -> None:
+    with pytest.raises(ValueError, match="2 angles for n_ranges=8"):
+        FeatureSpec(n_ranges=8, angles_deg=(0.0, 1.0))
 
 
 def test_invalid_returns_count_as_far_and_never_leak_nan() -> None:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from carctl.config import Config
 from carctl.learn.drivers import N_ACTIONS, NO_DELTA, decode_action
 from carctl.learn.mlp import Mlp, train_selected
 from carctl.learn.qlearn import (
@@ -16,9 +17,11 @@ from carctl.learn.qlearn import (
     AgentConfig,
     Curriculum,
     ReplayMemory,
+    Trainer,
     sector_reward,
 )
 from carctl.messages import FloatArray
+from carctl.sim.track import load_track
 
 
 def test_reward_values() -> None:
@@ -145,3 +148,74 @@ def test_curriculum_order_and_epsilon() -> None:
     assert cur.epsilon(15) == pytest.approx(cur.eps_end)
     assert cur.epsilon(16) == pytest.approx(cur.eps_end)
     assert cur.epsilon(5) < cur.epsilon(4)
+
+
+def _sector_trainer() -> Trainer:
+    cur = Curriculum(sector_episodes=1, lap_episodes=0, three_lap_episodes=0, eps_start=0.0)
+    cfg = AgentConfig(warmup=10_000, seed=5)  # no updates: only what is stored is looked at
+    trainer = Trainer(load_track(None), Config(), cur, cfg, train_seeds=(1,), ref_laps=1)
+    trainer.references()
+    return trainer
+
+
+def test_every_decision_of_a_sector_earns_its_reward() -> None:
+    trainer = _sector_trainer()
+    log = trainer.episode(0)
+    assert not log.crashed and log.sectors == 2
+    mem = trainer.agent.memory
+    rewards = mem.rewards[: len(mem)]
+    # Two sectors of ~2.4 s at 0.2 s per decision: ~20 stored transitions, each carrying
+    # the reward of the sector it was decided in, never 0 as if nothing happened.
+    assert len(mem) >= 10 and not mem.dones[: len(mem)].any()
+    # The untrained network keeps WF5's output and a sector episode continues WF5's own
+    # run exactly, so both sectors take WF5's time: each decision earns R(T, T) + bonus.
+    same = sector_reward(1.0, 1.0) + CLEAN_BONUS
+    assert rewards == pytest.approx(np.full(len(mem), same))
+    assert log.reward == pytest.approx(2 * same)
+
+
+def test_a_crash_takes_the_reward_of_its_whole_sector() -> None:
+    trainer = _sector_trainer()
+    trainer.agent.act = lambda s, eps: 0  # type: ignore[method-assign]  # -0.15 rad, held
+    log = trainer.episode(0)
+    assert log.crashed
+    n = len(trainer.agent.memory)
+    assert n >= 1 and trainer.agent.memory.dones[n - 1] == 1.0
+    # The crash ended the first sector: nothing in it earned anything.
+    assert log.sectors == 0 and not trainer.agent.memory.rewards[:n].any()
+
+
+def _constant_net(action: int) -> Mlp:
+    """A network whose Q favours ``action`` everywhere, by far more than any margin."""
+    net = Mlp.create([9, 4, N_ACTIONS], np.random.default_rng(0))
+    for w in net.weights:
+        w[:] = 0.0
+    net.biases[-1][action] = 10.0
+    return net
+
+
+def test_validation_never_ships_a_network_that_crashes() -> None:
+    trainer = _sector_trainer()
+    crasher, keeper = _constant_net(0), _constant_net(NO_DELTA)  # 0: -0.15 rad, always
+    trainer.state.candidates = [
+        {"episode": 10, "average": 19.0},
+        {"episode": 20, "average": 19.5},
+    ]
+    trainer.nets = [crasher, keeper]
+    assert trainer.validate(seeds=(1,), laps=1, margins=(0.1, 0.2))
+    # The keeper laps clean with both margins; 0.1 has no clean smaller margin below it,
+    # so the model is 0.2: one step inside what survived.
+    assert trainer.best is keeper and trainer.state.best_episode == 20
+    assert trainer.state.best_margin == 0.2
+    rows = {(r["episode"], r["margin"], r["clean"]) for r in trainer.state.validation}
+    assert rows == {(10, 0.1, False), (10, 0.2, False), (20, 0.1, True), (20, 0.2, True)}
+    assert 15.0 < trainer.state.best_average < 25.0  # one seed-track lap, WF5's pace
+    serial = trainer.state.validation
+    assert trainer.validate(seeds=(1,), laps=1, margins=(0.1, 0.2), workers=2)
+    assert trainer.state.validation == serial  # processes share the drives, not the result
+    # Clean only at the edge (one margin, nothing smaller that survived): not shipped.
+    trainer.best = None
+    assert not trainer.validate(seeds=(1,), laps=1, margins=(0.1,))
+    assert trainer.best is None
+    with pytest.raises(ValueError, match="must increase"):
+        trainer.validate(seeds=(1,), laps=1, margins=(0.2, 0.1))

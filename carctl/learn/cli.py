@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,19 @@ def add_parser(sub: Any) -> None:
     ql.add_argument("--eval-laps", type=int, default=5, help="laps of each greedy evaluation")
     ql.add_argument("--eval-every", type=int, default=50, help="greedy evaluation period")
     ql.add_argument("--max-minutes", type=float, default=None, help="stop (and save) after")
+    ql.add_argument(
+        "--validate-seeds",
+        type=_seeds,
+        default=None,
+        help="seeds of the final validation (default: 1-3, 5-7)",
+    )
+    ql.add_argument("--validate-laps", type=int, default=10, help="laps per validation seed")
+    ql.add_argument(
+        "--workers", type=int, default=2, help="processes driving the validation in parallel"
+    )
+    ql.add_argument(
+        "--train-seeds", type=_seeds, default=(1, 2, 3), help="seeds of the training episodes"
+    )
     ql.add_argument("--seed", type=int, default=0, help="random seed of the agent")
     ql.add_argument(
         "--checkpoint", type=Path, default=Path("ql-checkpoint"), help="checkpoint folder"
@@ -49,6 +63,14 @@ def add_parser(sub: Any) -> None:
     ql.add_argument("--resume", action="store_true", help="continue from --checkpoint")
     ql.add_argument("--out", type=Path, default=QL_MODEL, help="model path (no suffix)")
     ql.add_argument("--curve", type=Path, default=None, help="write the reward curve (SVG)")
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected seeds like 1,2,3") from None
+    return seeds
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
@@ -71,17 +93,27 @@ def cmd_learn(args: argparse.Namespace) -> int:
         print(json.dumps({k: meta[k] for k in ("mse_train", "mse_heldout", "closed_loop")}))
         return 0
     from carctl.learn.curve import write_curve
-    from carctl.learn.qlearn import AgentConfig, Curriculum, Trainer, load_checkpoint
+    from carctl.learn.qlearn import (
+        VALIDATION_SEEDS,
+        AgentConfig,
+        Curriculum,
+        Trainer,
+        load_checkpoint,
+        save_checkpoint,
+    )
 
     cur = Curriculum(args.sector_episodes, args.lap_episodes, args.three_lap_episodes)
     if cur.total < 1 or args.hold < 1:
         raise UsageError("--sector-episodes", str(cur.total), "need episodes and --hold >= 1")
+    if args.validate_laps < 1:
+        raise UsageError("--validate-laps", str(args.validate_laps), "must be at least 1")
     trainer = Trainer(
         track,
         config,
         cur,
         AgentConfig(seed=args.seed),
         hold=args.hold,
+        train_seeds=args.train_seeds,
         eval_every=args.eval_every,
         eval_laps=args.eval_laps,
     )
@@ -90,19 +122,30 @@ def cmd_learn(args: argparse.Namespace) -> int:
             raise UsageError("--resume", str(args.checkpoint), "no checkpoint there")
         load_checkpoint(args.checkpoint, trainer)
         print(f"resuming at episode {trainer.state.episode}", file=sys.stderr)
-    st = trainer.train(args.checkpoint, max_minutes=args.max_minutes, model_out=args.out)
+    st = trainer.train(args.checkpoint, max_minutes=args.max_minutes)
     if args.curve is not None:
         write_curve(args.curve, st.history)
-    if trainer.best is None:
-        print("no clean greedy evaluation: model not written", file=sys.stderr)
+    t0 = time.perf_counter()
+    seeds = args.validate_seeds or VALIDATION_SEEDS
+    ok = trainer.validate(seeds, args.validate_laps, workers=args.workers)
+    minutes = (time.perf_counter() - t0) / 60.0
+    save_checkpoint(args.checkpoint, trainer)  # keeps the validation table with the rest
+    if not ok:
+        print(
+            "no kept network lapped every validation seed cleanly: model not written",
+            file=sys.stderr,
+        )
         return 1
+    trainer.save_best(args.out, minutes)
     print(
         json.dumps(
             {
                 "episodes": st.episode,
-                "minutes": round(st.wall_s / 60.0, 2),
+                "train_minutes": round(st.wall_s / 60.0, 2),
+                "validation_minutes": round(minutes, 2),
                 "best_episode": st.best_episode,
-                "best_eval_average_s": round(st.best_average, 3),
+                "margin": st.best_margin,
+                "validation_average_s": round(st.best_average, 3),
                 "model": str(args.out),
             }
         )

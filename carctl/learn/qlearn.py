@@ -27,7 +27,9 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -36,7 +38,7 @@ import numpy as np
 from carctl.config import Config
 from carctl.learn.drivers import N_ACTIONS, NO_DELTA, QlDriver
 from carctl.learn.episodes import GateClock, Reference, make_pilot, reference_run
-from carctl.learn.features import FeatureSpec, extract
+from carctl.learn.features import FeatureSpec
 from carctl.learn.mlp import Adam, Mlp, save_model, train_selected
 from carctl.messages import FloatArray
 from carctl.pipeline.wf5 import Wf5Driver
@@ -50,11 +52,37 @@ CLEAN_BONUS = 0.5
 """Added for every sector finished without a crash. Larger than any time reward a risky
 delta can win in one sector, so the learner first learns to survive; the seed's cubic
 reward then ranks the survivors by time."""
-QL_FEATURES = FeatureSpec(n_ranges=8, fov_deg=140.0, window=4, range_clip=10.0, speed_scale=10.0)
-"""8 ranges from -70 to +70 degrees (20 degrees apart) and the speed: 9 inputs."""
+QL_FEATURES = FeatureSpec(
+    n_ranges=8,
+    fov_deg=180.0,
+    window=4,
+    range_clip=10.0,
+    speed_scale=10.0,
+    angles_deg=(-90.0, -45.0, -20.0, -3.0, 3.0, 20.0, 45.0, 90.0),
+)
+"""8 ranges and the speed: 9 inputs. Two beams 3 degrees either side of the axis see the
+length of the straight ahead (10 m, the sensor's range, on a straight; the corner's outer
+wall in a braking zone); 20 and 45 degrees see the bend coming; 90 degrees the car's place
+between the walls. With the seed's even spread over 140 degrees the most central beams are
+10 degrees off the axis and read 4 m everywhere on the seed track, so the learner could not
+tell where WF5 brakes too early; a hand rule of "+1 m/s while 3 degrees read > 7 m" on these
+features already laps 0.2 s faster than WF5 (`/tmp` probe, README "Learning")."""
 HIDDEN = (64, 32)
-MARGINS = (0.0, 0.05, 0.1)
+MARGINS = (0.0, 0.02, 0.05)
 """Greedy margins tried at each evaluation (see :meth:`QlDriver.greedy`)."""
+KEEP = 3
+"""Networks kept from the evaluations during training for the validation at the end."""
+VALIDATION_SEEDS = (1, 2, 3, 5, 6, 7)
+"""The training seeds and three more. Seed 4 is the evaluation seed during training; 0, 8
+and 9 and those from 20 on are never driven in training, so a test on them shows how the
+model does on runs it was not chosen on."""
+VALIDATION_MARGINS = (0.05, 0.1, 0.15, 0.2)
+"""Margins tried in the validation, in increasing order: a larger margin trades a little of
+the gain for fewer deltas taken on a noisy estimate. The model is the fastest margin whose
+next smaller one also lapped every validation seed: one step inside what survived, because
+a margin at the edge of the clean ones is one that crashes on runs it was not validated on
+(the first model's fastest clean margin, 0.1, survived 100 validation laps and crashed in
+2 of 40 test laps; 0.15 crashed in none)."""
 
 
 def sector_reward(t_ref: float, t: float) -> float:
@@ -238,6 +266,9 @@ class TrainState:
     best_episode: int = -1
     best_margin: float = 0.0
     wall_s: float = 0.0
+    candidates: list[dict[str, Any]] = field(default_factory=list)
+    """Episode and evaluation average of each kept network (``Trainer.nets``, same order)."""
+    validation: list[dict[str, Any]] = field(default_factory=list)
 
 
 def meta_for(hold: int, extra: dict[str, Any] | None = None, margin: float = 0.0) -> dict[str, Any]:
@@ -271,7 +302,7 @@ class Trainer:
         eval_laps: int = 5,
         eval_every: int = 50,
         ref_laps: int = 3,
-        out: TextIO = sys.stderr,
+        out: TextIO | None = None,
     ) -> None:
         self.track = track
         self.config = config
@@ -283,9 +314,10 @@ class Trainer:
         self.eval_laps = eval_laps
         self.eval_every = eval_every
         self.ref_laps = ref_laps
-        self.out = out
+        self.out = sys.stderr if out is None else out  # the stream of now, not of import
         self.state = TrainState()
         self.best: Mlp | None = None
+        self.nets: list[Mlp] = []
         self.refs: dict[int, Reference] = {}
 
     # -- references -------------------------------------------------------------------
@@ -331,20 +363,28 @@ class Trainer:
             clock = GateClock(self.track.gates())
             n_sectors = len(clock.gates) * (1 if phase == "lap" else 3)
             session = SimSession(world, pilot, 1, track_name=self.track.name, driver_name="ql")
-        pending = 0.0
         total = 0.0
         prev: tuple[FloatArray, int] | None = None
+        # Transitions of the sector being driven: every decision in it earns that sector's
+        # reward, as in the seed, once the sector is over (or 0 if it ends in a crash).
+        # A reward only at the sector's end would reach its first decision discounted
+        # 0.9^11 and drown in the noise of the bootstrapped values.
+        sector: list[tuple[FloatArray, int, FloatArray]] = []
 
         def decide(s: FloatArray) -> int:
-            nonlocal pending, prev
+            nonlocal prev
             if prev is not None:
-                agent.remember(prev[0], prev[1], pending, s, False)
+                sector.append((prev[0], prev[1], s))
                 for _ in range(agent.cfg.updates_per_decision):
                     agent.learn()
-            pending = 0.0
             a = agent.act(s, eps)
             prev = (s, a)
             return a
+
+        def settle(r: float) -> None:
+            for s0, a0, s1 in sector:
+                agent.remember(s0, a0, r, s1, False)
+            sector.clear()
 
         ql = self._driver(decide, base)
         pilot.driver = ql
@@ -360,17 +400,17 @@ class Trainer:
             if clock.update(world) and k >= first and k >= 0 and len(clock.times) >= 2:
                 t = clock.times[-1] - clock.times[-2]
                 r = sector_reward(ref.sector_time(k % (len(ref.times) - 1)), t) + CLEAN_BONUS
-                pending += r
+                settle(r)
                 total += r
                 done_sectors += 1
         crashed = session.done and done_sectors < n_sectors
-        if prev is not None:
-            if crashed:
-                agent.remember(prev[0], prev[1], pending, prev[0], True)
-            else:
-                s_end = extract(world.scan(), pilot.output.speed, QL_FEATURES)
-                agent.remember(prev[0], prev[1], pending, s_end, False)
+        if crashed:
+            settle(0.0)
+            if prev is not None:
+                agent.remember(prev[0], prev[1], 0.0, prev[0], True)
             agent.learn()
+        # A clean episode ends at a gate; the decision then under way belongs to a sector
+        # that was never driven, so it is not stored (its reward is unknown).
         return EpisodeLog(episode, phase, total, done_sectors, crashed, eps)
 
     def evaluate(self, net: Mlp, seed: int, laps: int, margin: float = 0.0) -> EvalResult:
@@ -384,7 +424,6 @@ class Trainer:
         checkpoint: Path | None = None,
         every: int = 50,
         max_minutes: float | None = None,
-        model_out: Path | None = None,
     ) -> TrainState:
         t0 = time.perf_counter() - self.state.wall_s
         self.references()
@@ -421,7 +460,7 @@ class Trainer:
                 st.episode > cur.sector_episodes and st.episode % self.eval_every == 0
             )
             if due or st.episode == cur.total:
-                self._eval_and_keep(model_out)
+                self._eval_and_keep()
             if checkpoint is not None and (st.episode % every == 0 or st.episode == cur.total):
                 save_checkpoint(checkpoint, self)
             if max_minutes is not None and st.wall_s >= max_minutes * 60.0:
@@ -431,48 +470,125 @@ class Trainer:
                 break
         return st
 
-    def _eval_and_keep(self, model_out: Path | None) -> None:
+    def _eval_and_keep(self) -> None:
+        """Greedy laps on the evaluation seed; the network joins the candidates for the
+        validation when its fastest clean margin ranks among the ``KEEP`` best so far."""
         st = self.state
+        fastest = math.inf
         for margin in MARGINS:
             res = self.evaluate(self.agent.online, self.eval_seed, self.eval_laps, margin)
-            entry = {
-                "episode": st.episode,
-                "margin": margin,
-                "laps": res.laps,
-                "crashed": res.crashed,
-            }
-            st.evals.append(entry)
-            clean = len(res.laps) == self.eval_laps and not res.crashed
-            better = clean and res.average < st.best_average
-            if better:
-                st.best_average, st.best_episode = res.average, st.episode
-                st.best_margin = margin
-                self.best = self.agent.online.copy()
-                if model_out is not None:
-                    self.save_best(model_out)
+            st.evals.append(
+                {"episode": st.episode, "margin": margin, "laps": res.laps, "crashed": res.crashed}
+            )
+            if len(res.laps) == self.eval_laps and not res.crashed:
+                fastest = min(fastest, res.average)
             print(
                 f"eval after episode {st.episode} (margin {margin}): "
-                f"laps {[round(x, 2) for x in res.laps]} "
-                f"{'crash' if res.crashed else res.ended}{' (new best)' if better else ''}",
+                f"laps {[round(x, 2) for x in res.laps]} {'crash' if res.crashed else res.ended}",
                 file=self.out,
                 flush=True,
             )
+        if math.isfinite(fastest):
+            ranked = sorted(
+                [
+                    *zip(st.candidates, self.nets, strict=True),
+                    ({"episode": st.episode, "average": fastest}, self.agent.online.copy()),
+                ],
+                key=lambda c: float(c[0]["average"]),
+            )[:KEEP]
+            st.candidates = [c for c, _ in ranked]
+            self.nets = [n for _, n in ranked]
 
-    def save_best(self, path: Path) -> None:
+    def validate(
+        self,
+        seeds: tuple[int, ...] = VALIDATION_SEEDS,
+        laps: int = 10,
+        margins: tuple[float, ...] = VALIDATION_MARGINS,
+        workers: int = 1,
+    ) -> bool:
+        """Drive every kept network with every margin ``laps`` laps on each of ``seeds``.
+        The model is the fastest (network, margin) that laps all of them without a crash
+        and whose next smaller margin did too (see ``VALIDATION_MARGINS``); False if none
+        does: a model that crashes is never shipped. ``margins`` must increase. ``workers``
+        processes share the drives; each drive is deterministic, so the choice does not
+        depend on them."""
+        if list(margins) != sorted(margins):
+            raise ValueError(f"validation margins must increase: {margins}")
+        st = self.state
+        jobs = [
+            (i, margin, self.track, self.config, net, meta_for(self.hold, margin=margin))
+            for i, net in enumerate(self.nets)
+            for margin in margins
+        ]
+        run = partial(_validate_one, seeds=seeds, laps=laps)
+        if workers > 1 and len(jobs) > 1:
+            with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
+                results = list(pool.map(run, jobs))
+        else:
+            results = [run(job) for job in jobs]
+        st.validation = []
+        best = math.inf
+        spare: dict[int, bool] = {}  # network -> did its previous (smaller) margin lap clean
+        for (i, margin, *_), averages in zip(jobs, results, strict=True):
+            episode = int(st.candidates[i]["episode"])
+            clean = len(averages) == len(seeds)
+            mean = sum(averages) / len(averages) if clean else math.inf
+            headroom = spare.get(i, False)
+            spare[i] = clean
+            st.validation.append(
+                {
+                    "episode": episode,
+                    "margin": margin,
+                    "averages": averages,
+                    "clean": clean,
+                    "headroom": headroom,
+                }
+            )
+            verdict = f"{mean:.3f} s over seeds {list(seeds)}" if clean else "crash"
+            if clean and not headroom:
+                verdict += " (no clean smaller margin: not a candidate)"
+            print(
+                f"validation: episode {episode} margin {margin}: {verdict}",
+                file=self.out,
+                flush=True,
+            )
+            if clean and headroom and mean < best:
+                best = mean
+                self.best = self.nets[i]
+                st.best_average, st.best_episode, st.best_margin = mean, episode, margin
+        return math.isfinite(best)
+
+    def save_best(self, path: Path, validation_minutes: float = 0.0) -> None:
         if self.best is None:
-            raise RuntimeError("no clean evaluation yet: nothing worth shipping")
+            raise RuntimeError("no network passed the validation: nothing worth shipping")
         st = self.state
         extra = {
             "trained_on": self.track.name,
             "episodes": st.episode,
             "best_episode": st.best_episode,
-            "eval_seed": self.eval_seed,
-            "eval_average_lap_s": round(st.best_average, 3),
+            "validation_average_lap_s": round(st.best_average, 3),
+            "validation": st.validation,
             "train_minutes": round(st.wall_s / 60.0, 2),
+            "validation_minutes": round(validation_minutes, 2),
             "curriculum": asdict(self.curriculum),
             "agent": asdict(self.agent.cfg),
         }
         save_model(path, self.best, meta_for(self.hold, extra, st.best_margin))
+
+
+def _validate_one(
+    job: tuple[int, float, Track, Config, Mlp, dict[str, Any]], seeds: tuple[int, ...], laps: int
+) -> list[float]:
+    """Average laps of one (network, margin) on each seed, stopping at the first crash:
+    one crash disqualifies, so the other seeds need not be driven."""
+    _, _, track, config, net, meta = job
+    averages: list[float] = []
+    for seed in seeds:
+        res = evaluate_ql(track, config, net, meta, seed, laps)
+        if res.crashed or len(res.laps) < laps:
+            break
+        averages.append(res.average)
+    return averages
 
 
 def evaluate_ql(
@@ -505,6 +621,8 @@ def save_checkpoint(path: Path, trainer: Trainer) -> None:
     arrays = {**_net_arrays("on_", agent.online), **_net_arrays("tg_", agent.target)}
     if trainer.best is not None:
         arrays.update(_net_arrays("best_", trainer.best))
+    for i, net in enumerate(trainer.nets):
+        arrays.update(_net_arrays(f"cand{i}_", net))
     for i, (m, v) in enumerate(zip(agent.opt.m, agent.opt.v, strict=True)):
         arrays[f"adam_m{i}"], arrays[f"adam_v{i}"] = m, v
     arrays.update(agent.memory.arrays())
@@ -521,6 +639,8 @@ def save_checkpoint(path: Path, trainer: Trainer) -> None:
         "best_episode": st.best_episode,
         "best_margin": st.best_margin,
         "wall_s": st.wall_s,
+        "candidates": st.candidates,
+        "validation": st.validation,
         "updates": agent.updates,
         "adam_t": agent.opt.t,
         "adam_n": len(agent.opt.m),
@@ -546,6 +666,8 @@ def load_checkpoint(path: Path, trainer: Trainer) -> None:
     agent.target = _net_from("tg_", data, n)
     if "best_w0" in data:
         trainer.best = _net_from("best_", data, n)
+    candidates = list(info.get("candidates", []))
+    trainer.nets = [_net_from(f"cand{i}_", data, n) for i in range(len(candidates))]
     agent.opt.m = [data[f"adam_m{i}"] for i in range(info["adam_n"])]
     agent.opt.v = [data[f"adam_v{i}"] for i in range(info["adam_n"])]
     agent.opt.t = int(info["adam_t"])
@@ -562,4 +684,6 @@ def load_checkpoint(path: Path, trainer: Trainer) -> None:
         best_episode=int(info["best_episode"]),
         best_margin=float(info["best_margin"]),
         wall_s=float(info["wall_s"]),
+        candidates=candidates,
+        validation=list(info.get("validation", [])),
     )
