@@ -66,7 +66,8 @@ wall in a braking zone); 20 and 45 degrees see the bend coming; 90 degrees the c
 between the walls. With the seed's even spread over 140 degrees the most central beams are
 10 degrees off the axis and read 4 m everywhere on the seed track, so the learner could not
 tell where WF5 brakes too early; a hand rule of "+1 m/s while 3 degrees read > 7 m" on these
-features already laps 0.2 s faster than WF5 (`/tmp` probe, README "Learning")."""
+features already laps 0.2 s faster than WF5 (README "Learning"). ``fov_deg`` is unused
+when the angles are placed."""
 HIDDEN = (64, 32)
 MARGINS = (0.0, 0.02, 0.05)
 """Greedy margins tried at each evaluation (see :meth:`QlDriver.greedy`)."""
