@@ -375,6 +375,15 @@ class WallDetectionParams(ParamGroup):
         step=0.05,
         unit="m",
     )
+    small_object_min_returns: int = param(
+        4,
+        "Returns that voxels DBSCAN left as noise, chained within its radius, must hold "
+        "together to count as a small object (a box face fills too few voxels for a "
+        "cluster; a spurious return is one); 0 = noise is never an object",
+        ge=0,
+        le=100,
+        step=1,
+    )
     obstacle_wall_distance: float = param(
         0.2,
         "Wall voxels this far inside the wall circle, with wall on both sides, are split "

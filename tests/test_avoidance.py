@@ -10,10 +10,10 @@ import pytest
 
 from carctl.config import Config
 from carctl.control import Controller
-from carctl.messages import FloatArray
+from carctl.messages import FloatArray, Scan
 from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.avoidance import CLEARANCE, Pass, chord_block, plan_pass, resample
-from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.physics import G
 from carctl.pipeline.recognition import recognise, solid_voxels
 from carctl.pipeline.registry import make_driver
@@ -41,7 +41,7 @@ def solids(*boxes: tuple[float, float, float, float], half: float = 1.0) -> Floa
 
 
 def plan(
-    sxy: FloatArray, target: tuple[float, float] = (1.5, 0.0), half: float = 1.0
+    sxy: FloatArray, target: tuple[float, float] = (1.5, 0.0), half: float = 1.0, keep: str = ""
 ) -> Pass | None:
     return plan_pass(
         CENTRE_X,
@@ -56,6 +56,7 @@ def plan(
         stop_margin=0.45,
         half_width=half,
         front=0.0,
+        keep=keep,
     )
 
 
@@ -74,8 +75,9 @@ def test_a_box_on_the_line_is_passed_through_the_middle_of_the_wider_gap() -> No
     assert 0.15 + RADIUS - 0.1 < p.offset < 1.0 - RADIUS + 0.1
     assert p.offset == pytest.approx((0.15 + RADIUS + 0.975 - RADIUS) / 2, abs=0.1)
     assert p.target == pytest.approx((1.5, p.offset), abs=0.06)
-    shift = abs(p.offset)  # the car sits on the centre line
-    assert p.speed == pytest.approx(p.blocked_at * math.sqrt(0.75 * 0.9 * G / (2 * shift)))
+    # The car on the centre line must move into the band, to its edge, not its middle.
+    shift = 0.75 * 0.9 * G * p.blocked_at**2 / (2 * p.speed**2)
+    assert 0.15 + RADIUS - 0.1 < shift < 0.15 + RADIUS + 0.1 and shift < p.offset - 0.1
 
 
 def test_mirror_image_passes_on_the_right() -> None:
@@ -177,3 +179,103 @@ def test_boxes_in_a_row_on_both_sides_and_past_a_curve_entry() -> None:
     plain, avoiding = results
     assert plain.crashes == 1 and plain.crash is not None and plain.crash["time"] < 5.0
     assert avoiding.completed == 1 and avoiding.crashes == 0
+
+
+def test_a_pass_keeps_its_side_past_a_box_in_the_middle() -> None:
+    # A box a little right of the centre: the left gap is the nearer, unless the car is
+    # already passing on the right.
+    sxy = solids((3.0, -0.2, 0.3, 0.36))
+    assert (p := plan(sxy)) is not None and p.side == "left"
+    assert (p := plan(sxy, keep="left")) is not None and p.side == "left"
+    kept = plan(sxy, keep="right")
+    assert kept is not None and kept.side == "right" and kept.offset < -0.2
+    # A side with no gap is no side to keep.
+    wall_to_wall = solids((3.0, -1.0, 0.3, 1.3))
+    assert (p := plan(wall_to_wall, keep="right")) is not None and p.side == "left"
+
+
+def _box_scan(y0: float, stamp: float) -> Scan:
+    """A straight 2 m track, a 0.3 x 0.45 m box from y0 leftward 4 m ahead."""
+    return cast(
+        np.vstack(
+            (
+                polyline([(-1.0, 1.0), (12.0, 1.0)]),
+                polyline([(-1.0, -1.0), (12.0, -1.0)]),
+                polyline([(4.0, y0), (4.3, y0), (4.3, y0 + 0.45), (4.0, y0 + 0.45), (4.0, y0)]),
+            )
+        ),
+        stamp=stamp,
+    )
+
+
+def test_wf5_keeps_passing_on_the_side_it_chose() -> None:
+    # The box seen a few centimetres further left on the next scan (voxels, beams) makes
+    # the right gap the nearer; the car, already moving left, stays left.
+    store = ParamStore()
+    store.set("wall_following.use_obstacle_avoidance", True)
+    driver = make_driver("wf5", CFG.car)
+    estimate = VehicleEstimate(speed=4.0, steering=0.0)
+
+    def side(d: Driver, y0: float, stamp: float) -> str:
+        req = d.step(_box_scan(y0, stamp), store.current, estimate)
+        assert req.debug is not None and "obstacle_pass" in req.debug
+        return str(req.debug["obstacle_pass"]["side"])
+
+    assert side(driver, -0.3, 0.0) == "left"
+    assert side(make_driver("wf5", CFG.car), -0.15, 0.025) == "right"  # a fresh driver
+    assert side(driver, -0.15, 0.025) == "left"
+    assert side(driver, -0.15, 2.0) == "right"  # a pass long over is forgotten
+
+
+def test_a_car_already_in_the_gap_is_not_slowed_to_reach_its_middle() -> None:
+    # The track's centre at y = -0.5, a box across it; the car sits 0.5 left of the centre,
+    # inside the left gap (0.15 + radius .. 1 - radius), its own target still on the centre.
+    parts = [
+        segment(-1.0, 0.5, 9.0, 0.5),
+        segment(-1.0, -1.5, 9.0, -1.5),
+        box(3.0, -0.85, 0.3, 0.5),
+    ]
+    rec = recognise(points(*parts), LiveParams())
+    keep = solid_voxels(rec)
+    p = plan_pass(
+        CENTRE_X,
+        CENTRE_Y - 0.5,
+        rec.voxels.x[keep],
+        rec.voxels.y[keep],
+        (1.5, -0.5),
+        mu=0.9,
+        car_width=WIDTH,
+        horizon=5.0,
+        grip=0.75,
+        stop_margin=0.45,
+        half_width=1.0,
+        front=0.0,
+    )
+    assert p is not None and p.side == "left" and p.speed == math.inf
+
+
+def test_with_no_way_past_the_car_brakes_toward_the_side_it_was_passing_on() -> None:
+    # Two boxes, 0.3 m from the walls, overlapping across the centre, the left one farther:
+    # no line for the car. Braking, it aims at the line blocked farthest on the side of the
+    # pass it was making, not at the other side's (a box in a corner, half seen, opens and
+    # closes a gap from scan to scan; swerving to the other side each time ends in it).
+    sxy = solids((3.0, -0.7, 0.3, 0.8), (3.6, -0.1, 0.3, 0.8))
+    free = plan(sxy)
+    assert free is not None and free.side == "none" and free.offset > 0.1
+    for keep, sign in (("left", 1.0), ("right", -1.0)):
+        p = plan(sxy, keep=keep)
+        assert p is not None and p.side == "none" and sign * p.offset > 0.1
+        room = max(0.0, min(p.free, p.blocked_at) - 0.45)
+        assert p.speed == pytest.approx(math.sqrt(2 * 0.9 * G * room))  # stops short
+    assert p.free < free.free  # the right side is blocked sooner, and kept all the same
+
+
+def test_the_gap_beside_a_box_needs_the_track_width_not_an_underestimate() -> None:
+    # A 1.4 m track, a box from 0.3 m right of the centre to the centre: the left gap is
+    # 0.7 m, ample for the car. A width estimate of 0.9 m (what a corner's inner-wall
+    # circle gives) leaves no candidate in it; the track's own width does.
+    sxy = solids((3.0, -0.3, 0.3, 0.3), half=0.7)
+    narrow = plan(sxy, half=0.45)
+    assert narrow is not None and narrow.side == "none"
+    p = plan(sxy, half=0.7)
+    assert p is not None and p.side == "left" and 0.3 < p.offset < 0.7 - RADIUS + 1e-9

@@ -94,12 +94,14 @@ async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop()
     try:
         # Across a real clock a loaded machine can stall a scan past its age limit for a
         # tick; what counts is that the outside controller drove the car.
-        modes: set[str] = set()
-        for _ in range(250):
+        seen: set[tuple[str, str]] = set()
+        for _ in range(1000):  # up to 10 s, until the car has gone 2 m
             await asyncio.sleep(0.01)
-            modes.add(outside.status.mode)
-        assert "AUTONOMOUS" in modes
-        assert world.distance > 2.0
+            seen.add((outside.status.mode, outside.status.reason))
+            if world.distance > 2.0:
+                break
+        assert world.distance > 2.0, f"{world.distance:.2f} m; modes and reasons: {seen}"
+        assert "AUTONOMOUS" in {mode for mode, _ in seen}
     finally:
         await outside.stop()
     assert car.vesc.demand.mode == "brake"  # the brake went out before the devices closed

@@ -180,7 +180,16 @@ def test_eps_tiny_and_huge() -> None:
         update={"clustering": DEFAULT.clustering.model_copy(update={"cluster_epsilon": 0.01})}
     )
     r = _run(corridor(), tiny)
-    assert r.clusters.n_clusters == 0 and r.left.n == 0 and r.obstacles == ()
+    assert r.clusters.n_clusters == 0 and r.left.n == 0 and r.right.n == 0
+    # Without clusters nothing is a wall; only dense scraps of it can be small objects.
+    off = tiny.model_copy(
+        update={
+            "wall_detection": DEFAULT.wall_detection.model_copy(
+                update={"small_object_min_returns": 0}
+            )
+        }
+    )
+    assert _run(corridor(), off).obstacles == ()
     huge = DEFAULT.model_copy(
         update={"clustering": DEFAULT.clustering.model_copy(update={"cluster_epsilon": 10.0})}
     )
@@ -253,3 +262,49 @@ def test_obstacle_just_past_the_end_of_a_wall_is_kept() -> None:
     )
     r = _run(scene)
     assert len(r.obstacles) == 1 and 3.85 < r.obstacles[0].x_min < 4.1
+
+
+def test_a_box_face_too_small_for_a_cluster_is_still_an_obstacle() -> None:
+    # A 0.3 m box face square-on in the middle of the track, 5 m ahead: two 0.15 m voxels,
+    # fewer than DBSCAN's three, but each holds several returns.
+    scene = points(
+        segment(-1.0, 1.1, 9.0, 1.1), segment(-1.0, -1.1, 9.0, -1.1), box(5.0, -0.15, 0.5, 0.3)
+    )
+    r = _run(scene)
+    assert len(r.obstacles) == 1
+    ob = r.obstacles[0]
+    assert 4.8 < ob.x_min < 5.1 and abs(ob.cy) < 0.1
+    assert r.left.n > 20 and r.right.n > 20  # the walls are untouched
+    # DBSCAN alone leaves the face as noise: the car would not see the box.
+    off = _run(scene, _with(small_object_min_returns=0))
+    assert off.obstacles == ()
+    assert (off.detection.roles == ROLE_NOISE).sum() >= 1
+
+
+def test_single_stray_returns_do_not_make_small_objects() -> None:
+    # Lone returns in the track, each in a voxel of its own: specks, not objects.
+    strays = np.array([[3.0, 0.2], [3.3, -0.1], [6.0, 0.4]])
+    scene = points(segment(-1.0, 1.1, 9.0, 1.1), segment(-1.0, -1.1, 9.0, -1.1), strays)
+    r = _run(
+        scene,
+        DEFAULT.model_copy(
+            update={"boxing": DEFAULT.boxing.model_copy(update={"lidar_point_percentage": 1.0})}
+        ),
+    )
+    assert r.obstacles == ()
+
+
+def test_at_a_hairpin_apex_the_inner_wall_beside_the_car_is_the_right_wall() -> None:
+    # A right hairpin seen from its apex: the inner wall ends just behind the LiDAR and
+    # turns away right; ahead on the right lies nothing but the outer wall, which wraps
+    # round in front and is the left wall.
+    scene = points(
+        segment(-2.0, 1.1, 2.0, 1.1),
+        segment(2.0, 1.1, 2.0, -8.0),
+        segment(-3.0, -1.1, -0.1, -1.1),
+        segment(-0.1, -1.1, -0.1, -8.0),
+    )
+    r = _run(scene)
+    assert r.left.n > 20 and float(r.left.x.max()) > 1.8  # the outer wall, round the front
+    assert r.right.n > 10
+    assert float(r.right.x.max()) < 0.0 and float(r.right.y.min()) < -2.0  # the inner wall

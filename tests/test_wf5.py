@@ -506,3 +506,36 @@ def test_on_the_recognition_chain_wf5_still_brakes_for_a_corner_and_a_chicane() 
     straight = _step(g.cast(g.corridor()), speed=6.0, params=params)
     assert chicane.debug["speed_terms"]["preview"] < 0.7 * straight.debug["speed_terms"]["preview"]
     assert chicane.speed < straight.speed
+
+
+def test_where_the_chain_sees_one_wall_wf5_takes_the_split_instead() -> None:
+    # Past the apex of a right hairpin: the inner wall ended 0.8 m behind the LiDAR and
+    # turns away right, out of the chain's reach beside the car; the outer wall wraps round
+    # in front. The chain finds no right wall; the raw split still finds both.
+    segments = np.vstack(
+        (
+            g.polyline([(-2.0, 1.1), (2.0, 1.1), (2.0, -8.0)]),
+            g.polyline([(-3.0, -1.1), (-0.8, -1.1), (-0.8, -8.0)]),
+        )
+    )
+    scan = g.cast(segments)
+    params = _voxel_params(True)
+    p = params.wall_following
+    rec = recognise(scan_to_points(scan, p.usable_laser_range, p.max_laser_range), params)
+    assert rec.left.n >= wf5.WALL_MIN_POINTS and rec.right.n == 0
+    voxel = _step(scan, speed=2.5, params=params)
+    plain = _step(scan, speed=2.5, params=_voxel_params(False))
+    assert voxel.debug is not None and plain.debug is not None
+    assert voxel.debug["right_points"] == plain.debug["right_points"] != []
+    assert voxel.steering == pytest.approx(plain.steering) and voxel.steering < -0.1
+    assert "recognition" in voxel.debug  # obstacles and free distance still from the chain
+
+
+def test_span_half_width_is_half_the_gap_between_the_nearest_wall_returns() -> None:
+    # A corner's inner wall seen only up to its apex, beside the car; the outer wall long.
+    xl = np.linspace(-0.5, 0.4, 10)
+    xr = np.linspace(-0.5, 4.0, 40)
+    walls = Walls(xl, np.full_like(xl, 0.7), xr, np.full_like(xr, -0.7))
+    assert wf5.span_half_width(walls) == pytest.approx(0.7, abs=0.02)
+    none = Walls(np.zeros(0), np.zeros(0), xr, np.full_like(xr, -0.7))
+    assert wf5.span_half_width(none) == 0.0

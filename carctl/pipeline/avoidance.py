@@ -10,9 +10,12 @@ by a range of offsets; a line is blocked where any solid voxel — wall, wall pi
 obstacle, noise excluded — comes within half the car plus a clearance. While the driver's
 own line (the one through its target) is clear for the look-ahead, nothing changes. When
 it is blocked, the target moves to the middle of the nearest clear band of offsets (the
-gap's centre) and the speed is what that sideways move needs: an arc that shifts Δy over
-the distance s asks 2 Δy v² / s² of lateral grip. Where no line is clear, the car stops
-before the obstacle.
+gap's centre) and the speed is what the sideways move into the band needs: an arc that
+shifts Δy over the distance s asks 2 Δy v² / s² of lateral grip. A pass keeps to the side
+it started on (the driver remembers it): past a box in the middle of the track both gaps
+are about as near the driver's line, and the choice would flip from scan to scan. Where
+no line is clear, the car stops before the obstacle, aiming along the side it was passing
+on.
 """
 
 from __future__ import annotations
@@ -158,6 +161,7 @@ def plan_pass(
     stop_margin: float,
     half_width: float,
     front: float,
+    keep: str = "",
 ) -> Pass | None:
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
@@ -165,7 +169,13 @@ def plan_pass(
     the centre through the target. ``front`` is the bumper's x in the car frame: what
     stands beside or behind it is being passed, not run into. Candidates stay within
     ``half_width`` (half the track's width at the car) less the car's half and the
-    clearance: a line beyond a wall meets no voxel and would look clear.
+    clearance: a line beyond a wall meets no voxel and would look clear. ``keep`` ("left"
+    or "right") is the side the car is already passing on: a gap there wins over a nearer
+    one on the other side, so a box in the middle of the track, whose two gaps are about
+    as near the driver's line, is not passed left and right on alternate scans. With no
+    line clear, the car brakes toward the line blocked farthest on that side: a box in a
+    corner, half seen, opens a gap on one scan and closes it on the next, and swerving
+    toward the other side's line between them ends in the box.
     """
     line = resample(centre_x, centre_y, horizon)
     if line is None:
@@ -188,25 +198,37 @@ def plan_pass(
     _, car_offset = _offset_at(line, 0.0, 0.0)
     clear = firsts > reach
     if bool(clear.any()):
-        # Bands of consecutive clear offsets, nearest the driver's line first; the first
-        # whose middle the car can also reach straight from where it is.
+        # Bands of consecutive clear offsets, those on the ``keep`` side first, then nearest
+        # the driver's line; the first whose middle the car can also reach straight from
+        # where it is.
         edges = np.diff(np.concatenate(([0], clear.astype(np.int8), [0])))
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
         lo, hi = offsets[starts], offsets[ends]
-        distance = np.where(own < lo, lo - own, np.where(own > hi, own - hi, 0.0))
-        for band in np.argsort(distance, kind="stable").tolist():
+        distance = _band_distance(lo, hi, own)
+        other_side = np.zeros(lo.shape[0], dtype=np.bool_)
+        if keep in ("left", "right"):
+            other_side = (0.5 * (lo + hi) > own) != (keep == "left")
+        for band in np.lexsort((distance, other_side)).tolist():
             chosen = float(0.5 * (lo[band] + hi[band]))
             point = _point(line, k_t, chosen)
             if chord_block(*point, solid_x, solid_y, radius, front) < math.inf:
                 continue
-            shift = abs(chosen - car_offset)
+            # The car must get into the gap, not to its middle: a car already inside the
+            # band needs no sideways move, whatever the target's last centimetres ask.
+            shift = float(_band_distance(lo[band : band + 1], hi[band : band + 1], car_offset)[0])
             spread = max(blocked_at, MIN_SHIFT_DISTANCE)
             # One arc reaches Δy = s² / (2 R) over s; the line's own curvature does the rest.
             speed = math.inf if shift < 1e-3 else spread * math.sqrt(grip * a / (2.0 * shift))
             side = "left" if chosen > own else "right"
             return Pass(side, chosen, blocked_at, math.inf, point, speed)
-    # No band usable (offsets always holds at least the centre line, 0 ≤ limit).
-    best = int(np.argmax(firsts))
+    # No band usable (offsets always holds at least the centre line, 0 ≤ limit): the
+    # line blocked farthest, on the kept side if there is one.
+    pool = np.ones(offsets.shape[0], dtype=np.bool_)
+    if keep in ("left", "right"):
+        side_mask = (offsets > own) == (keep == "left")
+        if bool(side_mask.any()):
+            pool = side_mask
+    best = int(np.flatnonzero(pool)[np.argmax(firsts[pool])])
     free = float(firsts[best])
     if not math.isfinite(free):  # clear itself, but its chord was blocked
         free = blocked_at
@@ -214,6 +236,11 @@ def plan_pass(
     offset = float(offsets[best])
     k = min(k_t, int(np.searchsorted(line.s, free)))
     return Pass("none", offset, blocked_at, free, _point(line, k, offset), math.sqrt(2 * a * room))
+
+
+def _band_distance(lo: FloatArray, hi: FloatArray, offset: float) -> FloatArray:
+    """How far ``offset`` lies outside each band of offsets [lo, hi] (0 inside it)."""
+    return np.asarray(np.maximum(0.0, np.maximum(lo - offset, offset - hi)), dtype=np.float64)
 
 
 def _point(line: Line, k: int, offset: float) -> tuple[float, float]:

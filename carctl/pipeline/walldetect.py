@@ -47,6 +47,9 @@ FLANK_GAP = 4.0
 """Farthest a flank voxel may be from the bump (the box's shadow hides the wall behind it)."""
 BUMP_DENSITY = 0.3
 """Least points per voxel of a bump, relative to the wall beside it."""
+NEIGHBOUR = 1.5
+"""Voxel edges within which noise voxels chain into one small object, whatever DBSCAN's
+radius: diagonal neighbours (1.41 edges apart) touch."""
 TRIM_ROUNDS = 2
 """Refits of the trimmed wall circle."""
 TRIM_KEEP = 0.8
@@ -149,24 +152,39 @@ def _trimmed_circle(x: FloatArray, y: FloatArray) -> tuple[Circle, Circle]:
     return plain, circle
 
 
+def _outermost(
+    x: FloatArray, y: FloatArray, labels: IntArray, window: BoolArray, sign: float
+) -> tuple[int, float]:
+    """Label of the cluster reaching farthest to one side (``sign`` +1 left, -1 right) among
+    the ``window`` voxels, and how far it reaches; (``NOISE``, 0) when none is there."""
+    idx = np.flatnonzero(window & (labels != NOISE) & (sign * y > 0.0))
+    if idx.shape[0] == 0:
+        return NOISE, 0.0
+    i = int(idx[np.argmax(sign * y[idx])])
+    return int(labels[i]), float(sign * y[i])
+
+
 def _pick_walls(x: FloatArray, y: FloatArray, labels: IntArray, radius: float) -> tuple[int, int]:
-    """Labels of the left and right wall clusters (``NOISE`` where none is beside the car)."""
-    window = (labels != NOISE) & (x >= 0.0) & (x <= radius)
-    left = right = NOISE
-    left_y = right_y = 0.0
-    on_left = np.flatnonzero(window & (y > 0.0))
-    if on_left.shape[0]:
-        i = int(on_left[np.argmax(y[on_left])])
-        left, left_y = int(labels[i]), float(y[i])
-    on_right = np.flatnonzero(window & (y < 0.0))
-    if on_right.shape[0]:
-        i = int(on_right[np.argmin(y[on_right])])
-        right, right_y = int(labels[i]), float(y[i])
+    """Labels of the left and right wall clusters (``NOISE`` where none is beside the car).
+
+    A side with no cluster just ahead takes the one reaching farthest that way within
+    ``radius`` behind the LiDAR as well: at the apex of a hairpin the inner wall turns
+    away right beside the car, and what lies ahead on that side is the outer wall wrapping
+    round in front, already the other side's wall.
+    """
+    ahead = (x >= 0.0) & (x <= radius)
+    left, left_y = _outermost(x, y, labels, ahead, 1.0)
+    right, right_y = _outermost(x, y, labels, ahead, -1.0)
     if left == right and left != NOISE:  # one cluster wraps around in front of the car
-        if left_y <= -right_y:
+        if left_y <= right_y:
             right = NOISE
         else:
             left = NOISE
+    beside = np.abs(x) <= radius
+    if left == NOISE:
+        left, _ = _outermost(x, y, labels, beside & (labels != right), 1.0)
+    if right == NOISE:
+        right, _ = _outermost(x, y, labels, beside & (labels != left), -1.0)
     return left, right
 
 
@@ -290,7 +308,8 @@ def detect_walls(
 
     ``voxel_size`` widens obstacle boxes from voxel centres to voxel edges; ``eps`` and
     ``min_points`` (the clustering's) split voxels cut out of a wall into obstacles;
-    ``counts`` (points per voxel, all equal when None) tells a bump from spurious returns.
+    ``counts`` (points per voxel, all equal when None) tells a bump or a small object from
+    spurious returns.
     """
     density = np.ones(x.shape[0]) if counts is None else counts.astype(np.float64)
     n = int(x.shape[0])
@@ -306,14 +325,15 @@ def detect_walls(
     fits = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
     plain = {r: f[0] for r, f in fits.items()}
     circles = {r: f[1] for r, f in fits.items()}
-    others = [int(c) for c in np.unique(labels) if c not in (NOISE, left, right)]
+    others = [labels == c for c in np.unique(labels) if c not in (NOISE, left, right)]
+    link = max(eps, NEIGHBOUR * voxel_size)
+    others.extend(_small_objects(x, y, labels, density, link, params.small_object_min_returns))
     # Nearest clusters first, so a wall grows outward and each join refines its circle.
-    others.sort(key=lambda c: float(np.min(np.hypot(x[labels == c], y[labels == c]))))
+    others.sort(key=lambda m: float(np.min(np.hypot(x[m], y[m]))))
     obstacle_masks: list[BoolArray] = []
     predict = params.use_prediction_for_walls or params.use_prediction_for_obstacles
     thr = params.distance_from_circle_threshold
-    for c in others:
-        m = labels == c
+    for m in others:
         side = ROLE_OBSTACLE
         if predict:
             on_circle = {
@@ -358,6 +378,29 @@ def detect_walls(
             obstacles.append(ob)
     obstacles.sort(key=lambda o: math.hypot(o.cx, o.cy))
     return WallDetection(walls[ROLE_LEFT], walls[ROLE_RIGHT], tuple(obstacles), roles)
+
+
+def _small_objects(
+    x: FloatArray,
+    y: FloatArray,
+    labels: IntArray,
+    density: FloatArray,
+    link: float,
+    min_returns: int,
+) -> list[BoolArray]:
+    """Noise voxels that are an object too small for DBSCAN, one mask per object.
+
+    DBSCAN counts voxels, and a 0.3 m box face seen square-on fills only two 0.15 m voxels,
+    so it is noise to a three-voxel minimum and the car would not see the box until it
+    turns. Its voxels are dense with returns, though, where a spurious return or a speck
+    of dust is a single one: noise voxels chained within ``link`` that hold ``min_returns``
+    returns together are kept as a cluster of their own (and face the same tests: on a
+    wall circle, too big, behind a wall).
+    """
+    idx = np.flatnonzero(labels == NOISE)
+    if min_returns <= 0 or idx.shape[0] == 0 or float(density[idx].sum()) < min_returns:
+        return []
+    return [m for m in _split(idx, x, y, link, x.shape[0]) if density[m].sum() >= min_returns]
 
 
 def _split(idx: IntArray, x: FloatArray, y: FloatArray, eps: float, n: int) -> list[BoolArray]:

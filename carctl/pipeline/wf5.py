@@ -66,6 +66,11 @@ OBSTACLE_HORIZON = 3.0
 OBSTACLE_LOOKAHEAD_S = 1.2
 """An obstacle counts once it is within max(3 m, 1.2 s of travel): room to move across."""
 
+PASS_MEMORY_S = 0.5
+"""s a pass keeps its side after the last scan that planned one: a scan or two whose
+driver's line looks clear (its target swung aside in a bend, the box's voxels thinned
+by the beams) does not end it."""
+
 FREE_DISTANCE_MARGIN = 0.2
 """Metres kept to a wall straight ahead on top of the braking margin."""
 
@@ -162,6 +167,18 @@ def half_track_width(left: Circle, right: Circle) -> float:
     return wall.distance(0.0, 0.0) if wall.valid else 0.0
 
 
+def span_half_width(walls: Walls) -> float:
+    """Half the distance between the left and right wall points nearest the car (0 when a
+    wall has none): two returns the track lies between, whatever the circles say."""
+    if walls.left_x.shape[0] == 0 or walls.right_x.shape[0] == 0:
+        return 0.0
+    kl = int(np.argmin(walls.left_x**2 + walls.left_y**2))
+    kr = int(np.argmin(walls.right_x**2 + walls.right_y**2))
+    dx = float(walls.left_x[kl] - walls.right_x[kr])
+    dy = float(walls.left_y[kl] - walls.right_y[kr])
+    return math.hypot(dx, dy) / 2.0
+
+
 def free_distance(points: Points, curvature: float, half_width: float) -> float:
     """Path length to the nearest return in the car-wide band along the steered arc.
 
@@ -229,9 +246,12 @@ class Wf5Driver:
         self._car = car
         self._pid = Pid()
         self.probe: Probe = NULL_PROBE
+        self._pass_side = ""  # the side of the current pass, "" when none
+        self._pass_stamp = -math.inf
 
     def reset(self) -> None:
         self._pid.reset()
+        self._pass_side, self._pass_stamp = "", -math.inf
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         p = params.wall_following
@@ -243,6 +263,10 @@ class Wf5Driver:
         if p.use_voxel or p.use_obstacle_avoidance:  # obstacles come from the chain too
             rec = recognise(points, params, probe)
             walls = walls_of(rec)
+            if min(rec.left.n, rec.right.n) < WALL_MIN_POINTS:
+                # One side has no wall the chain could cluster (at a hairpin's apex the
+                # inner wall turns away behind the car): the raw split still sees both.
+                walls = split_walls(points, p.usable_laser_range_wall_detection)
         else:
             walls = split_walls(points, p.usable_laser_range_wall_detection)
             probe.mark("walls")
@@ -279,11 +303,17 @@ class Wf5Driver:
                 horizon=max(OBSTACLE_HORIZON, OBSTACLE_LOOKAHEAD_S * speed_now),
                 grip=TURN_GRIP,
                 stop_margin=p.brake_safety_margin,
-                half_width=half_track_width(curve.left, curve.right),
+                # The candidates' span: the circles fitted to the few voxels of a corner's
+                # inner wall, seen only up to its apex, put that wall too near and shut out
+                # the gap beside a box there; the two nearest wall returns do not.
+                half_width=max(half_track_width(curve.left, curve.right), span_half_width(walls)),
                 front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
+                keep=self._pass_side if scan.stamp - self._pass_stamp <= PASS_MEMORY_S else "",
             )
             if passing is not None:
                 tx, ty = passing.target
+                if passing.side != "none":
+                    self._pass_side, self._pass_stamp = passing.side, scan.stamp
         probe.mark("avoidance")
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0
@@ -291,13 +321,26 @@ class Wf5Driver:
         bound = steering_bound(p, self._car, speed_now, TURN_GRIP * mu)
         steering = max(-bound, min(bound, raw))
         probe.mark("steering")
+        # A way past is one more speed term, under the friction circle like the others:
+        # braking hard for a box while turning at the limit spins the car into it. With no
+        # way past, stopping short of the block overrides everything, floor included.
+        way = passing is not None and passing.side != "none"
         decision = self._speed(
-            p, mu, speed_now, curve, ahead, preview, distance, target_distance, raw, steering
+            p,
+            mu,
+            speed_now,
+            curve,
+            ahead,
+            preview,
+            distance,
+            target_distance,
+            raw,
+            steering,
+            passing.speed if passing is not None and way else math.inf,
         )
-        if passing is not None and passing.speed < decision.speed:
-            floor = 0.0 if passing.side == "none" else min(p.min_speed, decision.speed)
+        if passing is not None and not way and passing.speed < decision.speed:
             terms = {**decision.terms, "obstacle": passing.speed}
-            decision = SpeedDecision(max(passing.speed, floor), "obstacle", terms)
+            decision = SpeedDecision(passing.speed, "obstacle", terms)
         probe.mark("speed")
         debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
         if passing is not None:
@@ -365,8 +408,10 @@ class Wf5Driver:
         target_distance: float,
         raw_steering: float,
         steering: float,
+        obstacle: float = math.inf,
     ) -> SpeedDecision:
-        """The lowest of the named speed terms, floored by ``min_speed``."""
+        """The lowest of the named speed terms, floored by ``min_speed``; ``obstacle`` is
+        what the move past an obstacle allows (inf: none)."""
         a = max(mu, 1e-3) * physics.G
         half = half_track_width(curve.left, curve.right)
         terms: dict[str, float] = {"max_speed": p.max_speed}
@@ -397,6 +442,8 @@ class Wf5Driver:
             if math.isfinite(free):
                 room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
                 terms["free_distance"] = math.sqrt(2.0 * a * room)
+        if math.isfinite(obstacle):
+            terms["obstacle"] = obstacle
         limited_by = min(terms, key=terms.__getitem__)
         speed = terms[limited_by]
         if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
