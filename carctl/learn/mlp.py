@@ -42,13 +42,17 @@ class Mlp:
 
     def forward(self, x: FloatArray) -> FloatArray:
         """Outputs for one input vector or a batch (rows)."""
-        h = x
+        return self.activations(x)[-1]
+
+    def activations(self, x: FloatArray) -> list[FloatArray]:
+        """The input, every layer's output after its ReLU, and the linear output: what
+        backpropagation needs, of which driving keeps only the last."""
+        acts = [x]
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = h @ w + b
-            if i < last:
-                h = np.maximum(h, 0.0)
-        return h
+            h = acts[-1] @ w + b
+            acts.append(np.maximum(h, 0.0) if i < last else h)
+        return acts
 
     def copy(self) -> Mlp:
         return Mlp([w.copy() for w in self.weights], [b.copy() for b in self.biases])
@@ -105,14 +109,8 @@ def train_selected(
 
     Returns the mean Huber loss before the step.
     """
-    acts: list[FloatArray] = [x]
-    h = x
+    acts = net.activations(x)
     last = len(net.weights) - 1
-    for i, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
-        h = h @ w + b
-        if i < last:
-            h = np.maximum(h, 0.0)
-        acts.append(h)
     rows = np.arange(x.shape[0])
     err = acts[-1][rows, actions] - targets
     absolute = np.abs(err)

@@ -27,6 +27,7 @@ import numpy as np
 
 from carctl.messages import FloatArray
 from carctl.pipeline import physics
+from carctl.pipeline.voxels import BoolArray
 
 STEP = 0.1
 """m between the points of a candidate line (a voxel cannot slip between two of them)."""
@@ -205,9 +206,7 @@ def plan_pass(
         starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
         lo, hi = offsets[starts], offsets[ends]
         distance = _band_distance(lo, hi, own)
-        other_side = np.zeros(lo.shape[0], dtype=np.bool_)
-        if keep in ("left", "right"):
-            other_side = (0.5 * (lo + hi) > own) != (keep == "left")
+        other_side = ~_on_side(0.5 * (lo + hi), own, keep)
         for band in np.lexsort((distance, other_side)).tolist():
             chosen = float(0.5 * (lo[band] + hi[band]))
             point = _point(line, k_t, chosen)
@@ -223,11 +222,9 @@ def plan_pass(
             return Pass(side, chosen, blocked_at, math.inf, point, speed)
     # No band usable (offsets always holds at least the centre line, 0 ≤ limit): the
     # line blocked farthest, on the kept side if there is one.
-    pool = np.ones(offsets.shape[0], dtype=np.bool_)
-    if keep in ("left", "right"):
-        side_mask = (offsets > own) == (keep == "left")
-        if bool(side_mask.any()):
-            pool = side_mask
+    pool = _on_side(offsets, own, keep)
+    if not bool(pool.any()):
+        pool = np.ones(offsets.shape[0], dtype=np.bool_)
     best = int(np.flatnonzero(pool)[np.argmax(firsts[pool])])
     free = float(firsts[best])
     if not math.isfinite(free):  # clear itself, but its chord was blocked
@@ -236,6 +233,14 @@ def plan_pass(
     offset = float(offsets[best])
     k = min(k_t, int(np.searchsorted(line.s, free)))
     return Pass("none", offset, blocked_at, free, _point(line, k, offset), math.sqrt(2 * a * room))
+
+
+def _on_side(offsets: FloatArray, own: float, keep: str) -> BoolArray:
+    """Which ``offsets`` lie on the ``keep`` side of the driver's line ``own``; all of them
+    when no side is kept."""
+    if keep not in ("left", "right"):
+        return np.ones(offsets.shape[0], dtype=np.bool_)
+    return np.asarray((offsets > own) == (keep == "left"), dtype=np.bool_)
 
 
 def _band_distance(lo: FloatArray, hi: FloatArray, offset: float) -> FloatArray:
