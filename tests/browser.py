@@ -6,9 +6,12 @@ optional; the tests skip with the reason when either is missing.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import shutil
+from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -29,3 +32,22 @@ def missing() -> str | None:
     if not Path(CHROMIUM).exists() and shutil.which("chromium") is None:
         return f"{CHROMIUM} is missing (apt-get install -y chromium)"
     return None
+
+
+@contextlib.asynccontextmanager
+async def open_page(url: str, width: int = 1366, height: int = 768) -> AsyncIterator[Any]:
+    """A chromium page at ``url``; the test fails if a script on it raised, even when every
+    element the test waited for turned up."""
+    from playwright.async_api import async_playwright
+
+    async with async_playwright() as pw:
+        browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = await browser.new_page(viewport={"width": width, "height": height})
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            await page.goto(url)
+            yield page
+            assert errors == [], errors
+        finally:
+            await browser.close()

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing
+from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing, open_page
 from tests.hud_fixtures import TOKEN, Hud, publish_forever, running_hud
 
 pytestmark = pytest.mark.skipif(missing() is not None, reason=missing() or "")
@@ -21,23 +21,15 @@ BOX = '[data-name="wall_following.max_speed"] input[type=number]'
 
 @contextlib.asynccontextmanager
 async def hud_page(tmp_path: Path, token: str) -> AsyncIterator[tuple[Hud, Any]]:
-    from playwright.async_api import async_playwright
-
-    async with running_hud(tmp_path) as hud, async_playwright() as pw:
+    async with running_hud(tmp_path) as hud:
         publisher = asyncio.create_task(publish_forever(hud.hub, hz=25.0))
-        browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            page = await browser.new_page(viewport={"width": 1366, "height": 768})
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            await page.goto(f"{hud.base}#token={token}")
-            await page.wait_for_selector("body[data-ready='1']")
-            await page.wait_for_selector("#conn.ok")
-            yield hud, page
-            assert errors == [], errors
+            async with open_page(f"{hud.base}#token={token}") as page:
+                await page.wait_for_selector("body[data-ready='1']")
+                await page.wait_for_selector("#conn.ok")
+                yield hud, page
         finally:
             publisher.cancel()
-            await browser.close()
 
 
 async def eventually(check: Callable[[], bool]) -> None:

@@ -118,24 +118,16 @@ async def test_websocket_scan_feed_contains_the_recognition(tmp_path: Path) -> N
 
 @pytest.mark.skipif(missing() is not None, reason=missing() or "")
 async def test_browser_shows_the_voxel_legend_and_toggles_it(tmp_path: Path) -> None:
-    from playwright.async_api import async_playwright
+    from tests.browser import open_page
 
-    from tests.browser import CHROMIUM, CHROMIUM_ARGS
-
-    async with running_hud(tmp_path) as hud, async_playwright() as pw:
+    async with running_hud(tmp_path) as hud:
         feeder = asyncio.create_task(_recognition_feed(hud.hub))
-        browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            page = await browser.new_page(viewport={"width": 390, "height": 844})
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            await page.goto(f"{hud.base}#token={TOKEN}")
-            await page.wait_for_selector("#rec-legend:not([hidden])")
-            await page.select_option("#scan-voxels", "cluster")
-            assert await page.is_visible("#rec-legend")
-            await page.select_option("#scan-voxels", "off")
-            await page.wait_for_selector("#rec-legend[hidden]", state="attached")
-            assert errors == [], errors
+            async with open_page(f"{hud.base}#token={TOKEN}", 390, 844) as page:
+                await page.wait_for_selector("#rec-legend:not([hidden])")
+                await page.select_option("#scan-voxels", "cluster")
+                assert await page.is_visible("#rec-legend")
+                await page.select_option("#scan-voxels", "off")
+                await page.wait_for_selector("#rec-legend[hidden]", state="attached")
         finally:
             feeder.cancel()
-            await browser.close()

@@ -135,35 +135,27 @@ async def test_record_switch(tmp_path: Path) -> None:
 
 async def test_runs_panel_in_the_browser(tmp_path: Path) -> None:
     """The page lists the runs with the token, downloads one and switches recording."""
-    from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing
+    from tests.browser import missing, open_page
 
     if missing() is not None:
         pytest.skip(missing() or "")
-    from playwright.async_api import async_playwright
-
     _, mcap = _files(tmp_path)
-    async with runs_hud(tmp_path) as (client, recorder), async_playwright() as pw:
-        browser = await pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            page = await browser.new_page(viewport={"width": 1366, "height": 768})
-            errors: list[str] = []
-            page.on("pageerror", lambda exc: errors.append(str(exc)))
-            await page.goto(f"{client.make_url('/')}#token={TOKEN}")
-            await page.wait_for_selector(f"#runs-table td:text('{mcap.name}')")
-            assert await page.locator("#runs-table tr").count() == 2
-            row = page.locator("#runs-table tr", has_text=mcap.name)
-            async with page.expect_download() as info:
-                await row.locator("button", has_text="download").click()
-            download = await info.value
-            saved = tmp_path / "downloaded.mcap"
-            await download.save_as(saved)
-            assert saved.read_bytes() == mcap.read_bytes()
-            await page.click("#rec-btn")
-            await page.wait_for_selector("#rec-btn[aria-pressed='true']")
-            assert recorder.recording
-            await page.click("#rec-btn")
-            await page.wait_for_selector("#rec-btn[aria-pressed='false']")
-            assert not recorder.recording
-            assert errors == [], errors
-        finally:
-            await browser.close()
+    async with (
+        runs_hud(tmp_path) as (client, recorder),
+        open_page(f"{client.make_url('/')}#token={TOKEN}") as page,
+    ):
+        await page.wait_for_selector(f"#runs-table td:text('{mcap.name}')")
+        assert await page.locator("#runs-table tr").count() == 2
+        row = page.locator("#runs-table tr", has_text=mcap.name)
+        async with page.expect_download() as info:
+            await row.locator("button", has_text="download").click()
+        download = await info.value
+        saved = tmp_path / "downloaded.mcap"
+        await download.save_as(saved)
+        assert saved.read_bytes() == mcap.read_bytes()
+        await page.click("#rec-btn")
+        await page.wait_for_selector("#rec-btn[aria-pressed='true']")
+        assert recorder.recording
+        await page.click("#rec-btn")
+        await page.wait_for_selector("#rec-btn[aria-pressed='false']")
+        assert not recorder.recording
