@@ -516,10 +516,10 @@ class Trainer:
         if list(margins) != sorted(margins):
             raise ValueError(f"validation margins must increase: {margins}")
         st = self.state
+        pairs = [(i, margin) for i in range(len(self.nets)) for margin in margins]
         jobs = [
-            (i, margin, self.track, self.config, net, meta_for(self.hold, margin=margin))
-            for i, net in enumerate(self.nets)
-            for margin in margins
+            (self.track, self.config, self.nets[i], meta_for(self.hold, margin=margin))
+            for i, margin in pairs
         ]
         run = partial(_validate_one, seeds=seeds, laps=laps)
         if workers > 1 and len(jobs) > 1:
@@ -530,7 +530,7 @@ class Trainer:
         st.validation = []
         best = math.inf
         spare: dict[int, bool] = {}  # network -> did its previous (smaller) margin lap clean
-        for (i, margin, *_), averages in zip(jobs, results, strict=True):
+        for (i, margin), averages in zip(pairs, results, strict=True):
             episode = int(st.candidates[i]["episode"])
             clean = len(averages) == len(seeds)
             mean = sum(averages) / len(averages) if clean else math.inf
@@ -578,11 +578,11 @@ class Trainer:
 
 
 def _validate_one(
-    job: tuple[int, float, Track, Config, Mlp, dict[str, Any]], seeds: tuple[int, ...], laps: int
+    job: tuple[Track, Config, Mlp, dict[str, Any]], seeds: tuple[int, ...], laps: int
 ) -> list[float]:
     """Average laps of one (network, margin) on each seed, stopping at the first crash:
     one crash disqualifies, so the other seeds need not be driven."""
-    _, _, track, config, net, meta = job
+    track, config, net, meta = job
     averages: list[float] = []
     for seed in seeds:
         res = evaluate_ql(track, config, net, meta, seed, laps)

@@ -324,7 +324,7 @@ class Wf5Driver:
         # A way past is one more speed term, under the friction circle like the others:
         # braking hard for a box while turning at the limit spins the car into it. With no
         # way past, stopping short of the block overrides everything, floor included.
-        way = passing is not None and passing.side != "none"
+        stop = passing if passing is not None and passing.side == "none" else None
         decision = self._speed(
             p,
             mu,
@@ -336,11 +336,11 @@ class Wf5Driver:
             target_distance,
             raw,
             steering,
-            passing.speed if passing is not None and way else math.inf,
+            passing.speed if passing is not None and stop is None else math.inf,
         )
-        if passing is not None and not way and passing.speed < decision.speed:
-            terms = {**decision.terms, "obstacle": passing.speed}
-            decision = SpeedDecision(passing.speed, "obstacle", terms)
+        if stop is not None and stop.speed < decision.speed:
+            terms = {**decision.terms, "obstacle": stop.speed}
+            decision = SpeedDecision(stop.speed, "obstacle", terms)
         probe.mark("speed")
         debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
         if passing is not None:
