@@ -52,7 +52,11 @@ def test_hokuyolx_single_scan_and_stream(fake_port: int) -> None:
         _, scan = laser.get_dist()
         assert scan.shape == (1081,)
         assert scan[540] == 1234 and scan[0] == 2500
-        streamed = [item for item in laser.iter_dist(5)]
+        # hokuyolx reads 512 bytes at a time until the buffer ends in LF LF, so a client
+        # that falls 25 ms behind (a loaded CI machine) reads two scans as one and trips
+        # over the empty line between them — on a real UST-10LX as on the fake. Every 4th
+        # scan (MD's scan interval 3: 100 ms apart) leaves it room.
+        streamed = [item for item in laser.iter_dist(5, skips=3)]
         assert len(streamed) == 5
         for item in streamed:
             arrays = [x for x in item if isinstance(x, np.ndarray)]
