@@ -3,6 +3,7 @@
 
     .venv/bin/python bench/obstacle_laps.py                       # seed track, auto:4, 10 laps
     .venv/bin/python bench/obstacle_laps.py --track Spielberg --boxes 12 --laps 3
+    .venv/bin/python bench/obstacle_laps.py --workers 2           # two simulators at once
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import json
 import statistics
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,6 +40,7 @@ def main() -> None:
     ap.add_argument("--laps", type=int, default=10)
     ap.add_argument("--seeds", type=int, default=10, help="placement seeds 0..N-1")
     ap.add_argument("--set", action="append", default=[], help="extra --set NAME=VALUE")
+    ap.add_argument("--workers", type=int, default=1, help="simulator processes at once")
     args = ap.parse_args()
     extra = [x for s in args.set for x in ("--set", s)]
     print(f"{args.track}, auto:{args.boxes}, {args.laps} laps, use_obstacle_avoidance")
@@ -45,19 +48,23 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     clean = 0
     averages: list[float] = []
-    for seed in range(args.seeds):
-        r = run(args.track, args.boxes, seed, args.laps, extra)
-        laps = [float(x) for x in r["laps"]]  # type: ignore[attr-defined]
-        avg = statistics.fmean(laps) if laps else float("nan")
-        crashed = int(r["crashes"])  # type: ignore[call-overload]
-        clean += crashed == 0 and len(laps) == args.laps
-        if laps:
-            averages.append(avg)
-        print(
-            f"| {seed} | {len(laps)} | {crashed} | {avg:.2f} | {r['v_max']:.2f} | "
-            f"{r['v_avg']:.2f} |",
-            flush=True,
-        )
+    seeds = range(args.seeds)
+    # Each run is its own process (the simulator is deterministic per seed), so running
+    # several at once changes no result; map still yields the rows in seed order.
+    with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        runs = pool.map(lambda seed: run(args.track, args.boxes, seed, args.laps, extra), seeds)
+        for seed, r in zip(seeds, runs, strict=True):
+            laps = [float(x) for x in r["laps"]]  # type: ignore[attr-defined]
+            avg = statistics.fmean(laps) if laps else float("nan")
+            crashed = int(r["crashes"])  # type: ignore[call-overload]
+            clean += crashed == 0 and len(laps) == args.laps
+            if laps:
+                averages.append(avg)
+            print(
+                f"| {seed} | {len(laps)} | {crashed} | {avg:.2f} | {r['v_max']:.2f} | "
+                f"{r['v_avg']:.2f} |",
+                flush=True,
+            )
     mean = statistics.fmean(averages) if averages else float("nan")
     print(f"\n{clean}/{args.seeds} placements clean over {args.laps} laps; mean lap {mean:.2f} s")
 

@@ -12,7 +12,14 @@ from carctl.config import Config
 from carctl.control import Controller
 from carctl.messages import FloatArray, Scan
 from carctl.params import LiveParams, ParamStore
-from carctl.pipeline.avoidance import CLEARANCE, Pass, chord_block, plan_pass, resample
+from carctl.pipeline.avoidance import (
+    MIN_CLEARANCE,
+    Pass,
+    chord_block,
+    clearance,
+    plan_pass,
+    resample,
+)
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.physics import G
 from carctl.pipeline.recognition import recognise, solid_voxels
@@ -26,7 +33,8 @@ from tests.scangen import cast, polyline
 
 CFG = Config()
 WIDTH = CFG.car.width
-RADIUS = WIDTH / 2 + CLEARANCE
+CLEAR = clearance(LiveParams().boxing.voxel_size)
+RADIUS = WIDTH / 2 + CLEAR
 CENTRE_X = np.arange(0.0, 8.01, 0.5)
 CENTRE_Y = np.zeros_like(CENTRE_X)
 
@@ -41,7 +49,11 @@ def solids(*boxes: tuple[float, float, float, float], half: float = 1.0) -> Floa
 
 
 def plan(
-    sxy: FloatArray, target: tuple[float, float] = (1.5, 0.0), half: float = 1.0, keep: str = ""
+    sxy: FloatArray,
+    target: tuple[float, float] = (1.5, 0.0),
+    half: float = 1.0,
+    keep: str = "",
+    clear_by: float = CLEAR,
 ) -> Pass | None:
     return plan_pass(
         CENTRE_X,
@@ -57,6 +69,7 @@ def plan(
         half_width=half,
         front=0.0,
         keep=keep,
+        clear_by=clear_by,
     )
 
 
@@ -250,6 +263,7 @@ def test_a_car_already_in_the_gap_is_not_slowed_to_reach_its_middle() -> None:
         stop_margin=0.45,
         half_width=1.0,
         front=0.0,
+        clear_by=CLEAR,
     )
     assert p is not None and p.side == "left" and p.speed == math.inf
 
@@ -279,3 +293,15 @@ def test_the_gap_beside_a_box_needs_the_track_width_not_an_underestimate() -> No
     assert narrow is not None and narrow.side == "none"
     p = plan(sxy, half=0.7)
     assert p is not None and p.side == "left" and 0.3 < p.offset < 0.7 - RADIUS + 1e-9
+
+
+def test_a_line_is_kept_half_a_voxel_off_the_voxel_centres() -> None:
+    # A box whose left face is at y = -0.151, the driver's line at -0.01: the car's right
+    # side (-0.16) would scrape the face. The face's returns fall into voxels centred at
+    # y = -0.225, 0.215 m from the line: clear by half the car plus 5 cm, as first built,
+    # blocked by half the car plus half a 0.15 m voxel, which moves the car left of it.
+    sxy = solids((3.0, -0.6, 0.3, 0.449))
+    assert clearance(0.15) == pytest.approx(0.075) and clearance(0.02) == MIN_CLEARANCE
+    assert plan(sxy, target=(1.5, -0.01), clear_by=MIN_CLEARANCE) is None
+    p = plan(sxy, target=(1.5, -0.01))
+    assert p is not None and p.side == "left" and p.offset - WIDTH / 2 > -0.151 + 0.05

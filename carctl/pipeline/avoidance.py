@@ -7,15 +7,15 @@ falls into the wall's cluster (DBSCAN joins anything within ``cluster_epsilon``)
 never an "obstacle" to begin with. Here the test is geometric and ignores the labels: the
 candidate lines are the track centre traced ahead (which follows bends), shifted sideways
 by a range of offsets; a line is blocked where any solid voxel — wall, wall piece or
-obstacle, noise excluded — comes within half the car plus a clearance. While the driver's
-own line (the one through its target) is clear for the look-ahead, nothing changes. When
-it is blocked, the target moves to the middle of the nearest clear band of offsets (the
-gap's centre) and the speed is what the sideways move into the band needs: an arc that
-shifts Δy over the distance s asks 2 Δy v² / s² of lateral grip. A pass keeps to the side
-it started on (the driver remembers it): past a box in the middle of the track both gaps
-are about as near the driver's line, and the choice would flip from scan to scan. Where
-no line is clear, the car stops before the obstacle, aiming along the side it was passing
-on.
+obstacle, noise excluded — comes within half the car plus half a voxel. While the
+driver's own line (the one through its target) is clear for the look-ahead, nothing
+changes. When it is blocked, the target moves to the middle of the nearest clear band of
+offsets (the gap's centre) and the speed is what the sideways move into the band needs:
+an arc that shifts Δy over the distance s asks 2 Δy v² / s² of lateral grip. A pass keeps
+to the side it started on (the driver remembers it): past a box in the middle of the
+track both gaps are about as near the driver's line, and the choice would flip from scan
+to scan. Where no line is clear, the car stops before the obstacle, aiming along the side
+it was passing on.
 """
 
 from __future__ import annotations
@@ -32,9 +32,21 @@ from carctl.pipeline.voxels import BoolArray
 STEP = 0.1
 """m between the points of a candidate line (a voxel cannot slip between two of them)."""
 
-CLEARANCE = 0.05
-"""m kept between the car's side and a voxel centre (a voxel is 0.15 m: the real returns
-lie up to 0.075 m either side; the gap's centre leaves the margin)."""
+MIN_CLEARANCE = 0.05
+"""m kept at least between the car's side and a voxel centre, however fine the voxels."""
+
+
+def clearance(voxel_size: float) -> float:
+    """m kept between the car's side and a voxel centre: half the voxel's edge.
+
+    The returns in a voxel lie up to half its edge from its centre across a line running
+    along the grid (up to half its diagonal across one at 45°), so a line clear of voxel
+    centres by less can touch the surface itself. With 5 cm, as first built, a line whose
+    car side passed 2 cm from a 0.15 m voxel's centre was clear while the box's face lay
+    in the car's path (Spielberg, placement 4: the box hit at 8.7 m/s).
+    """
+    return max(MIN_CLEARANCE, 0.5 * voxel_size)
+
 
 MAX_OFFSET = 1.5
 OFFSET_STEP = 0.02
@@ -163,18 +175,20 @@ def plan_pass(
     half_width: float,
     front: float,
     keep: str = "",
+    clear_by: float = MIN_CLEARANCE,
 ) -> Pass | None:
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
     The driver's way is the chord from the car to its target, then the line parallel to
-    the centre through the target. ``front`` is the bumper's x in the car frame: what
-    stands beside or behind it is being passed, not run into. Candidates stay within
-    ``half_width`` (half the track's width at the car) less the car's half and the
-    clearance: a line beyond a wall meets no voxel and would look clear. ``keep`` ("left"
-    or "right") is the side the car is already passing on: a gap there wins over a nearer
-    one on the other side, so a box in the middle of the track, whose two gaps are about
-    as near the driver's line, is not passed left and right on alternate scans. With no
-    line clear, the car brakes toward the line blocked farthest on that side: a box in a
+    the centre through the target; a line is blocked where a voxel centre comes within
+    half the car plus ``clear_by`` (see ``clearance``). ``front`` is the bumper's x in the
+    car frame: what stands beside or behind it is being passed, not run into. Candidates
+    stay within ``half_width`` (half the track's width at the car) less the car's half and
+    the clearance: a line beyond a wall meets no voxel and would look clear. ``keep``
+    ("left" or "right") is the side the car is already passing on: a gap there wins over a
+    nearer one on the other side, so a box in the middle of the track, whose two gaps are
+    about as near the driver's line, is not passed left and right on alternate scans. With
+    no line clear, the car brakes toward the line blocked farthest on that side: a box in a
     corner, half seen, opens a gap on one scan and closes it on the next, and swerving
     toward the other side's line between them ends in the box.
     """
@@ -185,7 +199,7 @@ def plan_pass(
     if int(np.count_nonzero(ahead)) < 2:
         return None
     line = Line(line.x[ahead], line.y[ahead], line.s[ahead], line.tx[ahead], line.ty[ahead])
-    radius = car_width / 2.0 + CLEARANCE
+    radius = car_width / 2.0 + clear_by
     k_t, own = _offset_at(line, *target)
     limit = min(MAX_OFFSET, max(0.0, half_width - radius))
     offsets = np.arange(-limit, limit + 1e-9, OFFSET_STEP)

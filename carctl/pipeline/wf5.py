@@ -18,7 +18,7 @@ from carctl.config import CarConfig
 from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
-from carctl.pipeline.avoidance import Pass, plan_pass
+from carctl.pipeline.avoidance import Pass, clearance, plan_pass
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace_centre
@@ -309,6 +309,7 @@ class Wf5Driver:
                 half_width=max(half_track_width(curve.left, curve.right), span_half_width(walls)),
                 front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
                 keep=self._pass_side if scan.stamp - self._pass_stamp <= PASS_MEMORY_S else "",
+                clear_by=clearance(params.boxing.voxel_size),
             )
             if passing is not None:
                 tx, ty = passing.target
