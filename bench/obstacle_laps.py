@@ -4,6 +4,7 @@
     .venv/bin/python bench/obstacle_laps.py                       # seed track, auto:4, 10 laps
     .venv/bin/python bench/obstacle_laps.py --track Spielberg --boxes 12 --laps 3
     .venv/bin/python bench/obstacle_laps.py --workers 2           # two simulators at once
+    .venv/bin/python bench/obstacle_laps.py --first-seed 10       # placement seeds 10..19
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ def main() -> None:
     ap.add_argument("--track", default="seed")
     ap.add_argument("--boxes", type=int, default=4)
     ap.add_argument("--laps", type=int, default=10)
-    ap.add_argument("--seeds", type=int, default=10, help="placement seeds 0..N-1")
+    ap.add_argument("--seeds", type=int, default=10, help="how many placement seeds")
+    ap.add_argument("--first-seed", type=int, default=0, help="the first placement seed")
     ap.add_argument("--set", action="append", default=[], help="extra --set NAME=VALUE")
     ap.add_argument("--workers", type=int, default=1, help="simulator processes at once")
     args = ap.parse_args()
@@ -48,7 +50,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     clean = 0
     averages: list[float] = []
-    seeds = range(args.seeds)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
     # Each run is its own process (the simulator is deterministic per seed), so running
     # several at once changes no result; map still yields the rows in seed order.
     with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
