@@ -174,8 +174,8 @@ def plan_pass(
     stop_margin: float,
     half_width: float,
     front: float,
+    clear_by: float,
     keep: str = "",
-    clear_by: float = MIN_CLEARANCE,
 ) -> Pass | None:
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
