@@ -215,14 +215,31 @@ def test_kill_9_leaves_a_parseable_file(tmp_path: Path) -> None:
         child.wait()
     assert child.returncode == -signal.SIGKILL
     text = path.read_text()
-    assert text.endswith("\n")
-    lines = text.splitlines()
+    # The file ends on a complete line, or - when the kill landed inside a flush of several
+    # pages, which the kernel stops between pages - on the start of one, which the reader
+    # drops: never on a line with a wrong cell in it.
+    complete, torn = text[: text.rfind("\n") + 1], text[text.rfind("\n") + 1 :]
+    assert len(torn.split(";")) <= len(COLUMNS)
+    lines = complete.splitlines()
     assert len(lines) > 100
     assert all(len(line.split(";")) == len(COLUMNS) for line in lines)
     run = read_run(path)
     assert len(run) == len(lines) - 1
     assert run.column("Datapoint").tolist() == list(range(len(run)))
     assert run.text("DriveMode")[0] == "AUTONOMOUS, x"
+
+
+def test_a_line_cut_short_by_a_kill_is_dropped_by_the_reader(tmp_path: Path) -> None:
+    # What a kill inside a flush of several pages leaves: the start of a line, no newline.
+    with CsvLog(tmp_path, "cut", START, clock=FakeClock(), min_free_bytes=0) as log:
+        for row in rows(10):
+            log.write(row)
+    assert log.status.path is not None
+    data = log.status.path.read_bytes()
+    last = data.rstrip(b"\n").rfind(b"\n") + 1
+    log.status.path.write_bytes(data[: last + 20])
+    run = read_run(log.status.path)
+    assert run.column("Datapoint").tolist() == list(range(9))
 
 
 def test_config_section_feeds_the_writer(tmp_path: Path) -> None:

@@ -7,7 +7,9 @@ Why it looks like this:
   64 KiB the buffer goes to the kernel in a single ``os.write`` of whole lines — a few kB
   into the page cache, no ``fsync`` (which can stall an SD card for hundreds of ms). So a
   ``kill -9`` loses at most the unflushed half second and the file ends on a complete
-  line; a power cut may lose what the kernel had not written back yet.
+  line — or, when the kill lands inside a flush of several pages (the kernel stops a
+  write between pages), on the start of one, which the reader drops; a power cut may lose
+  what the kernel had not written back yet.
 - A file is named ``{prefix}-{YYYYmmdd-HHMMSS}.csv`` from the start time the caller
   passes in (or is the path ``--telemetry FILE`` gives, see :meth:`CsvLog.to_file`).
   Past ``rotate_bytes`` it continues in ``…-part2.csv``, ``…-part3.csv`` with the header
