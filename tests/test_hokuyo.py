@@ -61,7 +61,9 @@ async def test_scans_arrive_in_metres_with_stamps(fake: FakeHokuyo) -> None:
     assert first.range_min == pytest.approx(0.02) and first.range_max == pytest.approx(30.0)
     assert second.stamp > first.stamp
     assert first.sensor_stamp is not None and second.sensor_stamp is not None
-    assert second.sensor_stamp - first.sensor_stamp == pytest.approx(0.025, abs=0.015)
+    # In seconds, a scan period or more apart: the fake stamps a scan when it sends it, and
+    # a stalled host sends one late (0.053 s seen once in a fresh-clone CI run), never early.
+    assert 0.025 - 0.002 <= second.sensor_stamp - first.sensor_stamp < 0.5
     assert client.version is not None and "UST-10LX" in client.version.product
 
 
