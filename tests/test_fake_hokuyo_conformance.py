@@ -53,11 +53,15 @@ def test_hokuyolx_single_scan_and_stream(fake_port: int) -> None:
         assert scan.shape == (1081,)
         assert scan[540] == 1234 and scan[0] == 2500
         # hokuyolx reads 512 bytes at a time until the buffer ends in LF LF, so a client
-        # that falls 25 ms behind (a loaded CI machine) reads two scans as one and trips
-        # over the empty line between them — on a real UST-10LX as on the fake. Every 4th
-        # scan (MD's scan interval 3: 100 ms apart) leaves it room.
+        # that falls a scan behind (a loaded CI machine) reads two scans as one: it trips
+        # over the empty line between them or keeps only one — on a real UST-10LX as on
+        # the fake. Every 4th scan (MD's scan interval 3: 100 ms apart) makes that rare,
+        # not impossible (one of 25 runs with both cores busy kept 4 of 5). What the fake
+        # owes: each scan hokuyolx reads is right, and the stream counts down to its end.
         streamed = [item for item in laser.iter_dist(5, skips=3)]
-        assert len(streamed) == 5
+        remaining = [int(item[2]) for item in streamed]
+        assert remaining[-1] == 0 and remaining == sorted(set(remaining), reverse=True)
+        assert len(streamed) >= 3 and all(0 <= r < 5 for r in remaining)
         for item in streamed:
             arrays = [x for x in item if isinstance(x, np.ndarray)]
             assert arrays and arrays[0][540] == 1234
