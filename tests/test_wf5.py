@@ -531,11 +531,11 @@ def test_where_the_chain_sees_one_wall_wf5_takes_the_split_instead() -> None:
     assert "recognition" in voxel.debug  # obstacles and free distance still from the chain
 
 
-def test_span_half_width_is_half_the_gap_between_the_nearest_wall_returns() -> None:
+def test_the_preview_half_width_is_half_the_gap_between_the_nearest_wall_returns() -> None:
     # A corner's inner wall seen only up to its apex, beside the car; the outer wall long.
     xl = np.linspace(-0.5, 0.4, 10)
     xr = np.linspace(-0.5, 4.0, 40)
     walls = Walls(xl, np.full_like(xl, 0.7), xr, np.full_like(xr, -0.7))
-    assert wf5.span_half_width(walls) == pytest.approx(0.7, abs=0.02)
+    assert trace_centre(walls).half_width == pytest.approx(0.7, abs=0.02)
     none = Walls(np.zeros(0), np.zeros(0), xr, np.full_like(xr, -0.7))
-    assert wf5.span_half_width(none) == 0.0
+    assert trace_centre(none).half_width == 0.0

@@ -109,12 +109,18 @@ PREVIEW_STEPS = 24
 
 @dataclass(frozen=True)
 class CentrePreview:
-    """The track centre traced ahead from the wall points: distance along it and curvature."""
+    """The track centre traced ahead from the wall points: distance along it and curvature.
+
+    ``half_width`` is half the gap between the left and right wall points nearest the car,
+    where the trace starts (0 when a wall has none): two returns the track lies between,
+    whatever the wall circles say.
+    """
 
     x: FloatArray
     y: FloatArray
     s: FloatArray
     curvature: FloatArray
+    half_width: float = 0.0
 
 
 def _nearest(px: FloatArray, py: FloatArray, qx: float, qy: float) -> tuple[float, float, float]:
@@ -152,7 +158,7 @@ def trace_centre(
     py = np.concatenate((lwy[keep_l], rwy[keep_r]))
     n_left = int(np.count_nonzero(keep_l))
     if n_left == 0 or n_left == px.shape[0]:
-        return CentrePreview(np.asarray(xs), np.asarray(ys), np.zeros(1), np.zeros(1))
+        return CentrePreview(np.asarray(xs), np.asarray(ys), np.zeros(1), np.zeros(1), half)
     d2 = np.empty_like(px)
     tmp = np.empty_like(px)
     hx, hy = 1.0, 0.0
@@ -199,4 +205,4 @@ def trace_centre(
         turn = (heading[2:] - heading[:-2] + math.pi) % (2.0 * math.pi) - math.pi
         length = s[3:] - s[:-3]
         curvature[2:-1] = np.abs(turn) / np.maximum(length * 2.0 / 3.0, 1e-6)
-    return CentrePreview(x, y, s, curvature)
+    return CentrePreview(x, y, s, curvature, half)

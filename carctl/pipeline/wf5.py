@@ -167,18 +167,6 @@ def half_track_width(left: Circle, right: Circle) -> float:
     return wall.distance(0.0, 0.0) if wall.valid else 0.0
 
 
-def span_half_width(walls: Walls) -> float:
-    """Half the distance between the left and right wall points nearest the car (0 when a
-    wall has none): two returns the track lies between, whatever the circles say."""
-    if walls.left_x.shape[0] == 0 or walls.right_x.shape[0] == 0:
-        return 0.0
-    kl = int(np.argmin(walls.left_x**2 + walls.left_y**2))
-    kr = int(np.argmin(walls.right_x**2 + walls.right_y**2))
-    dx = float(walls.left_x[kl] - walls.right_x[kr])
-    dy = float(walls.left_y[kl] - walls.right_y[kr])
-    return math.hypot(dx, dy) / 2.0
-
-
 def free_distance(points: Points, curvature: float, half_width: float) -> float:
     """Path length to the nearest return in the car-wide band along the steered arc.
 
@@ -306,7 +294,7 @@ class Wf5Driver:
                 # The candidates' span: the circles fitted to the few voxels of a corner's
                 # inner wall, seen only up to its apex, put that wall too near and shut out
                 # the gap beside a box there; the two nearest wall returns do not.
-                half_width=max(half_track_width(curve.left, curve.right), span_half_width(walls)),
+                half_width=max(half_track_width(curve.left, curve.right), preview.half_width),
                 front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
                 keep=self._pass_side if scan.stamp - self._pass_stamp <= PASS_MEMORY_S else "",
                 clear_by=clearance(params.boxing.voxel_size),
