@@ -13,17 +13,20 @@ from carctl.control import Controller
 from carctl.messages import FloatArray, Scan
 from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.avoidance import (
-    MIN_CLEARANCE,
+    CLEARANCE,
+    RETURN_SPACING,
     Pass,
     chord_block,
-    clearance,
     plan_pass,
     resample,
+    thin_returns,
+    turning,
 )
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.physics import G
 from carctl.pipeline.recognition import recognise, solid_voxels
 from carctl.pipeline.registry import make_driver
+from carctl.pipeline.wf5 import solid_points
 from carctl.sim.obstacles import Box, parse_obstacles
 from carctl.sim.runner import SimSession, StackPilot, run_session
 from carctl.sim.track import load_track
@@ -33,19 +36,26 @@ from tests.scangen import cast, polyline
 
 CFG = Config()
 WIDTH = CFG.car.width
-CLEAR = clearance(LiveParams().boxing.voxel_size)
+CLEAR = CLEARANCE
 RADIUS = WIDTH / 2 + CLEAR
 CENTRE_X = np.arange(0.0, 8.01, 0.5)
 CENTRE_Y = np.zeros_like(CENTRE_X)
 
 
-def solids(*boxes: tuple[float, float, float, float], half: float = 1.0) -> FloatArray:
-    """Solid voxel centres of a straight track 2·half wide with boxes (x0, y0, l, w)."""
+def solids(
+    *boxes: tuple[float, float, float, float], half: float = 1.0, centres: bool = False
+) -> FloatArray:
+    """The returns in the solid voxels (what WF5 gives the planner) of a straight track
+    2·half wide with boxes (x0, y0, l, w); or those voxels' centres."""
     parts = [segment(-1.0, half, 9.0, half), segment(-1.0, -half, 9.0, -half)]
     parts += [box(*b) for b in boxes]
-    rec = recognise(points(*parts), LiveParams())
-    keep = solid_voxels(rec)
-    return np.column_stack((rec.voxels.x[keep], rec.voxels.y[keep]))
+    pts = points(*parts)
+    rec = recognise(pts, LiveParams())
+    if centres:
+        keep = solid_voxels(rec)
+        return np.column_stack((rec.voxels.x[keep], rec.voxels.y[keep]))
+    solid = solid_points(rec, pts)
+    return np.column_stack((solid.x, solid.y))
 
 
 def plan(
@@ -248,13 +258,13 @@ def test_a_car_already_in_the_gap_is_not_slowed_to_reach_its_middle() -> None:
         segment(-1.0, -1.5, 9.0, -1.5),
         box(3.0, -0.85, 0.3, 0.5),
     ]
-    rec = recognise(points(*parts), LiveParams())
-    keep = solid_voxels(rec)
+    pts = points(*parts)
+    solid = solid_points(recognise(pts, LiveParams()), pts)
     p = plan_pass(
         CENTRE_X,
         CENTRE_Y - 0.5,
-        rec.voxels.x[keep],
-        rec.voxels.y[keep],
+        solid.x,
+        solid.y,
         (1.5, -0.5),
         mu=0.9,
         car_width=WIDTH,
@@ -286,22 +296,106 @@ def test_with_no_way_past_the_car_brakes_toward_the_side_it_was_passing_on() -> 
 
 def test_the_gap_beside_a_box_needs_the_track_width_not_an_underestimate() -> None:
     # A 1.4 m track, a box from 0.3 m right of the centre to the centre: the left gap is
-    # 0.7 m, ample for the car. A width estimate of 0.9 m (what a corner's inner-wall
+    # 0.7 m, ample for the car. A width estimate of 0.76 m (what a corner's inner-wall
     # circle gives) leaves no candidate in it; the track's own width does.
     sxy = solids((3.0, -0.3, 0.3, 0.3), half=0.7)
-    narrow = plan(sxy, half=0.45)
+    narrow = plan(sxy, half=0.38)
     assert narrow is not None and narrow.side == "none"
     p = plan(sxy, half=0.7)
     assert p is not None and p.side == "left" and 0.3 < p.offset < 0.7 - RADIUS + 1e-9
 
 
-def test_a_line_is_kept_half_a_voxel_off_the_voxel_centres() -> None:
+def test_lines_are_checked_against_the_returns_not_the_voxel_centres() -> None:
     # A box whose left face is at y = -0.151, the driver's line at -0.01: the car's right
     # side (-0.16) would scrape the face. The face's returns fall into voxels centred at
-    # y = -0.225, 0.215 m from the line: clear by half the car plus 5 cm, as first built,
-    # blocked by half the car plus half a 0.15 m voxel, which moves the car left of it.
-    sxy = solids((3.0, -0.6, 0.3, 0.449))
-    assert clearance(0.15) == pytest.approx(0.075) and clearance(0.02) == MIN_CLEARANCE
-    assert plan(sxy, target=(1.5, -0.01), clear_by=MIN_CLEARANCE) is None
-    p = plan(sxy, target=(1.5, -0.01))
-    assert p is not None and p.side == "left" and p.offset - WIDTH / 2 > -0.151 + 0.05
+    # y = -0.225, 0.215 m from the line: clear of the centres by half the car plus 5 cm.
+    # The returns themselves block the line, which moves the car left of the face.
+    assert plan(solids((3.0, -0.6, 0.3, 0.449), centres=True), target=(1.5, -0.01)) is None
+    p = plan(solids((3.0, -0.6, 0.3, 0.449)), target=(1.5, -0.01))
+    assert p is not None and p.side == "left" and p.offset - WIDTH / 2 > -0.151 + CLEARANCE
+
+
+def test_thinned_returns_keep_one_per_spacing_of_surface_and_pass_the_same_way() -> None:
+    # A wall sampled every 5 mm, a gap, another wall: one return per 4 cm walked, the
+    # first of each, and the first after the gap.
+    x = np.concatenate((np.arange(0.0, 1.0, 0.005), np.arange(2.0, 2.2, 0.005)))
+    y = np.zeros_like(x)
+    keep = thin_returns(x, y, 0.04)
+    kept = x[keep]
+    assert kept[0] == 0.0 and bool(np.isclose(kept, 2.0).any())
+    gaps = np.diff(kept)
+    assert float(gaps[gaps < 0.5].max()) <= 0.04 + 0.005 + 1e-9
+    assert 30 <= int(keep.sum()) <= 35
+    assert thin_returns(np.zeros(1), np.zeros(1), 0.04).tolist() == [True]
+    # The planner decides the same on a box scene with every return or the thinned ones.
+    sxy = solids((3.0, -0.35, 0.3, 0.5))
+    thin = thin_returns(sxy[:, 0], sxy[:, 1], RETURN_SPACING)
+    assert int(thin.sum()) < sxy.shape[0] // 2
+    full, thinned = plan(sxy), plan(sxy[thin])
+    assert full is not None and thinned is not None and full.side == thinned.side
+    assert thinned.offset == pytest.approx(full.offset, abs=0.03)
+    assert thinned.blocked_at == pytest.approx(full.blocked_at, abs=0.1)
+
+
+def _arc_line(radius: float, length: float = 4.0) -> FloatArray:
+    """A centre line bending left with ``radius`` from the car, every 0.5 m."""
+    phi = np.arange(0.0, length / radius, 0.5 / radius)
+    return np.column_stack((radius * np.sin(phi), radius * (1.0 - np.cos(phi))))
+
+
+def test_turning_is_the_shifted_lines_signed_curvature() -> None:
+    c = _arc_line(5.0)
+    line = resample(c[:, 0], c[:, 1], 4.0)
+    assert line is not None
+    mid = slice(10, -10)  # away from the ends, where the heading is one-sided
+    assert turning(line, 0.0)[mid] == pytest.approx(0.2, rel=0.05)
+    assert turning(line, 1.0)[mid] == pytest.approx(0.25, rel=0.05)  # inside: R 4
+    assert turning(line, -1.0)[mid] == pytest.approx(1 / 6, rel=0.05)  # outside: R 6
+    mirrored = resample(c[:, 0], -c[:, 1], 4.0)
+    assert mirrored is not None and turning(mirrored, 0.0)[mid] == pytest.approx(-0.2, rel=0.05)
+
+
+def test_a_pass_on_a_bends_inside_is_slower_than_one_outside() -> None:
+    # A left bend of radius 4 m, 2.4 m wide, a box across its middle from 0.3 m right to
+    # 0.3 m left of the centre, 2.5 m ahead: either gap is wide enough. Moving to the
+    # inside adds the move's arc to the bend's; moving out takes it off.
+    r, half = 4.0, 1.2
+    c = _arc_line(r, 6.0)
+    phi = np.linspace(0.0, 6.0 / r, 400)
+    walls = [
+        np.column_stack(((r + s * half) * np.sin(phi), r - (r + s * half) * np.cos(phi)))
+        for s in (-1.0, 1.0)
+    ]
+    a = 2.5 / r
+    box = [
+        (r + d) * np.array([np.sin(a), 0.0]) + np.array([0.0, r - (r + d) * np.cos(a)])
+        for d in np.linspace(-0.3, 0.3, 25)
+    ]
+    sxy = np.vstack([*walls, np.array(box)])
+
+    def pass_on(keep: str) -> Pass:
+        p = plan_pass(
+            c[:, 0],
+            c[:, 1],
+            sxy[:, 0],
+            sxy[:, 1],
+            (1.0, 0.12),
+            mu=0.9,
+            car_width=WIDTH,
+            horizon=5.0,
+            grip=0.75,
+            stop_margin=0.45,
+            half_width=half,
+            front=0.0,
+            clear_by=CLEAR,
+            keep=keep,
+        )
+        assert p is not None and p.side == keep
+        return p
+
+    inside, outside = pass_on("left"), pass_on("right")
+    assert inside.offset > 0.3 and outside.offset < -0.3
+    assert inside.speed < outside.speed
+    # The inside pass: no faster than the bend at its offset plus the move allows.
+    lateral = 0.75 * 0.9 * G
+    assert inside.speed <= math.sqrt(lateral / (1.0 / (r - inside.offset))) + 1e-6

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from carctl.params import BoxingParams
-from carctl.pipeline.voxels import MIN_VOXEL_SIZE, statistical_outliers, subsample, voxelise
+from carctl.pipeline.voxels import (
+    MIN_VOXEL_SIZE,
+    in_voxels,
+    statistical_outliers,
+    subsample,
+    voxelise,
+)
 from tests.recognition_scenes import segment
 
 ALL = BoxingParams(lidar_point_percentage=1.0)
@@ -93,3 +99,22 @@ def test_invalid_points_and_zero_size() -> None:
     v = voxelise(x, y, BoxingParams(lidar_point_percentage=1.0, voxel_size=0.0))
     assert v.n == 2
     assert v.size == MIN_VOXEL_SIZE
+
+
+def test_in_voxels_maps_each_point_to_the_voxel_it_was_counted_in() -> None:
+    rng = np.random.default_rng(7)
+    xy = rng.uniform(-3.0, 3.0, (300, 2))
+    v = voxelise(xy[:, 0], xy[:, 1], ALL)
+    everything = in_voxels(v, np.ones(v.n, dtype=np.bool_), xy[:, 0], xy[:, 1])
+    assert bool(everything.all())  # negative cells and cell borders included
+    # Only the voxels asked for: the points within half an edge of their centres.
+    keep = v.counts >= 2
+    inside = in_voxels(v, keep, xy[:, 0], xy[:, 1])
+    half = v.size / 2.0
+    near = (np.abs(xy[:, None, 0] - v.x[keep][None, :]) < half) & (
+        np.abs(xy[:, None, 1] - v.y[keep][None, :]) < half
+    )
+    assert inside.tolist() == near.any(axis=1).tolist()
+    assert int(inside.sum()) == int(v.counts[keep].sum())
+    assert not bool(in_voxels(v, np.zeros(v.n, dtype=np.bool_), xy[:, 0], xy[:, 1]).any())
+    assert in_voxels(v, keep, np.zeros(0), np.zeros(0)).shape == (0,)

@@ -6,16 +6,17 @@ neither, so its target jumped and the car had to crawl; and a box standing near 
 falls into the wall's cluster (DBSCAN joins anything within ``cluster_epsilon``), so it is
 never an "obstacle" to begin with. Here the test is geometric and ignores the labels: the
 candidate lines are the track centre traced ahead (which follows bends), shifted sideways
-by a range of offsets; a line is blocked where any solid voxel — wall, wall piece or
-obstacle, noise excluded — comes within half the car plus half a voxel. While the
+by a range of offsets; a line is blocked where a return in a solid voxel — wall, wall
+piece or obstacle, noise excluded — comes within half the car plus 5 cm. The returns, not
+the voxel centres: those lie up to half a voxel edge off the surface. While the
 driver's own line (the one through its target) is clear for the look-ahead, nothing
 changes. When it is blocked, the target moves to the middle of the nearest clear band of
 offsets (the gap's centre) and the speed is what the sideways move into the band needs:
-an arc that shifts Δy over the distance s asks 2 Δy v² / s² of lateral grip. A pass keeps
-to the side it started on (the driver remembers it): past a box in the middle of the
-track both gaps are about as near the driver's line, and the choice would flip from scan
-to scan. Where no line is clear, the car stops before the obstacle, aiming along the side
-it was passing on.
+an arc that shifts Δy over the distance s asks 2 Δy v² / s² of lateral grip, on top of
+the bend's own where the move is toward its inside. A pass keeps to the side it started
+on (the driver remembers it): past a box in the middle of the track both gaps are about
+as near the driver's line, and the choice would flip from scan to scan. Where no line is
+clear, the car stops before the obstacle, aiming along the side it was passing on.
 """
 
 from __future__ import annotations
@@ -32,25 +33,23 @@ from carctl.pipeline.voxels import BoolArray
 STEP = 0.1
 """m between the points of a candidate line (a voxel cannot slip between two of them)."""
 
-MIN_CLEARANCE = 0.05
-"""m kept at least between the car's side and a voxel centre, however fine the voxels."""
+RETURN_SPACING = 0.04
+"""m of surface between the returns the planner tests lines against (see ``thin_returns``)."""
 
-
-def clearance(voxel_size: float) -> float:
-    """m kept between the car's side and a voxel centre: half the voxel's edge.
-
-    The returns in a voxel lie up to half its edge from its centre across a line running
-    along the grid (up to half its diagonal across one at 45°), so a line clear of voxel
-    centres by less can touch the surface itself. With 5 cm, as first built, a line whose
-    car side passed 2 cm from a 0.15 m voxel's centre was clear while the box's face lay
-    in the car's path (Spielberg, placement 4: the box hit at 8.7 m/s).
-    """
-    return max(MIN_CLEARANCE, 0.5 * voxel_size)
+CLEARANCE = 0.05
+"""m kept between the car's side and a return: the returns are where the surface is (to a
+centimetre or two of range noise), so a little on top of the car's half width suffices."""
 
 
 MAX_OFFSET = 1.5
 OFFSET_STEP = 0.02
 """Candidate offsets from the track centre, m: at most ±1.5 m, and within the walls."""
+
+CURVATURE_BASE = 1.0
+"""m of line a pass line's curvature is measured over."""
+
+PASS_BRAKE_SHARE = 0.5
+"""Share of the pass's lateral grip it plans to brake with for a tighter part ahead."""
 
 MIN_SHIFT_DISTANCE = 0.3
 """m: the shortest distance a sideways move is spread over when computing its speed."""
@@ -117,8 +116,8 @@ def blocked_bands(
     line: Line, sx: FloatArray, sy: FloatArray, radius: float, offsets: FloatArray
 ) -> FloatArray:
     """For each offset, the arc length at which that shifted line is first blocked (inf
-    when clear). A voxel at along-distance a and lateral l from a centre point blocks the
-    offsets within sqrt(r² − a²) of l there — so every (point, voxel) pair near each other
+    when clear). A return at along-distance a and lateral l from a centre point blocks the
+    offsets within sqrt(r² − a²) of l there — so every (point, return) pair near each other
     gives one interval, and the offsets are tested against all intervals at once."""
     first = np.full(offsets.shape[0], np.inf)
     if sx.shape[0] == 0:
@@ -126,15 +125,33 @@ def blocked_bands(
     dx = sx[None, :] - line.x[:, None]
     dy = sy[None, :] - line.y[:, None]
     along = dx * line.tx[:, None] + dy * line.ty[:, None]
-    near = np.abs(along) < radius
-    m_idx, v_idx = np.nonzero(near)
+    m_idx, v_idx = np.nonzero(np.abs(along) < radius)
     if m_idx.shape[0] == 0:
         return first
     lateral = dx[m_idx, v_idx] * line.nx[m_idx] + dy[m_idx, v_idx] * line.ny[m_idx]
     half = np.sqrt(radius * radius - along[m_idx, v_idx] ** 2)
+    # Most pairs are a wall beside the line, blocking offsets beyond the candidates' span:
+    # drop them before testing every offset against every interval.
+    useful = (lateral + half > float(offsets.min())) & (lateral - half < float(offsets.max()))
+    lateral, half, s_pair = lateral[useful], half[useful], line.s[m_idx[useful]]
     hit = np.abs(offsets[:, None] - lateral[None, :]) < half[None, :]
-    s_at = np.where(hit, line.s[m_idx][None, :], np.inf)
-    return np.asarray(s_at.min(axis=1), dtype=np.float64)
+    s_at = np.where(hit, s_pair[None, :], np.inf)
+    return np.asarray(s_at.min(axis=1, initial=np.inf), dtype=np.float64)
+
+
+def thin_returns(x: FloatArray, y: FloatArray, spacing: float) -> BoolArray:
+    """Mask keeping one return per ``spacing`` of surface, walking the scan in beam order.
+
+    Near the car the beams fall 1 cm apart on a wall; every pair of them costs the line
+    test as much as a voxel does, yet a line that passes two returns 4 cm apart by the
+    clearance passes the surface between them by all but a millimetre of it.
+    """
+    n = x.shape[0]
+    if n < 2:
+        return np.ones(n, dtype=np.bool_)
+    walked = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    bucket = np.floor(walked / spacing)
+    return np.asarray(np.concatenate(([True], bucket[1:] != bucket[:-1])), dtype=np.bool_)
 
 
 def chord_block(
@@ -180,8 +197,8 @@ def plan_pass(
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
     The driver's way is the chord from the car to its target, then the line parallel to
-    the centre through the target; a line is blocked where a voxel centre comes within
-    half the car plus ``clear_by`` (see ``clearance``). ``front`` is the bumper's x in the
+    the centre through the target; a line is blocked where a return comes within half the
+    car plus ``clear_by`` (``CLEARANCE``). ``front`` is the bumper's x in the
     car frame: what stands beside or behind it is being passed, not run into. Candidates
     stay within ``half_width`` (half the track's width at the car) less the car's half and
     the clearance: a line beyond a wall meets no voxel and would look clear. ``keep``
@@ -230,8 +247,7 @@ def plan_pass(
             # band needs no sideways move, whatever the target's last centimetres ask.
             shift = float(_band_distance(lo[band : band + 1], hi[band : band + 1], car_offset)[0])
             spread = max(blocked_at, MIN_SHIFT_DISTANCE)
-            # One arc reaches Δy = s² / (2 R) over s; the line's own curvature does the rest.
-            speed = math.inf if shift < 1e-3 else spread * math.sqrt(grip * a / (2.0 * shift))
+            speed = _pass_speed(line, chosen, chosen - car_offset, shift, spread, grip * a)
             side = "left" if chosen > own else "right"
             return Pass(side, chosen, blocked_at, math.inf, point, speed)
     # No band usable (offsets always holds at least the centre line, 0 ≤ limit): the
@@ -247,6 +263,42 @@ def plan_pass(
     offset = float(offsets[best])
     k = min(k_t, int(np.searchsorted(line.s, free)))
     return Pass("none", offset, blocked_at, free, _point(line, k, offset), math.sqrt(2 * a * room))
+
+
+def turning(line: Line, offset: float) -> FloatArray:
+    """Signed curvature (1/m, left > 0) of ``line`` shifted ``offset`` left, at its points.
+
+    The heading is differenced over ``CURVATURE_BASE``: the traced centre bends only at
+    its points, 0.5 m apart, so the resampled line's own neighbours give spikes. A line
+    on a bend's inside turns tighter than the centre, one outside wider.
+    """
+    heading = np.unwrap(np.arctan2(line.ty, line.tx))
+    base = 0.5 * CURVATURE_BASE
+    ahead = np.interp(line.s + base, line.s, heading)
+    behind = np.interp(line.s - base, line.s, heading)
+    length = np.minimum(line.s + base, line.s[-1]) - np.maximum(line.s - base, line.s[0])
+    k = (ahead - behind) / np.maximum(length, STEP)
+    return np.asarray(k / np.maximum(1.0 - k * offset, 0.1), dtype=np.float64)
+
+
+def _pass_speed(
+    line: Line, offset: float, towards: float, shift: float, spread: float, lateral: float
+) -> float:
+    """The speed at which the car can move ``shift`` sideways (toward the sign of
+    ``towards``) over ``spread`` and follow the line at ``offset`` there, with ``lateral``
+    m/s² of grip: one arc reaches Δy = s² / (2 R) over s, and its curvature adds to the
+    line's own where both turn the same way (into a bend's inside) — the centre line's
+    curvature alone, which the speed law knows, undersells a pass on the inside. Farther
+    ahead the car may still brake to what the line asks there."""
+    k_shift = 0.0 if shift < 1e-3 else math.copysign(2.0 * shift / spread**2, towards)
+    near = line.s <= spread
+    if not bool(near.any()):
+        return math.inf
+    k = np.abs(turning(line, offset)[near] + k_shift)
+    if float(k.max()) < 1e-6:
+        return math.inf
+    v2 = lateral / np.maximum(k, 1e-6) + 2.0 * PASS_BRAKE_SHARE * lateral * line.s[near]
+    return float(math.sqrt(float(v2.min())))
 
 
 def _on_side(offsets: FloatArray, own: float, keep: str) -> BoolArray:

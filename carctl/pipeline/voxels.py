@@ -110,3 +110,21 @@ def voxelise(x: FloatArray, y: FloatArray, params: BoxingParams) -> Voxels:
     cx = (cells // span + x0 + 0.5) * size
     cy = (cells % span + y0 + 0.5) * size
     return Voxels(cx.astype(np.float64), cy.astype(np.float64), counts, scores, size)
+
+
+def in_voxels(v: Voxels, keep: BoolArray, x: FloatArray, y: FloatArray) -> BoolArray:
+    """Mask of the points (x, y) that fall into the voxels of ``v`` selected by ``keep``.
+
+    The cells are found as ``voxelise`` finds them (a centre lies half a cell inside its
+    own), so a point maps to the voxel it was counted in.
+    """
+    if not bool(keep.any()) or x.shape[0] == 0:
+        return np.zeros(x.shape[0], dtype=np.bool_)
+    vx = np.floor(v.x[keep] / v.size).astype(np.int64)
+    vy = np.floor(v.y[keep] / v.size).astype(np.int64)
+    px = np.floor(x / v.size).astype(np.int64)
+    py = np.floor(y / v.size).astype(np.int64)
+    x0, y0 = min(int(vx.min()), int(px.min())), min(int(vy.min()), int(py.min()))
+    span = max(int(vy.max()), int(py.max())) - y0 + 1
+    inside = np.isin((px - x0) * span + (py - y0), (vx - x0) * span + (vy - y0))
+    return np.asarray(inside, dtype=np.bool_)

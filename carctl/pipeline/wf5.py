@@ -18,7 +18,13 @@ from carctl.config import CarConfig
 from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
-from carctl.pipeline.avoidance import Pass, clearance, plan_pass
+from carctl.pipeline.avoidance import (
+    CLEARANCE,
+    RETURN_SPACING,
+    Pass,
+    plan_pass,
+    thin_returns,
+)
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace_centre
@@ -27,6 +33,7 @@ from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.recognition import Recognition, recognise, solid_voxels
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
+from carctl.pipeline.voxels import in_voxels
 from carctl.pipeline.walls import Walls, split_walls
 
 TURN_GRIP = 0.75
@@ -199,18 +206,23 @@ def _thin(x: FloatArray, y: FloatArray) -> list[list[float]]:
     return np.column_stack((x[::step], y[::step])).tolist()  # type: ignore[no-any-return]
 
 
-def solid_points(rec: Recognition) -> Points:
-    """The recognition's solid voxel centres as points (for the free-distance term).
+def solid_points(rec: Recognition, points: Points) -> Points:
+    """The returns in the recognition's solid voxels (for the free-distance term and the
+    obstacle planner).
 
-    Within ``SPECK_RANGE`` a surface returns several beams per voxel (a 0.15 m voxel at
-    2 m spans 17 beams of 0.25°); a voxel of one return there is a speck — dust, a grazed
-    edge — that DBSCAN joined to the wall next to it, not something to brake for.
+    The returns themselves, not the voxel centres: a return lies up to half a voxel edge
+    from its centre (7.5 cm at 0.15 m), so a line clear of every centre by the clearance
+    could still take the car's side into a box face (Spielberg, placement 4: a face 0.15 m
+    off the driver's line, its centres 0.22 m off, hit at 8.7 m/s). Within
+    ``SPECK_RANGE`` a surface returns several beams per voxel (a 0.15 m voxel at 2 m spans
+    17 beams of 0.25°); a voxel of one return there is a speck — dust, a grazed edge —
+    that DBSCAN joined to the wall next to it, not something to brake for.
     """
     v = rec.voxels
     near = np.hypot(v.x, v.y) < SPECK_RANGE
     keep = solid_voxels(rec) & ~(near & (v.counts < 2))
-    x, y = v.x[keep], v.y[keep]
-    return Points(x, y, np.arctan2(y, x), np.hypot(x, y))
+    inside = in_voxels(v, keep, points.x, points.y)
+    return Points(points.x[inside], points.y[inside], points.angles[inside], points.ranges[inside])
 
 
 def walls_of(rec: Recognition) -> Walls:
@@ -278,13 +290,14 @@ class Wf5Driver:
         passing: Pass | None = None
         # With the chain running, what stands ahead is its solid voxels: a spurious return
         # or a dust speck is noise to DBSCAN, not a wall to brake for or to steer round.
-        ahead = points if rec is None else solid_points(rec)
+        ahead = points if rec is None else solid_points(rec, points)
         if p.use_obstacle_avoidance and rec is not None:
+            thin = thin_returns(ahead.x, ahead.y, RETURN_SPACING)
             passing = plan_pass(
                 preview.x,
                 preview.y,
-                ahead.x,
-                ahead.y,
+                ahead.x[thin],
+                ahead.y[thin],
                 (tx, ty),
                 mu=mu,
                 car_width=self._car.width,
@@ -297,7 +310,7 @@ class Wf5Driver:
                 half_width=max(half_track_width(curve.left, curve.right), preview.half_width),
                 front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
                 keep=self._pass_side if scan.stamp - self._pass_stamp <= PASS_MEMORY_S else "",
-                clear_by=clearance(params.boxing.voxel_size),
+                clear_by=CLEARANCE,
             )
             if passing is not None:
                 tx, ty = passing.target
