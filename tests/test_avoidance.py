@@ -64,10 +64,13 @@ def plan(
     half: float = 1.0,
     keep: str = "",
     clear_by: float = CLEAR,
+    centre: FloatArray | None = None,
 ) -> Pass | None:
+    """The planner on a straight centre line along x (or ``centre``, an (n, 2) array)."""
+    cx, cy = (CENTRE_X, CENTRE_Y) if centre is None else (centre[:, 0], centre[:, 1])
     return plan_pass(
-        CENTRE_X,
-        CENTRE_Y,
+        cx,
+        cy,
         sxy[:, 0],
         sxy[:, 1],
         target,
@@ -374,22 +377,7 @@ def test_a_pass_on_a_bends_inside_is_slower_than_one_outside() -> None:
     sxy = np.vstack([*walls, np.array(box)])
 
     def pass_on(keep: str) -> Pass:
-        p = plan_pass(
-            c[:, 0],
-            c[:, 1],
-            sxy[:, 0],
-            sxy[:, 1],
-            (1.0, 0.12),
-            mu=0.9,
-            car_width=WIDTH,
-            horizon=5.0,
-            grip=0.75,
-            stop_margin=0.45,
-            half_width=half,
-            front=0.0,
-            clear_by=CLEAR,
-            keep=keep,
-        )
+        p = plan(sxy, target=(1.0, 0.12), half=half, keep=keep, centre=c)
         assert p is not None and p.side == keep
         return p
 
