@@ -134,9 +134,22 @@ def blocked_bands(
     # drop them before testing every offset against every interval.
     useful = (lateral + half > float(offsets.min())) & (lateral - half < float(offsets.max()))
     lateral, half, s_pair = lateral[useful], half[useful], line.s[m_idx[useful]]
-    hit = np.abs(offsets[:, None] - lateral[None, :]) < half[None, :]
-    s_at = np.where(hit, s_pair[None, :], np.inf)
-    return np.asarray(s_at.min(axis=1, initial=np.inf), dtype=np.float64)
+    # Each interval covers a run of the sorted offsets (a few dozen at most): take the
+    # smallest arc length per offset over the runs, rather than testing every offset
+    # against every interval.
+    order = np.argsort(offsets, kind="stable")
+    sorted_offsets = offsets[order]
+    lo = np.searchsorted(sorted_offsets, lateral - half, side="right")
+    hi = np.searchsorted(sorted_offsets, lateral + half, side="left")
+    width = int((hi - lo).max(initial=0))
+    if width <= 0:
+        return first
+    idx = lo[:, None] + np.arange(width)[None, :]
+    inside = idx < hi[:, None]
+    best = np.full(offsets.shape[0], np.inf)
+    np.minimum.at(best, idx[inside], np.broadcast_to(s_pair[:, None], idx.shape)[inside])
+    first[order] = best
+    return first
 
 
 def thin_returns(x: FloatArray, y: FloatArray, spacing: float) -> BoolArray:
