@@ -31,7 +31,7 @@ from carctl.pipeline import physics
 from carctl.pipeline.voxels import BoolArray
 
 STEP = 0.1
-"""m between the points of a candidate line (a voxel cannot slip between two of them)."""
+"""m between the points of a candidate line (a box face cannot slip between two of them)."""
 
 RETURN_SPACING = 0.04
 """m of surface between the returns the planner tests lines against (see ``thin_returns``)."""
@@ -118,7 +118,7 @@ def blocked_bands(
     """For each offset, the arc length at which that shifted line is first blocked (inf
     when clear). A return at along-distance a and lateral l from a centre point blocks the
     offsets within sqrt(r² − a²) of l there — so every (point, return) pair near each other
-    gives one interval, and the offsets are tested against all intervals at once."""
+    gives one interval, which covers a run of the sorted offsets."""
     first = np.full(offsets.shape[0], np.inf)
     if sx.shape[0] == 0:
         return first
@@ -134,9 +134,8 @@ def blocked_bands(
     # drop them before testing every offset against every interval.
     useful = (lateral + half > float(offsets.min())) & (lateral - half < float(offsets.max()))
     lateral, half, s_pair = lateral[useful], half[useful], line.s[m_idx[useful]]
-    # Each interval covers a run of the sorted offsets (a few dozen at most): take the
-    # smallest arc length per offset over the runs, rather than testing every offset
-    # against every interval.
+    # The smallest arc length per offset over the runs (a few dozen offsets each), rather
+    # than every offset tested against every interval: 1.0 → 0.28 ms on a wide case.
     order = np.argsort(offsets, kind="stable")
     sorted_offsets = offsets[order]
     lo = np.searchsorted(sorted_offsets, lateral - half, side="right")
@@ -214,7 +213,7 @@ def plan_pass(
     car plus ``clear_by`` (``CLEARANCE``). ``front`` is the bumper's x in the
     car frame: what stands beside or behind it is being passed, not run into. Candidates
     stay within ``half_width`` (half the track's width at the car) less the car's half and
-    the clearance: a line beyond a wall meets no voxel and would look clear. ``keep``
+    the clearance: a line beyond a wall meets no return and would look clear. ``keep``
     ("left" or "right") is the side the car is already passing on: a gap there wins over a
     nearer one on the other side, so a box in the middle of the track, whose two gaps are
     about as near the driver's line, is not passed left and right on alternate scans. With
