@@ -36,8 +36,8 @@ from tests.scangen import cast, polyline
 
 CFG = Config()
 WIDTH = CFG.car.width
-CLEAR = CLEARANCE
-RADIUS = WIDTH / 2 + CLEAR
+
+RADIUS = WIDTH / 2 + CLEARANCE
 CENTRE_X = np.arange(0.0, 8.01, 0.5)
 CENTRE_Y = np.zeros_like(CENTRE_X)
 
@@ -63,7 +63,6 @@ def plan(
     target: tuple[float, float] = (1.5, 0.0),
     half: float = 1.0,
     keep: str = "",
-    clear_by: float = CLEAR,
     centre: FloatArray | None = None,
 ) -> Pass | None:
     """The planner on a straight centre line along x (or ``centre``, an (n, 2) array)."""
@@ -82,7 +81,6 @@ def plan(
         half_width=half,
         front=0.0,
         keep=keep,
-        clear_by=clear_by,
     )
 
 
@@ -276,7 +274,6 @@ def test_a_car_already_in_the_gap_is_not_slowed_to_reach_its_middle() -> None:
         stop_margin=0.45,
         half_width=1.0,
         front=0.0,
-        clear_by=CLEAR,
     )
     assert p is not None and p.side == "left" and p.speed == math.inf
 

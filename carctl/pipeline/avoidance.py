@@ -203,14 +203,13 @@ def plan_pass(
     stop_margin: float,
     half_width: float,
     front: float,
-    clear_by: float,
     keep: str = "",
 ) -> Pass | None:
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
     The driver's way is the chord from the car to its target, then the line parallel to
     the centre through the target; a line is blocked where a return comes within half the
-    car plus ``clear_by`` (``CLEARANCE``). ``front`` is the bumper's x in the
+    car plus ``CLEARANCE``. ``front`` is the bumper's x in the
     car frame: what stands beside or behind it is being passed, not run into. Candidates
     stay within ``half_width`` (half the track's width at the car) less the car's half and
     the clearance: a line beyond a wall meets no return and would look clear. ``keep``
@@ -228,7 +227,7 @@ def plan_pass(
     if int(np.count_nonzero(ahead)) < 2:
         return None
     line = Line(line.x[ahead], line.y[ahead], line.s[ahead], line.tx[ahead], line.ty[ahead])
-    radius = car_width / 2.0 + clear_by
+    radius = car_width / 2.0 + CLEARANCE
     k_t, own = _offset_at(line, *target)
     limit = min(MAX_OFFSET, max(0.0, half_width - radius))
     offsets = np.arange(-limit, limit + 1e-9, OFFSET_STEP)

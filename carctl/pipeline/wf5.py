@@ -19,7 +19,6 @@ from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
 from carctl.pipeline.avoidance import (
-    CLEARANCE,
     RETURN_SPACING,
     Pass,
     plan_pass,
@@ -288,8 +287,9 @@ class Wf5Driver:
         preview = trace_centre(walls)
         probe.mark("preview")
         passing: Pass | None = None
-        # With the chain running, what stands ahead is its solid voxels: a spurious return
-        # or a dust speck is noise to DBSCAN, not a wall to brake for or to steer round.
+        # With the chain running, what stands ahead is the returns in its solid voxels: a
+        # spurious return or a dust speck is noise to DBSCAN, not a wall to brake for or to
+        # steer round.
         ahead = points if rec is None else solid_points(rec, points)
         if p.use_obstacle_avoidance and rec is not None:
             thin = thin_returns(ahead.x, ahead.y, RETURN_SPACING)
@@ -310,7 +310,6 @@ class Wf5Driver:
                 half_width=max(half_track_width(curve.left, curve.right), preview.half_width),
                 front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
                 keep=self._pass_side if scan.stamp - self._pass_stamp <= PASS_MEMORY_S else "",
-                clear_by=CLEARANCE,
             )
             if passing is not None:
                 tx, ty = passing.target
