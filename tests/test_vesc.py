@@ -9,7 +9,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from carctl.clock import MonotonicClock
@@ -245,14 +245,91 @@ def test_bit_flips_never_yield_a_wrong_frame(items: list[bytes], data: st.DataOb
 
 
 @settings(max_examples=200)
-@given(st.lists(payloads, min_size=1, max_size=4), st.data())
-def test_truncation_then_resync(items: list[bytes], data: st.DataObject) -> None:
+@given(st.lists(payloads, min_size=1, max_size=4), st.integers(0, 4 * 606))  # 4 longest frames
+@example(items=[b"\x00", b"F"], cut=10)  # b"F" completed by the next frame's 02 03 header
+def test_truncation_then_resync(items: list[bytes], cut: int) -> None:
     stream = b"".join(codec.encode_frame(p) for p in items)
-    cut = data.draw(st.integers(0, len(stream)))
+    cut %= len(stream) + 1
     got = codec.FrameDecoder().feed(stream[:cut] + codec.encode_frame(b"\x00ok") + RESYNC_PAD)
     assert got[-1] == b"\x00ok"
     for p in got[:-1]:
         assert p in items
+
+
+def test_frame_cut_short_by_a_borrowed_header_keeps_the_next_frame() -> None:
+    # The CRC of b"F" is 28 02, so "02 01 46 28" cut after its first CRC byte takes the
+    # next frame's "02 03" as its CRC low byte and END: both frames must come out.
+    assert codec.crc16(b"F") == 0x2802
+    nxt = codec.encode_frame(b"\x00ok")
+    stream = codec.encode_frame(b"\x00") + codec.encode_frame(b"F")[:4] + nxt
+    dec = codec.FrameDecoder()
+    assert dec.feed(stream) == [b"\x00", b"F", b"\x00ok"]
+    assert dec.stats == codec.DecoderStats(frames=3, crc_errors=0, garbage_bytes=0)
+    # and in step after it: the following frame and the pad's garbage are counted as such
+    assert dec.feed(codec.encode_frame(b"\x04") + RESYNC_PAD) == [b"\x04"]
+    assert dec.stats == codec.DecoderStats(frames=4, crc_errors=0, garbage_bytes=len(RESYNC_PAD))
+
+
+def test_overlapping_frame_is_not_waited_for() -> None:
+    # With only the next frame's first two bytes in, b"F" comes out at once: the decoder
+    # never holds a valid frame back for an overlap that may still be arriving.
+    dec = codec.FrameDecoder()
+    assert dec.feed(codec.encode_frame(b"F")[:4] + codec.encode_frame(b"\x00ok")[:2]) == [b"F"]
+
+
+def test_lost_end_byte_before_a_long_frame_keeps_the_long_frame() -> None:
+    # A long frame's start byte 03 is also the END value, so a frame whose END byte was lost
+    # ends on it and is accepted; the long frame starting there must still be decoded.
+    long_payload = bytes(range(256)) + b"long frame"
+    stream = codec.encode_frame(b"\x04")[:-1] + codec.encode_frame(long_payload)
+    dec = codec.FrameDecoder()
+    assert dec.feed(stream) == [b"\x04", long_payload]
+    assert dec.stats == codec.DecoderStats(frames=2, crc_errors=0, garbage_bytes=0)
+
+
+BACK_TO_BACK = [
+    codec.get_values(),
+    b"F",  # CRC 28 02: a start byte in the CRC
+    b"\x04\x00z",  # CRC 03 1D
+    codec.alive(),
+    codec.set_rpm(4614),
+    bytes(range(256)) + bytes(44),  # a long frame
+    # 64-byte frames: the long frame (length 02 3b) that the first one's END byte heads ends
+    # on the last one's END byte, 575 bytes on; only its CRC tells it from a frame
+    *[bytes(58) + bytes((k,)) for k in range(10)],
+    codec.encode_fw_version(FW5),
+    codec.encode_values(sample_values(), FW5),
+]
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 10_000])
+def test_back_to_back_frames_decode_exactly(chunk: int) -> None:
+    stream = b"".join(codec.encode_frame(p) for p in BACK_TO_BACK)
+    dec = codec.FrameDecoder()
+    got: list[bytes] = []
+    for pos in range(0, len(stream), chunk):
+        got += dec.feed(stream[pos : pos + chunk])
+    assert got == BACK_TO_BACK
+    assert dec.stats == codec.DecoderStats(frames=len(BACK_TO_BACK), crc_errors=0, garbage_bytes=0)
+
+
+def test_valid_frame_overlapping_an_in_step_stream_is_ignored() -> None:
+    # Build three frames so that the END byte of the first heads a valid long frame (03 02 01
+    # ... crc 03) that runs into the third: the stream is in step, so that is chance.
+    first, second = codec.encode_frame(b"\x04"), codec.encode_frame(b"\x05")
+    head = bytes((codec.LONG_START,)) + (600).to_bytes(2, "big")  # the third frame's header
+    body = bytes(range(256)) * 2
+    covered = second[2:] + head + body[:506]  # the chance frame's payload, 0x0201 bytes
+    assert len(covered) == 0x0201
+    third_payload = body[:506] + codec.crc16(covered).to_bytes(2, "big") + b"\x03"
+    third_payload += bytes(600 - len(third_payload))
+    third = codec.encode_frame(third_payload)
+    assert third.startswith(head)
+    stream = first + second + third
+    assert codec.FrameDecoder().feed(stream[len(first) - 1 :])[0] == covered
+    dec = codec.FrameDecoder()
+    assert dec.feed(stream) == [b"\x04", b"\x05", third_payload]
+    assert dec.stats == codec.DecoderStats(frames=3, crc_errors=0, garbage_bytes=0)
 
 
 def test_oversized_length_is_skipped() -> None:

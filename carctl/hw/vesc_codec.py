@@ -45,7 +45,12 @@ class FrameDecoder:
     """Incremental frame decoder that resynchronises after garbage.
 
     On any inconsistency (bad length, CRC, end byte) it skips one byte and searches for the
-    next start byte, so a valid frame following junk is never lost. Never raises on input.
+    next start byte, so a valid frame following junk is not lost. A frame cut short can still
+    pass by borrowing its last CRC or END byte from the next frame's header, which puts the
+    decoder out of step; so where no valid frame follows an accepted one, a valid frame that
+    starts in its last three bytes is decoded next. Only a frame already complete in the buffer
+    counts: the END byte always reads as a long-frame start, and waiting for that length would
+    hold back every frame. Never raises on input.
     """
 
     def __init__(self, max_payload: int = DEFAULT_MAX_PAYLOAD) -> None:
@@ -62,6 +67,12 @@ class FrameDecoder:
         out: list[bytes] = []
         i = 0
         n = len(buf)
+        # `last` is where the frame accepted last ends. A valid frame starts there when the
+        # stream is in step, so finding none there is the sign of an overlap: each way of
+        # finding none checks `i == last` first (a header cut short cannot hide a complete
+        # overlap), and the frames' own path pays nothing for it.
+        last = -1
+        mx = self._max
         stats = self.stats
         while i < n:
             start = buf[i]
@@ -74,16 +85,25 @@ class FrameDecoder:
                     break
                 length, header = (buf[i + 1] << 8) | buf[i + 2], 3
             else:
+                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
+                    i = j
+                    continue
                 nxt = _next_start(buf, i + 1)
                 stats.garbage_bytes += nxt - i
                 i = nxt
                 continue
-            if length == 0 or length > self._max:
+            if length == 0 or length > mx:
+                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
+                    i = j
+                    continue
                 stats.garbage_bytes += 1
                 i += 1
                 continue
             total = header + length + 3
             if n - i < total:
+                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
+                    i = j
+                    continue
                 break
             p = i + header
             payload = bytes(buf[p : p + length])
@@ -92,12 +112,41 @@ class FrameDecoder:
                 out.append(payload)
                 stats.frames += 1
                 i += total
+                last = i
             else:
+                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
+                    i = j
+                    continue
                 stats.crc_errors += 1
                 stats.garbage_bytes += 1
                 i += 1
         del buf[:i]
         return out
+
+
+def _overlapping(buf: bytearray, e: int, n: int, max_payload: int) -> int:
+    """Start of a complete, valid frame among the 3 bytes before ``e`` (a frame's CRC and
+    END bytes), or -1; the same checks as ``FrameDecoder.feed``, without touching stats."""
+    if n - e < 3:
+        return -1  # the shortest frame from e - 3 ends at e + 3
+    for j in range(e - 3, e):
+        start = buf[j]
+        if start == SHORT_START:
+            length, header = buf[j + 1], 2
+        elif start == LONG_START:
+            length, header = (buf[j + 1] << 8) | buf[j + 2], 3
+        else:
+            continue
+        p = j + header
+        end = p + length + 3
+        if (
+            0 < length <= max_payload
+            and end <= n
+            and buf[end - 1] == END
+            and crc16(bytes(buf[p : end - 3])) == (buf[end - 3] << 8) | buf[end - 2]
+        ):
+            return j
+    return -1
 
 
 def _next_start(buf: bytearray, i: int) -> int:
