@@ -14,16 +14,20 @@ from carctl.pipeline import physics, wf5
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import Circle, fit_circle
 from carctl.pipeline.curve import CurveDirection, analyse_curve, detect_curve, trace_centre
-from carctl.pipeline.points import scan_to_points
+from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.recognition import recognise
 from carctl.pipeline.registry import make_driver
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target
 from carctl.pipeline.walls import Walls, split_walls
 from carctl.pipeline.wf5 import (
+    ARC_CHOICES,
+    FREE_DISTANCE_MARGIN,
     Wf5Driver,
     checked_target,
+    clear_steering,
     free_distance,
     predicted_distance,
+    speed_floor,
     steering_bound,
 )
 from tests import scangen as g
@@ -293,6 +297,44 @@ def test_free_distance_follows_the_steered_arc() -> None:
     along = free_distance(pts, 1.0 / 5.0, 0.15)
     assert 2.0 < straight < 3.5  # the outer wall of the curve straight ahead
     assert along > 2.0 * straight  # the arc of the curve itself stays clear
+
+
+def _points(x: list[float], y: list[float]) -> Points:
+    px, py = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    return Points(px, py, np.arctan2(py, px), np.hypot(px, py))
+
+
+def test_a_blocked_steered_arc_gives_way_to_the_nearest_clear_one() -> None:
+    # A post 1 m ahead, 5 cm left: the straight arc meets it. Of the arcs clear of it for
+    # 1.5 m, the one nearest straight on is taken: to the right, its next step toward
+    # straight blocked.
+    wheelbase, half, bound, need = 0.325, 0.18, 0.5, 1.5
+    post = _points([1.0], [0.05])
+    assert clear_steering(_points([3.0], [0.0]), 0.0, bound, wheelbase, half, need) == 0.0
+    chosen = clear_steering(post, 0.0, bound, wheelbase, half, need)
+    assert chosen < 0.0
+    assert free_distance(post, math.tan(chosen) / wheelbase, half) >= need
+    nearer = chosen + 2.0 * bound / (ARC_CHOICES - 1)
+    assert free_distance(post, math.tan(nearer) / wheelbase, half) < need
+    # A wall across the way: no arc is clear, the one running clear the farthest is taken.
+    ys = np.linspace(-3.0, 3.0, 121).tolist()
+    wall = _points([0.8] * len(ys), ys)
+    blocked = clear_steering(wall, 0.0, bound, wheelbase, half, need)
+    straight = free_distance(wall, 0.0, half)
+    assert free_distance(wall, math.tan(blocked) / wheelbase, half) > straight
+    assert abs(blocked) == pytest.approx(bound)
+
+
+def test_the_speed_floor_yields_to_a_return_close_ahead_only_with_avoidance() -> None:
+    a = 0.9 * 9.81
+    plain, avoiding = WallFollowingParams(), WallFollowingParams(use_obstacle_avoidance=True)
+    assert speed_floor(plain, 0.25, a) == (plain.min_speed, "min_speed")
+    assert speed_floor(avoiding, math.inf, a) == (avoiding.min_speed, "min_speed")
+    assert speed_floor(avoiding, 1.0, a) == (avoiding.min_speed, "min_speed")
+    floor, why = speed_floor(avoiding, 0.25, a)
+    assert why == "free_distance"
+    assert floor == pytest.approx(math.sqrt(2 * a * (0.25 - FREE_DISTANCE_MARGIN)))
+    assert speed_floor(avoiding, 0.1, a) == (0.0, "free_distance")
 
 
 def test_single_wall_keeps_its_distance() -> None:

@@ -1,9 +1,9 @@
 """Wall following 5 (ALGORITHMS.md section 4, seed section 7.3): the main driver.
 
-Stateless per scan apart from the steering PID: points, walls, circles, curve ahead,
-predicted point, target, steering, and the physical speed law (corner speed, braking point,
-free distance). Each speed term has a name; the one that binds is reported so the HUD can
-show why the car goes as fast as it does.
+Stateless per scan apart from the steering PID and a pass's side: points, walls, circles,
+curve ahead, predicted point, target, steering, and the physical speed law (corner speed,
+braking point, free distance). Each speed term has a name; the one that binds is reported
+so the HUD can show why the car goes as fast as it does.
 """
 
 from __future__ import annotations
@@ -193,6 +193,50 @@ def free_distance(points: Points, curvature: float, half_width: float) -> float:
     return float(abs(radius) * phi[hit].min()) if hit.any() else math.inf
 
 
+ARC_CHOICES = 25
+"""Steering angles tried, across the allowed range, when the steered arc meets a return."""
+
+ARC_CLEARANCE = 0.03
+"""m kept between the car's side and a return on the arc it steers near a box."""
+
+
+def clear_steering(
+    points: Points, steering: float, bound: float, wheelbase: float, half: float, need: float
+) -> float:
+    """``steering`` if its arc is clear of every return for ``need`` m, else the clear
+    angle within ``bound`` nearest it, else the angle whose arc runs clear the farthest.
+
+    The planner's lines follow a centre traced through the walls, which fails to start or
+    jumps by half a gap where a box joins a wall's points; the arc the car steers is the
+    one it sweeps, whatever the lines said. Traced on Spielberg placements 4 and 9: slowed
+    to 1.1–1.7 m/s beside a box, the target flipped between the gap and the driver's line
+    scan by scan, and the car steered into the box's corner."""
+    free = free_distance(points, math.tan(steering) / wheelbase, half)
+    if free >= need or bound <= 0.0:
+        return steering
+    angles = np.linspace(-bound, bound, ARC_CHOICES)
+    frees = np.array([free_distance(points, math.tan(a) / wheelbase, half) for a in angles])
+    ok = frees >= need
+    if bool(ok.any()):
+        return float(angles[ok][np.argmin(np.abs(angles[ok] - steering))])
+    best = int(np.argmax(frees))
+    return float(angles[best]) if float(frees[best]) > free else steering
+
+
+def speed_floor(p: WallFollowingParams, free: float, a: float) -> tuple[float, str]:
+    """``min_speed`` and its name, or with obstacle avoidance on the speed that stops the
+    car ``FREE_DISTANCE_MARGIN`` short of the first return ``free`` m along its steered
+    path where that is lower: at the floor the car ran into a box it was steering round
+    too slowly to clear. Only that close: the braking margin on top would stop the car for
+    good before every box it passes near, and a stopped car stays stuck."""
+    floor = min(p.min_speed, p.max_speed)
+    if p.use_obstacle_avoidance and math.isfinite(free):
+        creep = math.sqrt(2.0 * a * max(0.0, free - FREE_DISTANCE_MARGIN))
+        if creep < floor:
+            return creep, "free_distance"
+    return floor, "min_speed"
+
+
 def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: float) -> float:
     """The steering magnitude allowed at ``speed``: the §2 limit, floored, hardware-capped."""
     hardware = min(math.radians(p.max_steering_angle), car.max_steering_angle)
@@ -313,14 +357,23 @@ class Wf5Driver:
             )
             if passing is not None:
                 tx, ty = passing.target
+                self._pass_stamp = scan.stamp
                 if passing.side != "none":
-                    self._pass_side, self._pass_stamp = passing.side, scan.stamp
+                    self._pass_side = passing.side
         probe.mark("avoidance")
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0
         raw = self._pid.step(error, scan.stamp, p.pid_p, p.pid_i, p.pid_d, p.anti_windup)
         bound = steering_bound(p, self._car, speed_now, TURN_GRIP * mu)
         steering = max(-bound, min(bound, raw))
+        if passing is not None or scan.stamp - self._pass_stamp <= PASS_MEMORY_S:
+            # Near a box only (in a plain bend at speed the steered arc meets the outer
+            # wall within the braking distance, and the line is the driver's to choose):
+            # clear for as far as the free-distance term needs to allow the present speed.
+            brake = max(mu, 1e-3) * physics.G
+            need = speed_now**2 / (2.0 * brake) + p.brake_safety_margin + FREE_DISTANCE_MARGIN
+            half = self._car.width / 2.0 + ARC_CLEARANCE
+            steering = clear_steering(ahead, steering, bound, self._car.wheelbase, half, need)
         probe.mark("steering")
         # A way past is one more speed term, under the friction circle like the others:
         # braking hard for a box while turning at the limit spins the car into it. With no
@@ -438,11 +491,12 @@ class Wf5Driver:
             ratio = target_distance / distance
             if ratio < EMERGENCY_RATIO:
                 terms["emergency"] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
-            curvature = math.tan(steering) / wheelbase
-            free = free_distance(points, curvature, self._car.width / 2.0)
-            if math.isfinite(free):
-                room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
-                terms["free_distance"] = math.sqrt(2.0 * a * room)
+        free = math.inf  # along the steered arc: for this term and the floor
+        if p.emergency_slowdown or p.use_obstacle_avoidance:
+            free = free_distance(points, math.tan(steering) / wheelbase, self._car.width / 2.0)
+        if p.emergency_slowdown and math.isfinite(free):
+            room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
+            terms["free_distance"] = math.sqrt(2.0 * a * room)
         if math.isfinite(obstacle):
             terms["obstacle"] = obstacle
         limited_by = min(terms, key=terms.__getitem__)
@@ -454,9 +508,9 @@ class Wf5Driver:
                 speed, limited_by = v0 - loss * SCAN_PERIOD, limited_by + "+grip"
             elif speed > v0 + gain * SCAN_PERIOD:
                 speed, limited_by = v0 + gain * SCAN_PERIOD, limited_by + "+grip"
-        floor = min(p.min_speed, p.max_speed)
+        floor, why = speed_floor(p, free, a)
         if speed < floor:
-            speed, limited_by = floor, "min_speed"
+            speed, limited_by = floor, why
         return SpeedDecision(speed, limited_by, terms)
 
     @staticmethod
