@@ -202,7 +202,8 @@ class WallFollowingParams(ParamGroup):
     max_speed: float = param(9.0, "Speed never exceeded", ge=0.0, le=20.0, step=0.1, unit="m/s")
     min_speed: float = param(
         1.5,
-        "Speed never undercut while driving (the seed's floor)",
+        "Speed never undercut while driving (the seed's floor); with obstacle avoidance it "
+        "yields to what stops the car 0.2 m short of a return on its steered path",
         ge=0.0,
         le=5.0,
         step=0.1,
