@@ -68,83 +68,77 @@ class FrameDecoder:
         i = 0
         n = len(buf)
         # `last` is where the frame accepted last ends. A valid frame starts there when the
-        # stream is in step, so finding none there is the sign of an overlap: each way of
-        # finding none checks `i == last` first (a header cut short cannot hide a complete
-        # overlap), and the frames' own path pays nothing for it.
+        # stream is in step, so finding none there is the sign of an overlap (a header cut
+        # short cannot hide a complete one), and the frames' own path pays nothing for it.
         last = -1
         mx = self._max
         stats = self.stats
         while i < n:
-            start = buf[i]
-            if start == SHORT_START:
-                if n - i < 2:
-                    break
-                length, header = buf[i + 1], 2
-            elif start == LONG_START:
-                if n - i < 3:
-                    break
-                length, header = (buf[i + 1] << 8) | buf[i + 2], 3
-            else:
-                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
-                    i = j
-                    continue
-                nxt = _next_start(buf, i + 1)
-                stats.garbage_bytes += nxt - i
-                i = nxt
-                continue
-            if length == 0 or length > mx:
-                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
-                    i = j
-                    continue
-                stats.garbage_bytes += 1
-                i += 1
-                continue
-            total = header + length + 3
-            if n - i < total:
-                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
-                    i = j
-                    continue
-                break
-            p = i + header
-            payload = bytes(buf[p : p + length])
-            crc = (buf[p + length] << 8) | buf[p + length + 1]
-            if buf[i + total - 1] == END and crc16(payload) == crc:
-                out.append(payload)
+            total = _frame_at(buf, i, n, mx)
+            if total > 0:
+                header = 2 if buf[i] == SHORT_START else 3
+                out.append(bytes(buf[i + header : i + total - 3]))
                 stats.frames += 1
                 i += total
                 last = i
+                continue
+            if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
+                i = j
+            elif total == _NOT_START:
+                nxt = _next_start(buf, i + 1)
+                stats.garbage_bytes += nxt - i
+                i = nxt
+            elif total == _INCOMPLETE:
+                break
             else:
-                if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
-                    i = j
-                    continue
-                stats.crc_errors += 1
+                if total == _BAD_FRAME:
+                    stats.crc_errors += 1
                 stats.garbage_bytes += 1
                 i += 1
         del buf[:i]
         return out
 
 
+_NOT_START = -1
+_INCOMPLETE = -2
+_BAD_LENGTH = -3
+_BAD_FRAME = -4
+
+
+def _frame_at(buf: bytearray, i: int, n: int, max_payload: int) -> int:
+    """Length of the complete, valid frame starting at ``i`` (start byte to END byte), or
+    why there is none: not a start byte, too few bytes yet, a length out of range, or a
+    CRC or END byte that fails."""
+    start = buf[i]
+    if start == SHORT_START:
+        if n - i < 2:
+            return _INCOMPLETE
+        length, header = buf[i + 1], 2
+    elif start == LONG_START:
+        if n - i < 3:
+            return _INCOMPLETE
+        length, header = (buf[i + 1] << 8) | buf[i + 2], 3
+    else:
+        return _NOT_START
+    if length == 0 or length > max_payload:
+        return _BAD_LENGTH
+    total = header + length + 3
+    if n - i < total:
+        return _INCOMPLETE
+    p = i + header
+    crc = (buf[p + length] << 8) | buf[p + length + 1]
+    if buf[i + total - 1] != END or crc16(bytes(buf[p : p + length])) != crc:
+        return _BAD_FRAME
+    return total
+
+
 def _overlapping(buf: bytearray, e: int, n: int, max_payload: int) -> int:
     """Start of a complete, valid frame among the 3 bytes before ``e`` (a frame's CRC and
-    END bytes), or -1; the same checks as ``FrameDecoder.feed``, without touching stats."""
+    END bytes), or -1."""
     if n - e < 3:
         return -1  # the shortest frame from e - 3 ends at e + 3
     for j in range(e - 3, e):
-        start = buf[j]
-        if start == SHORT_START:
-            length, header = buf[j + 1], 2
-        elif start == LONG_START:
-            length, header = (buf[j + 1] << 8) | buf[j + 2], 3
-        else:
-            continue
-        p = j + header
-        end = p + length + 3
-        if (
-            0 < length <= max_payload
-            and end <= n
-            and buf[end - 1] == END
-            and crc16(bytes(buf[p : end - 3])) == (buf[end - 3] << 8) | buf[end - 2]
-        ):
+        if _frame_at(buf, j, n, max_payload) > 0:
             return j
     return -1
 
