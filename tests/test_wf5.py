@@ -14,7 +14,7 @@ from carctl.pipeline import physics, wf5
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import Circle, fit_circle
 from carctl.pipeline.curve import CurveDirection, analyse_curve, detect_curve, trace_centre
-from carctl.pipeline.points import Points, scan_to_points
+from carctl.pipeline.points import scan_to_points
 from carctl.pipeline.recognition import recognise
 from carctl.pipeline.registry import make_driver
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target
@@ -31,6 +31,7 @@ from carctl.pipeline.wf5 import (
     steering_bound,
 )
 from tests import scangen as g
+from tests.recognition_scenes import points, segment
 
 P = WallFollowingParams()
 
@@ -299,26 +300,20 @@ def test_free_distance_follows_the_steered_arc() -> None:
     assert along > 2.0 * straight  # the arc of the curve itself stays clear
 
 
-def _points(x: list[float], y: list[float]) -> Points:
-    px, py = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    return Points(px, py, np.arctan2(py, px), np.hypot(px, py))
-
-
 def test_a_blocked_steered_arc_gives_way_to_the_nearest_clear_one() -> None:
     # A post 1 m ahead, 5 cm left: the straight arc meets it. Of the arcs clear of it for
     # 1.5 m, the one nearest straight on is taken: to the right, its next step toward
     # straight blocked.
     wheelbase, half, bound, need = 0.325, 0.18, 0.5, 1.5
-    post = _points([1.0], [0.05])
-    assert clear_steering(_points([3.0], [0.0]), 0.0, bound, wheelbase, half, need) == 0.0
+    post = points(np.array([[1.0, 0.05]]))
+    assert clear_steering(points(np.array([[3.0, 0.0]])), 0.0, bound, wheelbase, half, need) == 0.0
     chosen = clear_steering(post, 0.0, bound, wheelbase, half, need)
     assert chosen < 0.0
     assert free_distance(post, math.tan(chosen) / wheelbase, half) >= need
     nearer = chosen + 2.0 * bound / (ARC_CHOICES - 1)
     assert free_distance(post, math.tan(nearer) / wheelbase, half) < need
     # A wall across the way: no arc is clear, the one running clear the farthest is taken.
-    ys = np.linspace(-3.0, 3.0, 121).tolist()
-    wall = _points([0.8] * len(ys), ys)
+    wall = points(segment(0.8, -3.0, 0.8, 3.0))
     blocked = clear_steering(wall, 0.0, bound, wheelbase, half, need)
     straight = free_distance(wall, 0.0, half)
     assert free_distance(wall, math.tan(blocked) / wheelbase, half) > straight
