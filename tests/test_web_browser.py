@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from carctl.web.api import flat_values
 from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing, open_page
 from tests.hud_fixtures import TOKEN, Hud, publish_forever, running_hud
 
@@ -86,6 +87,30 @@ async def test_hud_loads_updates_and_tunes(tmp_path: Path) -> None:
         assert "20" in (await page.text_content("#toast") or "")  # the reason: ≤ 20
         assert hud.store.current.wall_following.max_speed == value  # nothing applied
         await box_shows(page, value)
+
+
+async def test_slider_stays_put_when_the_reply_overtakes_the_echo(tmp_path: Path) -> None:
+    """The server replies to a change at once and echoes it with the hub's next round; on a
+    slow hub the reply comes first, and the slider must not jump back to the value the last
+    echo carried (this made the test above flaky)."""
+    async with hud_page(tmp_path, TOKEN) as (hud, page):
+        loop = asyncio.get_running_loop()
+        publish = hud.hub.publish_params
+
+        def slow_round(values: dict[str, Any], changed: dict[str, Any], source: str) -> None:
+            # Like the hub, a late round sends the newest values, not the ones of its time.
+            loop.call_later(0.4, lambda: publish(flat_values(hud.store.current), {}, source))
+
+        hud.hub.publish_params = slow_round  # type: ignore[method-assign]
+        await drag_slider(page, 0.2)
+        shown = float(await page.input_value(SLIDER))
+        seen = set()
+        for _ in range(40):  # 0.8 s: past the replies and the late echoes
+            seen.add(float(await page.input_value(SLIDER)))
+            await asyncio.sleep(0.02)
+        assert seen == {shown}
+        await eventually(lambda: hud.store.current.wall_following.max_speed == shown)
+        await box_shows(page, shown)
 
 
 async def test_hold_to_drive_beats_and_release_stops(tmp_path: Path) -> None:

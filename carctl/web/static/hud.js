@@ -91,8 +91,10 @@
     scan(m) { state.scan = m; state.dirtyScan = true; schedule(); },
     params(m) { onParams(m); },
     accepted(m) {
-      // The echo came first; once the last change of a control is confirmed, show the
-      // server's value (it may have been changed elsewhere meanwhile).
+      // The reply carries the values the server applied and may overtake their echo (the
+      // hub sends that with its next round): take them, so that once the last change of a
+      // control is confirmed it shows the server's value, not an older echo.
+      if (m.values && typeof m.values === "object") Object.assign(state.values, m.values);
       const name = pendingIds.get(m.id);
       pendingIds.delete(m.id);
       if (name) applyServer(name);
