@@ -158,6 +158,12 @@ class WallFollowingParams(ParamGroup):
         "Steer through the free gap when something blocks the line ahead (takes the walls "
         "from the recognition chain, as use_voxel does)",
     )
+    obstacle_recovery: bool = param(
+        True,
+        "With use_obstacle_avoidance: once the car has stood 0.5 s before a block it found no "
+        "way past, back off up to 0.5 m at 0.5 m/s, turning the nose toward its target, and "
+        "try again (only after a stop it braked for, only while the path backed along is clear)",
+    )
     safety_wall_distance: float = param(
         0.3,
         "Clearance to the walls kept by target methods 1 and 2",

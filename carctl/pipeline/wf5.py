@@ -31,6 +31,7 @@ from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.recognition import Recognition, recognise, solid_voxels
+from carctl.pipeline.recovery import Recovery
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
 from carctl.pipeline.voxels import in_voxels
 from carctl.pipeline.walls import Walls, split_walls
@@ -291,10 +292,12 @@ class Wf5Driver:
         self.probe: Probe = NULL_PROBE
         self._pass_side = ""  # the side of the current pass, "" when none
         self._pass_stamp = -math.inf
+        self._recovery = Recovery(car)
 
     def reset(self) -> None:
         self._pid.reset()
         self._pass_side, self._pass_stamp = "", -math.inf
+        self._recovery.reset()
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         p = params.wall_following
@@ -401,10 +404,16 @@ class Wf5Driver:
             debug["obstacle_pass"] = passing.as_dict()
         if rec is not None:
             debug["recognition"] = rec  # a reference: the HUD thins it only if someone watches
-        probe.mark("debug")
-        return DriveRequest(
+        request = DriveRequest(
             decision.speed, steering, scan.stamp, decision.speed, decision.limited_by, debug
         )
+        if p.use_obstacle_avoidance and p.obstacle_recovery:
+            back = self._recovery.step(scan.stamp, state.speed, request, ty, ahead.x, ahead.y)
+            if back is not None:
+                self._pid.reset()  # its integral belongs to driving forward
+                request = back
+        probe.mark("debug")
+        return request
 
     def _target(
         self,

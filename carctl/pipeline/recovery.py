@@ -1,0 +1,165 @@
+"""Backing off a block the car found no way past (WF5 with ``use_obstacle_avoidance``).
+
+The planner stops the car short of a box it finds no line past, and a standing car stays
+stuck: every forward arc still meets the box or a wall. Traced on the seed track
+(placements 8, 22 and 26, the box at the exit of the second hairpin): the car comes out of
+the bend with its nose toward the outer wall, 0.4 m behind the box, and at full lock no
+forward arc clears both. A driver would back off and turn, and so does this: once the car
+has stood ``WAIT_S`` before the block, it backs up for ``BACK_S`` at ``BACK_SPEED`` with
+full lock away from the side its target lies on (backing up, that swings the nose toward
+it), then drives on; again if it stops again.
+
+Only after a stop the car braked for itself (it moved within ``ARMED_S``): a car put down
+in front of a box does not back off by surprise when the dead-man is pressed. And only
+while the path the body sweeps is clear of every return the LiDAR sees. It sees ±135°, so
+the ground straight behind the car is blind: the car backs over at most half a metre of
+the ground it has just driven across.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from carctl.config import CarConfig
+from carctl.messages import DriveRequest, FloatArray
+
+WAIT_S = 0.5
+"""s the car stands before the block before it backs off: the planner's stop is final,
+not a scan on which the gap flickered shut."""
+
+ARMED_S = 3.0
+"""s after the car last moved within which a stop counts as one it braked for itself."""
+
+BACK_S = 1.0
+BACK_SPEED = 0.5
+"""How long and how fast (m/s) the car backs off: at most 0.5 m, at walking pace; at full
+lock (0.56 m turning radius) that turns the car by up to 50°."""
+
+STILL = 0.1
+"""m/s below which the car stands."""
+
+MOVING = 0.2
+"""m/s above which the car moves (in either direction)."""
+
+STOP_CAUSES = ("obstacle", "free_distance")
+"""Speed terms whose zero is a block ahead (not the dead-man, not a missing wall)."""
+
+MARGIN = 0.05
+"""m kept between the body and a return on the path backed along."""
+
+PATH_STEP = 0.05
+"""m between the poses at which the body is tested along that path."""
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The body in the LiDAR frame, and the rear axle the car turns about.
+
+    The driver knows the car but not where the LiDAR sits on it, so the LiDAR is taken at
+    the front of the body above the front axle: the body then reaches ``length`` behind
+    it, 7.5 cm more than on the car of the report (LiDAR 0.2 m ahead of the centre of mass)."""
+
+    rear: float  # m, x of the back of the body (negative)
+    front: float  # m, x of the front of the body
+    half_width: float
+    axle: float  # m, x of the rear axle
+
+    @classmethod
+    def of(cls, car: CarConfig) -> Footprint:
+        return cls(-car.length, 0.0, car.width / 2.0, -car.wheelbase)
+
+
+def path_clear(
+    x: FloatArray,
+    y: FloatArray,
+    steering: float,
+    distance: float,
+    body: Footprint,
+    wheelbase: float,
+) -> bool:
+    """Whether the body, backing ``distance`` m along the arc ``steering`` gives (the rear
+    axle's path), keeps ``MARGIN`` from every return (x, y) in the LiDAR frame."""
+    if x.shape[0] == 0 or distance <= 0.0:
+        return True
+    k = math.tan(steering) / wheelbase
+    s = -np.arange(PATH_STEP, distance + 1e-9, PATH_STEP)  # negative: backwards
+    heading = k * s
+    # The rear axle's position after driving s along a circle of curvature k (straight
+    # when k is ~0), in the frame of the rear axle now.
+    if abs(k) < 1e-6:
+        px, py = s, np.zeros_like(s)
+    else:
+        px, py = np.sin(heading) / k, (1.0 - np.cos(heading)) / k
+    c, sn = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    dx = (x - body.axle)[None, :] - px[:, None]
+    dy = y[None, :] - py[:, None]
+    u = c * dx + sn * dy + body.axle  # back in a LiDAR frame, at each pose
+    v = -sn * dx + c * dy
+    inside = (
+        (u >= body.rear - MARGIN)
+        & (u <= body.front + MARGIN)
+        & (np.abs(v) <= body.half_width + MARGIN)
+    )
+    return not bool(inside.any())
+
+
+class Recovery:
+    """When to back off, and how; one per driver (it remembers the last stop)."""
+
+    def __init__(self, car: CarConfig) -> None:
+        self._car = car
+        self._body = Footprint.of(car)
+        self._moved_at = -math.inf
+        self._still_since: float | None = None
+        self._until = -math.inf
+        self._steering = 0.0
+
+    def reset(self) -> None:
+        self._moved_at, self._still_since, self._until = -math.inf, None, -math.inf
+
+    def step(
+        self,
+        stamp: float,
+        speed: float,
+        wanted: DriveRequest,
+        target_y: float,
+        x: FloatArray,
+        y: FloatArray,
+    ) -> DriveRequest | None:
+        """The request backing off, or ``None`` to drive as ``wanted``. ``speed`` is the
+        car's signed speed, ``x, y`` the returns that count as solid (LiDAR frame)."""
+        if abs(speed) > MOVING:
+            self._moved_at = stamp
+        if stamp < self._until:
+            left = (self._until - stamp) * BACK_SPEED
+            if path_clear(x, y, self._steering, left, self._body, self._car.wheelbase):
+                return self._request(stamp, wanted)
+            self._until = -math.inf  # something came into the way: stand
+            return None
+        self._until = -math.inf
+        blocked = (
+            wanted.speed < STILL
+            and abs(speed) < STILL
+            and wanted.limited_by.split("+")[0] in STOP_CAUSES
+            and stamp - self._moved_at <= ARMED_S
+        )
+        if not blocked:
+            self._still_since = None
+            return None
+        if self._still_since is None:
+            self._still_since = stamp
+        if stamp - self._still_since < WAIT_S:
+            return None
+        lock = math.copysign(self._car.max_steering_angle, target_y)
+        for steering in (-lock, 0.0):  # nose toward the target's side, else straight back
+            if path_clear(x, y, steering, BACK_S * BACK_SPEED, self._body, self._car.wheelbase):
+                self._steering, self._until, self._still_since = steering, stamp + BACK_S, None
+                return self._request(stamp, wanted)
+        return None
+
+    def _request(self, stamp: float, wanted: DriveRequest) -> DriveRequest:
+        debug = {**wanted.debug, "recovery": {"steering": self._steering, "until": self._until}}
+        return DriveRequest(-BACK_SPEED, self._steering, stamp, -BACK_SPEED, "recovery", debug)

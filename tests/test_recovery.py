@@ -1,0 +1,177 @@
+"""Backing off a block: the swept path, when the car backs off, and a stuck hairpin exit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carctl.config import Config
+from carctl.control import Controller
+from carctl.messages import DriveRequest
+from carctl.params import ParamStore
+from carctl.pipeline.recovery import (
+    BACK_S,
+    BACK_SPEED,
+    WAIT_S,
+    Footprint,
+    Recovery,
+    path_clear,
+)
+from carctl.pipeline.registry import make_driver
+from carctl.sim.obstacles import parse_obstacles
+from carctl.sim.runner import RunResult, SimSession, StackPilot, run_session
+from carctl.sim.track import load_track
+from carctl.sim.world import World
+
+CFG = Config()
+CAR = CFG.car
+BODY = Footprint.of(CAR)
+LOCK = CAR.max_steering_angle
+NONE = np.zeros(0)
+
+
+def pts(*xy: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array(xy, dtype=float).reshape(-1, 2)
+    return a[:, 0], a[:, 1]
+
+
+def test_the_footprint_lies_behind_the_lidar() -> None:
+    assert BODY.rear == -CAR.length and BODY.front == 0.0
+    assert BODY.half_width == CAR.width / 2.0 and BODY.axle == -CAR.wheelbase
+
+
+def test_path_clear_straight_back() -> None:
+    assert path_clear(NONE, NONE, 0.0, 0.5, BODY, CAR.wheelbase)
+    # A post 0.3 m behind the body: within 0.5 m of backing, not within 0.2 m.
+    x, y = pts((BODY.rear - 0.3, 0.0))
+    assert not path_clear(x, y, 0.0, 0.5, BODY, CAR.wheelbase)
+    assert path_clear(x, y, 0.0, 0.2, BODY, CAR.wheelbase)
+    # What stands ahead of the car or well beside it is not on the way back.
+    x, y = pts((0.2, 0.0), (-0.3, 0.5), (-0.3, -0.5))
+    assert path_clear(x, y, 0.0, 0.5, BODY, CAR.wheelbase)
+
+
+def test_backing_at_full_lock_sweeps_the_far_side_wide() -> None:
+    # Backing at full lock the car turns about a centre on the side its wheels point to
+    # (0.56 m from the rear axle), and the body's other side sweeps a wide arc: a post right
+    # of the rear half of the body is hit backing with the wheels left, not straight back
+    # or with the wheels right.
+    x, y = pts((BODY.rear + 0.05, -BODY.half_width - 0.1))
+    assert path_clear(x, y, 0.0, 0.5, BODY, CAR.wheelbase)
+    assert path_clear(x, y, -LOCK, 0.5, BODY, CAR.wheelbase)
+    assert not path_clear(x, y, LOCK, 0.5, BODY, CAR.wheelbase)
+    assert not path_clear(x, -y, -LOCK, 0.5, BODY, CAR.wheelbase)  # mirrored
+
+
+def stop(limited_by: str = "obstacle") -> DriveRequest:
+    return DriveRequest(0.0, 0.1, 0.0, 0.0, limited_by, {"target": [0.3, 0.4]})
+
+
+def drive(
+    rec: Recovery, t0: float, t1: float, wanted: DriveRequest | None = None
+) -> list[DriveRequest | None]:
+    """Scans every 25 ms from t0 to t1 with the car standing before a block."""
+    want = wanted or stop()
+    return [rec.step(float(t), 0.0, want, 0.4, NONE, NONE) for t in np.arange(t0, t1, 0.025)]
+
+
+def test_backs_off_after_standing_before_the_block() -> None:
+    rec = Recovery(CAR)
+    assert rec.step(0.0, 1.0, stop(), 0.4, NONE, NONE) is None  # still rolling
+    waiting = drive(rec, 0.1, 0.1 + WAIT_S - 0.03)
+    assert all(r is None for r in waiting)
+    backing = drive(rec, 0.1 + WAIT_S, 0.1 + WAIT_S + BACK_S - 0.03)
+    assert all(r is not None for r in backing)
+    first = backing[0]
+    assert first is not None and first.speed == -BACK_SPEED and first.limited_by == "recovery"
+    assert first.steering == -LOCK  # target on the left: wheels right, nose swings left
+    assert first.debug["recovery"]["steering"] == -LOCK
+    assert first.debug["target"] == [0.3, 0.4]  # the HUD still sees what the driver saw
+    # After BACK_S the driver drives again; standing again, it backs off again (the car
+    # moved while backing, so the next stop is one it braked for too).
+    after = rec.step(0.1 + WAIT_S + BACK_S + 0.01, -0.4, stop(), 0.4, NONE, NONE)
+    assert after is None
+    again = drive(rec, 0.2 + WAIT_S + BACK_S, 0.2 + 2 * WAIT_S + BACK_S + 0.05)
+    assert again[-1] is not None
+
+
+def test_the_nose_turns_to_a_target_on_the_right() -> None:
+    rec = Recovery(CAR)
+    rec.step(0.0, 1.0, stop(), -0.4, NONE, NONE)
+    out = [rec.step(t, 0.0, stop(), -0.4, NONE, NONE) for t in np.arange(0.1, 1.0, 0.025)]
+    backing = [r for r in out if r is not None]
+    assert backing and backing[0].steering == LOCK
+
+
+@pytest.mark.parametrize("cause", ["min_speed", "no walls", "max_speed", "corner"])
+def test_only_a_block_ahead_backs_the_car_off(cause: str) -> None:
+    rec = Recovery(CAR)
+    rec.step(0.0, 1.0, stop(cause), 0.4, NONE, NONE)
+    assert all(r is None for r in drive(rec, 0.1, 3.0, wanted=stop(cause)))
+
+
+def test_a_car_put_down_before_a_box_does_not_back_off() -> None:
+    rec = Recovery(CAR)  # never moved: the stop is not one it braked for
+    assert all(r is None for r in drive(rec, 0.0, 3.0))
+    rec = Recovery(CAR)
+    rec.step(0.0, 1.0, stop(), 0.4, NONE, NONE)
+    assert all(r is None for r in drive(rec, 3.1, 6.0))  # moved too long ago
+
+
+def test_a_blocked_path_back_is_not_taken() -> None:
+    wall = pts(*[(BODY.rear - 0.2, y) for y in np.arange(-1.0, 1.01, 0.04)])
+    rec = Recovery(CAR)
+    rec.step(0.0, 1.0, stop(), 0.4, NONE, NONE)
+    out = [rec.step(t, 0.0, stop(), 0.4, *wall) for t in np.arange(0.1, 2.0, 0.025)]
+    assert all(r is None for r in out)
+    # A post left of the body, which backing with the wheels right sweeps: straight back.
+    post = pts((BODY.rear + 0.05, BODY.half_width + 0.1))
+    rec = Recovery(CAR)
+    rec.step(0.0, 1.0, stop(), 0.4, NONE, NONE)
+    out = [rec.step(t, 0.0, stop(), 0.4, *post) for t in np.arange(0.1, 1.0, 0.025)]
+    backing = [r for r in out if r is not None]
+    assert backing and backing[0].steering == 0.0
+
+
+def test_backing_stops_when_something_comes_into_the_way() -> None:
+    rec = Recovery(CAR)
+    rec.step(0.0, 1.0, stop(), 0.4, NONE, NONE)
+    t = 0.1
+    while rec.step(t, 0.0, stop(), 0.4, NONE, NONE) is None:
+        t += 0.025
+    behind = pts(*[(BODY.rear - 0.15, y) for y in np.arange(-1.0, 1.01, 0.04)])
+    assert rec.step(t + 0.025, -0.3, stop(), 0.4, *behind) is None
+    # ... and it does not resume when the way clears: it stands, then decides anew.
+    assert rec.step(t + 0.05, -0.1, stop(), 0.4, NONE, NONE) is None
+
+
+def _hairpin_exit(recovery: bool) -> tuple[World, list[DriveRequest], RunResult]:
+    """The seed track's second hairpin with placement 8's box at its exit, the car rolling
+    at 1 m/s toward the box with its nose to the outer wall, 0.4 m behind the box: where
+    closed-loop laps stopped for good."""
+    track = load_track("seed")
+    world = World(track, CFG, obstacles=parse_obstacles("auto:4:8", track), seed=0)
+    world.vehicle.reset(-1.85, 11.93, -1.12)
+    world.vehicle.state.vx = 1.0
+    store = ParamStore()
+    store.set("wall_following.use_obstacle_avoidance", True)
+    store.set("wall_following.obstacle_recovery", recovery)
+    pilot = StackPilot(make_driver("wf5", CAR), store, Controller(CAR))
+    requests: list[DriveRequest] = []
+    pilot.on_step = lambda scan, est, req: requests.append(req)
+    session = SimSession(world, pilot, 1, track_name="seed", driver_name="wf5", max_sim_time=8.0)
+    return world, requests, run_session(session)
+
+
+def test_the_car_backs_out_of_a_hairpin_exit_it_cannot_pass() -> None:
+    world, requests, result = _hairpin_exit(recovery=True)
+    assert result.crashes == 0
+    assert any(r.limited_by == "recovery" for r in requests)
+    s, _ = world.track.progress(world.state.x, world.state.y)
+    assert s > 42.0  # past the box (s = 39.5 m)
+    world, requests, result = _hairpin_exit(recovery=False)
+    assert not any(r.limited_by == "recovery" for r in requests)
+    s, _ = world.track.progress(world.state.x, world.state.y)
+    assert s < 39.5 and math.hypot(world.state.vx, world.state.vy) < 0.05  # stands there
