@@ -120,33 +120,36 @@ def blocked_bands(
     offsets within sqrt(r² − a²) of l there — so every (point, return) pair near each other
     gives one interval, which covers a run of the sorted offsets."""
     first = np.full(offsets.shape[0], np.inf)
-    if sx.shape[0] == 0:
+    n_returns = sx.shape[0]
+    if n_returns == 0:
         return first
     dx = sx[None, :] - line.x[:, None]
     dy = sy[None, :] - line.y[:, None]
     along = dx * line.tx[:, None] + dy * line.ty[:, None]
-    m_idx, v_idx = np.nonzero(np.abs(along) < radius)
-    if m_idx.shape[0] == 0:
+    near = np.flatnonzero(np.abs(along) < radius)  # row-major: (point, return) pairs
+    if near.shape[0] == 0:
         return first
-    lateral = dx[m_idx, v_idx] * line.nx[m_idx] + dy[m_idx, v_idx] * line.ny[m_idx]
-    half = np.sqrt(radius * radius - along[m_idx, v_idx] ** 2)
-    # Most pairs are a wall beside the line, blocking offsets beyond the candidates' span:
-    # drop them before testing every offset against every interval.
-    useful = (lateral + half > float(offsets.min())) & (lateral - half < float(offsets.max()))
-    lateral, half, s_pair = lateral[useful], half[useful], line.s[m_idx[useful]]
-    # The smallest arc length per offset over the runs (a few dozen offsets each), rather
-    # than every offset tested against every interval: 1.0 → 0.28 ms on a wide case.
+    m_idx = near // n_returns
+    along_near = along.ravel()[near]
+    lateral = dx.ravel()[near] * line.nx[m_idx] + dy.ravel()[near] * line.ny[m_idx]
+    half = np.sqrt(radius * radius - along_near**2)
     order = np.argsort(offsets, kind="stable")
     sorted_offsets = offsets[order]
     lo = np.searchsorted(sorted_offsets, lateral - half, side="right")
     hi = np.searchsorted(sorted_offsets, lateral + half, side="left")
-    width = int((hi - lo).max(initial=0))
-    if width <= 0:
+    # Most pairs are a wall beside the line, covering no candidate offset: drop them.
+    useful = hi > lo
+    if not bool(useful.any()):
         return first
-    idx = lo[:, None] + np.arange(width)[None, :]
-    inside = idx < hi[:, None]
-    best = np.full(offsets.shape[0], np.inf)
-    np.minimum.at(best, idx[inside], np.broadcast_to(s_pair[:, None], idx.shape)[inside])
+    m_idx, lo, hi = m_idx[useful], lo[useful], hi[useful]
+    # Which offsets each centre point's intervals cover, as a difference array summed
+    # along the offsets (a few thousand cells), rather than an offset-by-interval scatter
+    # of the minimum: 0.27 → 0.14 ms with offsets across ±1 m.
+    n_points, width = line.x.shape[0], offsets.shape[0] + 1
+    steps = np.bincount(m_idx * width + lo, minlength=n_points * width)
+    steps -= np.bincount(m_idx * width + hi, minlength=n_points * width)
+    covered = np.cumsum(steps.reshape(n_points, width), axis=1)[:, :-1] > 0
+    best = np.where(covered, line.s[:, None], np.inf).min(axis=0)
     first[order] = best
     return first
 
