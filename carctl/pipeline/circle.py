@@ -50,10 +50,12 @@ class Circle:
 INVALID_CIRCLE = Circle(0.0, 0.0, HUGE_RADIUS, valid=False)
 
 
-def _line_fallback(x: FloatArray, y: FloatArray, mx: float, my: float) -> Circle:
-    """A straight wall: principal axis through the centroid, centre far behind the wall."""
-    dx, dy = x - mx, y - my
-    sxx, syy, sxy = float(dx @ dx), float(dy @ dy), float(dx @ dy)
+def _line_fallback(mx: float, my: float, sxx: float, syy: float, sxy: float) -> Circle:
+    """A straight wall: principal axis through the centroid, centre far behind the wall.
+
+    ``sxx``, ``syy``, ``sxy`` are the sums of the centred coordinates' products, which the
+    fit has already computed.
+    """
     theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
     nx, ny = -math.sin(theta), math.cos(theta)
     if nx * (0.0 - mx) + ny * (0.0 - my) > 0.0:  # normal must point away from the car
@@ -66,12 +68,15 @@ def fit_circle(x: FloatArray, y: FloatArray, min_points: int = MIN_POINTS) -> Ci
     n = int(x.shape[0])
     if n < max(3, min_points):
         return INVALID_CIRCLE
-    mx, my = float(x.mean()), float(y.mean())
+    # sum / n is what mean() computes, without its per-call overhead (a scan fits a dozen
+    # circles to a few dozen points each, where that overhead is most of the cost).
+    mx, my = float(x.sum()) / n, float(y.sum()) / n
     xi, yi = x - mx, y - my
     zi = xi * xi + yi * yi
-    mxx = float(xi @ xi) / n
-    myy = float(yi @ yi) / n
-    mxy = float(xi @ yi) / n
+    sxx, syy, sxy = float(xi @ xi), float(yi @ yi), float(xi @ yi)
+    mxx = sxx / n
+    myy = syy / n
+    mxy = sxy / n
     mxz = float(xi @ zi) / n
     myz = float(yi @ zi) / n
     mzz = float(zi @ zi) / n
@@ -104,13 +109,13 @@ def fit_circle(x: FloatArray, y: FloatArray, min_points: int = MIN_POINTS) -> Ci
     scale = math.sqrt(mz)
     # Relative to the spread of the points, a tiny determinant means (nearly) collinear.
     if abs(det) < 1e-9 * scale**4:
-        return _line_fallback(x, y, mx, my)
+        return _line_fallback(mx, my, sxx, syy, sxy)
     ux = (mxz * (myy - root) - myz * mxy) / (2.0 * det)
     uy = (myz * (mxx - root) - mxz * mxy) / (2.0 * det)
     r2 = ux * ux + uy * uy + mz - 2.0 * root
     if not (math.isfinite(ux) and math.isfinite(uy) and r2 > 0.0):
-        return _line_fallback(x, y, mx, my)
+        return _line_fallback(mx, my, sxx, syy, sxy)
     r = math.sqrt(r2)
     if r > HUGE_RADIUS:
-        return _line_fallback(x, y, mx, my)
+        return _line_fallback(mx, my, sxx, syy, sxy)
     return Circle(ux + mx, uy + my, r)
