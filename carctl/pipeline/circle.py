@@ -68,18 +68,19 @@ def fit_circle(x: FloatArray, y: FloatArray, min_points: int = MIN_POINTS) -> Ci
     n = int(x.shape[0])
     if n < max(3, min_points):
         return INVALID_CIRCLE
-    # sum / n is what mean() computes, without its per-call overhead (a scan fits a dozen
-    # circles to a few dozen points each, where that overhead is most of the cost).
+    # sum / n is what mean() computes, and ``a.dot(b)`` what ``a @ b`` does, without their
+    # per-call overhead (a scan fits a dozen circles to a few dozen points each, where
+    # that overhead is most of the cost).
     mx, my = float(x.sum()) / n, float(y.sum()) / n
     xi, yi = x - mx, y - my
     zi = xi * xi + yi * yi
-    sxx, syy, sxy = float(xi @ xi), float(yi @ yi), float(xi @ yi)
+    sxx, syy, sxy = float(xi.dot(xi)), float(yi.dot(yi)), float(xi.dot(yi))
     mxx = sxx / n
     myy = syy / n
     mxy = sxy / n
-    mxz = float(xi @ zi) / n
-    myz = float(yi @ zi) / n
-    mzz = float(zi @ zi) / n
+    mxz = float(xi.dot(zi)) / n
+    myz = float(yi.dot(zi)) / n
+    mzz = float(zi.dot(zi)) / n
     mz = mxx + myy
     if mz < 1e-12:  # all points coincide
         return Circle(mx, my, HUGE_RADIUS, valid=False)
