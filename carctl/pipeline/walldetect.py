@@ -272,21 +272,27 @@ def _bumps(
     return out
 
 
-def _behind(ob: Obstacle, wall: Wall, margin: float) -> bool:
+def _sight(wall: Wall) -> tuple[FloatArray, FloatArray]:
+    """Bearing and range of each voxel of ``wall``, what ``_behind`` tests obstacles
+    against (once per wall, not once per obstacle)."""
+    return np.arctan2(wall.y, wall.x), np.hypot(wall.x, wall.y)
+
+
+def _behind(ob: Obstacle, sight: tuple[FloatArray, FloatArray], margin: float) -> bool:
     """True when the wall runs past both sides of the obstacle's bearing, nearer the car.
 
-    The wall's range is interpolated over bearing between its voxels, so a reflective
-    section (whose own beams come back long) still hides what appears behind it. An
-    obstacle at a bearing the wall does not cover, such as just past a curve entry, is
-    never behind it.
+    ``sight`` is the wall's ``_sight``. The wall's range is interpolated over bearing
+    between its voxels, so a reflective section (whose own beams come back long) still
+    hides what appears behind it. An obstacle at a bearing the wall does not cover, such
+    as just past a curve entry, is never behind it.
     """
-    if wall.n < 2:
+    angles, ranges = sight
+    if angles.shape[0] < 2:
         return False
-    angles = np.arctan2(wall.y, wall.x)
     bearing = math.atan2(ob.cy, ob.cx)
     if not float(angles[0]) < bearing < float(angles[-1]):
         return False
-    wall_range = float(np.interp(bearing, angles, np.hypot(wall.x, wall.y)))
+    wall_range = float(np.interp(bearing, angles, ranges))
     return math.hypot(ob.cx, ob.cy) > wall_range + margin
 
 
@@ -329,15 +335,17 @@ def detect_walls(
     link = max(eps, NEIGHBOUR * voxel_size)
     others.extend(_small_objects(x, y, labels, density, link, params.small_object_min_returns))
     # Nearest clusters first, so a wall grows outward and each join refines its circle.
-    others.sort(key=lambda m: float(np.min(np.hypot(x[m], y[m]))))
+    reach = np.hypot(x, y)
+    others.sort(key=lambda m: float(reach[m].min()))
     obstacle_masks: list[BoolArray] = []
     predict = params.use_prediction_for_walls or params.use_prediction_for_obstacles
     thr = params.distance_from_circle_threshold
     for m in others:
         side = ROLE_OBSTACLE
         if predict:
+            xm, ym = x[m], y[m]
             on_circle = {
-                r: int((_circle_distance(x[m], y[m], circ) <= thr).sum()) if circ.valid else 0
+                r: int((_circle_distance(xm, ym, circ) <= thr).sum()) if circ.valid else 0
                 for r, circ in circles.items()
             }
             n_left, n_right = on_circle[ROLE_LEFT], on_circle[ROLE_RIGHT]
@@ -367,11 +375,12 @@ def detect_walls(
         walls[role] = Wall(x[idx], y[idx], plain[role]) if idx.shape[0] else NO_WALL
     obstacles: list[Obstacle] = []
     half = 0.5 * voxel_size
+    sights = [_sight(w) for w in walls.values()] if obstacle_masks else []
     for m in obstacle_masks:
         ob = _obstacle(x[m], y[m], half)
         if ob.size > params.max_obstacle_size:
             roles[m] = ROLE_WALL_PIECE
-        elif any(_behind(ob, w, thr) for w in walls.values()):
+        elif any(_behind(ob, sight, thr) for sight in sights):
             roles[m] = ROLE_OUTSIDE
         else:
             roles[m] = ROLE_OBSTACLE
