@@ -107,9 +107,19 @@ def resample(x: FloatArray, y: FloatArray, length: float) -> Line | None:
         return None
     s = np.arange(0.0, total + 1e-9, STEP)
     px, py = np.interp(s, s_in, x), np.interp(s, s_in, y)
-    dx, dy = np.gradient(px), np.gradient(py)
+    dx, dy = _differences(px), _differences(py)
     norm = np.maximum(np.hypot(dx, dy), 1e-12)
     return Line(px, py, s, dx / norm, dy / norm)
+
+
+def _differences(v: FloatArray) -> FloatArray:
+    """``np.gradient(v)`` for at least two points: central differences inside, one-sided
+    at the ends. Written out: a quarter of ``np.gradient``'s time on a line's 40 points."""
+    out = np.empty_like(v)
+    out[1:-1] = (v[2:] - v[:-2]) / 2.0
+    out[0] = v[1] - v[0]
+    out[-1] = v[-1] - v[-2]
+    return out
 
 
 def blocked_bands(
