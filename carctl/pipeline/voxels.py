@@ -126,5 +126,9 @@ def in_voxels(v: Voxels, keep: BoolArray, x: FloatArray, y: FloatArray) -> BoolA
     py = np.floor(y / v.size).astype(np.int64)
     x0, y0 = min(int(vx.min()), int(px.min())), min(int(vy.min()), int(py.min()))
     span = max(int(vy.max()), int(py.max())) - y0 + 1
-    inside = np.isin((px - x0) * span + (py - y0), (vx - x0) * span + (vy - y0))
-    return np.asarray(inside, dtype=np.bool_)
+    # Membership by binary search in the sorted cell keys: what ``np.isin`` decides, at
+    # half its cost for a scan's thousand points against a hundred cells.
+    cells = np.sort((vx - x0) * span + (vy - y0))
+    keys = (px - x0) * span + (py - y0)
+    at = np.minimum(np.searchsorted(cells, keys), cells.shape[0] - 1)
+    return np.asarray(cells[at] == keys, dtype=np.bool_)
