@@ -54,6 +54,8 @@ def _components(n: int, a: IntArray, b: IntArray) -> IntArray:
     root = np.arange(n, dtype=np.int64)
     if a.shape[0] == 0:
         return root
+    # Same-shape integer arrays: ``(p == q).all()`` is ``np.array_equal`` without its
+    # checks, which cost more than the comparison on a scan's hundred voxels.
     while True:
         lo = np.minimum(root[a], root[b])
         new = root.copy()
@@ -62,10 +64,10 @@ def _components(n: int, a: IntArray, b: IntArray) -> IntArray:
         # Point every node at its root's root until stable: collapses chains in log steps.
         while True:
             jumped = new[new]
-            if np.array_equal(jumped, new):
+            if bool((jumped == new).all()):
                 break
             new = jumped
-        if np.array_equal(new, root):
+        if bool((new == root).all()):
             return root
         root = new
 
@@ -89,17 +91,22 @@ def dbscan(xy: FloatArray, eps: float, min_samples: int) -> IntArray:
     both = core[a] & core[b]
     root = _components(n, a[both], b[both])
     core_idx = np.flatnonzero(core)
-    # Roots are the smallest index of each component, so sorting roots by value numbers
-    # the clusters in order of their lowest-index core point, as sklearn's scan does.
-    roots, numbered = np.unique(root[core_idx], return_inverse=True)
-    labels[core_idx] = numbered.astype(np.int64)
+    # Roots are the smallest index of each component, so numbering roots by value numbers
+    # the clusters in order of their lowest-index core point, as sklearn's scan does. A
+    # running count over a table of node indices numbers them as np.unique's inverse
+    # would, at a fraction of its cost.
+    is_root = np.zeros(n, dtype=np.bool_)
+    is_root[root[core_idx]] = True
+    number = np.cumsum(is_root) - 1
+    n_roots = int(number[-1]) + 1
+    labels[core_idx] = number[root[core_idx]]
     one = core[a] ^ core[b]
     if bool(one.any()):
         ca = np.where(core[a[one]], a[one], b[one])
         border = np.where(core[a[one]], b[one], a[one])
-        best = np.full(n, len(roots), dtype=np.int64)
+        best = np.full(n, n_roots, dtype=np.int64)
         np.minimum.at(best, border, labels[ca])
-        hit = np.flatnonzero(best < len(roots))
+        hit = np.flatnonzero(best < n_roots)
         labels[hit] = best[hit]
     return labels
 
