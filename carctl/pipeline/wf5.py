@@ -189,9 +189,11 @@ def free_distance(points: Points, curvature: float, half_width: float) -> float:
     radius = 1.0 / curvature
     side = 1.0 if radius > 0.0 else -1.0
     off = np.abs(np.hypot(x, y - radius) - abs(radius))
-    phi = np.arctan2(x, side * (radius - y))
-    hit = (off < half_width) & (phi > 0.0)
-    return float(abs(radius) * phi[hit].min()) if hit.any() else math.inf
+    # The angle along the arc only for the returns in the car-wide band, not for all.
+    band = np.flatnonzero(off < half_width)
+    phi = np.arctan2(x[band], side * (radius - y[band]))
+    ahead = phi[phi > 0.0]
+    return float(abs(radius) * ahead.min()) if ahead.shape[0] else math.inf
 
 
 ARC_CHOICES = 25
