@@ -100,7 +100,7 @@ def test_a_box_on_the_line_is_passed_through_the_middle_of_the_wider_gap() -> No
     assert p.offset == pytest.approx((0.15 + RADIUS + 0.975 - RADIUS) / 2, abs=0.1)
     assert p.target == pytest.approx((1.5, p.offset), abs=0.06)
     # The car on the centre line must move into the band, to its edge, not its middle.
-    shift = 0.75 * 0.9 * G * p.blocked_at**2 / (2 * p.speed**2)
+    shift = 0.75 * 0.9 * G * p.blocked_at**2 / (4 * p.speed**2)  # 4 Δy v² / s² = a
     assert 0.15 + RADIUS - 0.1 < shift < 0.15 + RADIUS + 0.1 and shift < p.offset - 0.1
 
 

@@ -12,11 +12,12 @@ the voxel centres: those lie up to half a voxel edge off the surface. While the
 driver's own line (the one through its target) is clear for the look-ahead, nothing
 changes. When it is blocked, the target moves to the middle of the nearest clear band of
 offsets (the gap's centre) and the speed is what the sideways move into the band needs:
-an arc that shifts Δy over the distance s asks 2 Δy v² / s² of lateral grip, on top of
-the bend's own where the move is toward its inside. A pass keeps to the side it started
-on (the driver remembers it): past a box in the middle of the track both gaps are about
-as near the driver's line, and the choice would flip from scan to scan. Where no line is
-clear, the car stops before the obstacle, aiming along the side it was passing on.
+a move that shifts Δy over the distance s and ends parallel to the line asks 4 Δy v² / s²
+of lateral grip, on top of the bend's own where the move is toward its inside. A pass
+keeps to the side it started on (the driver remembers it): past a box in the middle of
+the track both gaps are about as near the driver's line, and the choice would flip from
+scan to scan. Where no line is clear, the car stops before the obstacle, aiming along
+the side it was passing on.
 """
 
 from __future__ import annotations
@@ -310,11 +311,15 @@ def _pass_speed(
 ) -> float:
     """The speed at which the car can move ``shift`` sideways (toward the sign of
     ``towards``) over ``spread`` and follow the line at ``offset`` there, with ``lateral``
-    m/s² of grip: one arc reaches Δy = s² / (2 R) over s, and its curvature adds to the
-    line's own where both turn the same way (into a bend's inside) — the centre line's
-    curvature alone, which the speed law knows, undersells a pass on the inside. Farther
-    ahead the car may still brake to what the line asks there."""
-    k_shift = 0.0 if shift < 1e-3 else math.copysign(2.0 * shift / spread**2, towards)
+    m/s² of grip. The move is two arcs, into it and out again so that the car runs along
+    the line at the box: each of length s/2 shifts Δy/2 = (s/2)² / (2 R), so 1/R = 4 Δy / s²
+    (one arc, Δy = s² / (2 R), is half that and ends pointing across the line: traced on
+    Spielberg placement 6, a pass 0.6 m into a left bend's inside allowed 5.4 m/s the car
+    could not turn at, and it hit the box head-on). That curvature adds to the line's own
+    where both turn the same way (into a bend's inside) — the centre line's curvature
+    alone, which the speed law knows, undersells a pass on the inside. Farther ahead the
+    car may still brake to what the line asks there."""
+    k_shift = 0.0 if shift < 1e-3 else math.copysign(4.0 * shift / spread**2, towards)
     near = line.s <= spread
     if not bool(near.any()):
         return math.inf
