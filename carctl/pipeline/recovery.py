@@ -139,7 +139,6 @@ class Recovery:
                 return self._request(stamp, wanted)
             self._until = -math.inf  # something came into the way: stand
             return None
-        self._until = -math.inf
         blocked = (
             wanted.speed < STILL
             and abs(speed) < STILL
