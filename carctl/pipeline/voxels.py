@@ -3,8 +3,8 @@
 Real scans carry outliers (reflections, dust, a beam grazing an edge). Quantising the points
 to a grid and counting how many fall into each cell separates dense wall returns from stray
 single returns, and shrinks ~1000 points to a few hundred cells, which keeps the clustering
-after it cheap. Everything here is vectorised: one sort (``np.unique``) over integer cell
-keys does the counting.
+after it cheap. Everything here is vectorised: one sort over integer cell keys does the
+counting.
 """
 
 from __future__ import annotations
@@ -83,6 +83,23 @@ def statistical_outliers(x: FloatArray, y: FloatArray, k: int, std_ratio: float)
     return np.asarray(mean_d > limit, dtype=np.bool_)
 
 
+def _count_keys(keys: IntArray) -> tuple[IntArray, IntArray]:
+    """Distinct ``keys`` in ascending order and how often each occurs (``keys`` not empty).
+
+    What ``np.unique(keys, return_counts=True)`` returns, at half its cost on a scan's few
+    hundred keys, where its generality (checks, flattening, NaN handling) is most of the work.
+    """
+    keys = np.sort(keys)
+    last = np.empty(keys.shape[0], dtype=np.bool_)
+    last[-1] = True
+    np.not_equal(keys[1:], keys[:-1], out=last[:-1])
+    ends = last.nonzero()[0]
+    counts = np.empty(ends.shape[0], dtype=np.int64)
+    counts[0] = ends[0] + 1
+    np.subtract(ends[1:], ends[:-1], out=counts[1:])
+    return keys[ends], counts
+
+
 def voxelise(x: FloatArray, y: FloatArray, params: BoxingParams) -> Voxels:
     """Subsample, optionally remove statistical outliers, box and score-filter the points."""
     size = max(params.voxel_size, MIN_VOXEL_SIZE)
@@ -101,15 +118,15 @@ def voxelise(x: FloatArray, y: FloatArray, params: BoxingParams) -> Voxels:
     x0, y0 = int(ix.min()), int(iy.min())
     span = int(iy.max()) - y0 + 1
     keys = (ix - x0) * span + (iy - y0)
-    cells, counts = np.unique(keys, return_counts=True)
-    counts = counts.astype(np.int64)
+    cells, counts = _count_keys(keys)
     scores = counts / float(counts.max())
     if params.filter_by_min_score_enabled:
         keep = scores >= params.filter_by_min_score
         cells, counts, scores = cells[keep], counts[keep], scores[keep]
-    cx = (cells // span + x0 + 0.5) * size
-    cy = (cells % span + y0 + 0.5) * size
-    return Voxels(cx.astype(np.float64), cy.astype(np.float64), counts, scores, size)
+    col, row = np.divmod(cells, span)
+    cx = np.asarray((col + x0 + 0.5) * size, dtype=np.float64)
+    cy = np.asarray((row + y0 + 0.5) * size, dtype=np.float64)
+    return Voxels(cx, cy, counts, scores, size)
 
 
 def in_voxels(v: Voxels, keep: BoolArray, x: FloatArray, y: FloatArray) -> BoolArray:
