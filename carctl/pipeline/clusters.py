@@ -52,24 +52,23 @@ def neighbour_pairs(xy: FloatArray, eps: float) -> IntArray:
 def _components(n: int, a: IntArray, b: IntArray) -> IntArray:
     """Smallest node index of each node's connected component over edges (a, b)."""
     root = np.arange(n, dtype=np.int64)
-    if a.shape[0] == 0:
-        return root
+    ra, rb = a, b  # the edges' roots while every node is its own
     # Same-shape integer arrays: ``(p == q).all()`` is ``np.array_equal`` without its
-    # checks, which cost more than the comparison on a scan's hundred voxels.
-    while True:
-        lo = np.minimum(root[a], root[b])
-        new = root.copy()
-        np.minimum.at(new, a, lo)
-        np.minimum.at(new, b, lo)
+    # checks, which cost more than the comparison on a scan's hundred voxels. Done when
+    # both ends of every edge share a root: as every root is its own root, the component's
+    # smallest node (whose root cannot be smaller) is then the root of all its nodes.
+    while not bool((ra == rb).all()):
+        lo = np.minimum(ra, rb)
+        np.minimum.at(root, a, lo)
+        np.minimum.at(root, b, lo)
         # Point every node at its root's root until stable: collapses chains in log steps.
         while True:
-            jumped = new[new]
-            if bool((jumped == new).all()):
+            jumped = root[root]
+            if bool((jumped == root).all()):
                 break
-            new = jumped
-        if bool((new == root).all()):
-            return root
-        root = new
+            root = jumped
+        ra, rb = root[a], root[b]
+    return root
 
 
 def dbscan(xy: FloatArray, eps: float, min_samples: int) -> IntArray:
@@ -84,29 +83,32 @@ def dbscan(xy: FloatArray, eps: float, min_samples: int) -> IntArray:
         return labels
     pairs = neighbour_pairs(xy, eps) if eps > 0.0 else np.empty((0, 2), dtype=np.int64)
     a, b = pairs[:, 0], pairs[:, 1]
-    degree = 1 + np.bincount(pairs.ravel(), minlength=n)
-    core = degree >= min_samples
+    # Neighbours within eps, the point itself not counted (hence the - 1).
+    core = np.bincount(pairs.ravel(), minlength=n) >= min_samples - 1
     if not bool(core.any()):
         return labels
-    both = core[a] & core[b]
+    core_a, core_b = core[a], core[b]
+    both = core_a & core_b
     root = _components(n, a[both], b[both])
-    core_idx = np.flatnonzero(core)
+    core_idx = core.nonzero()[0]
+    core_root = root[core_idx]
     # Roots are the smallest index of each component, so numbering roots by value numbers
     # the clusters in order of their lowest-index core point, as sklearn's scan does. A
     # running count over a table of node indices numbers them as np.unique's inverse
     # would, at a fraction of its cost.
     is_root = np.zeros(n, dtype=np.bool_)
-    is_root[root[core_idx]] = True
-    number = np.cumsum(is_root) - 1
+    is_root[core_root] = True
+    number = is_root.cumsum() - 1
     n_roots = int(number[-1]) + 1
-    labels[core_idx] = number[root[core_idx]]
-    one = core[a] ^ core[b]
+    labels[core_idx] = number[core_root]
+    one = core_a != core_b
     if bool(one.any()):
-        ca = np.where(core[a[one]], a[one], b[one])
-        border = np.where(core[a[one]], b[one], a[one])
+        a1, b1, a_is_core = a[one], b[one], core_a[one]
+        ca = np.where(a_is_core, a1, b1)
+        border = np.where(a_is_core, b1, a1)
         best = np.full(n, n_roots, dtype=np.int64)
         np.minimum.at(best, border, labels[ca])
-        hit = np.flatnonzero(best < n_roots)
+        hit = (best < n_roots).nonzero()[0]
         labels[hit] = best[hit]
     return labels
 
