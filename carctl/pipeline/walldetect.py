@@ -9,6 +9,10 @@ prediction"); what is left is an obstacle unless it is too big to be one.
 DBSCAN also merges an obstacle touching a wall into the wall. Such a box is a bump toward
 the car with the wall continuing straight on both sides of it; those voxels are split off
 as an obstacle. A corner is not a bump: its two flanks are not on one line, so it stays.
+
+A wall is a few dozen voxels, so numpy's per-call overhead is most of the cost here: the
+code calls the array methods (``a.argsort()``, ``a.nonzero()[0]``) and ``np.count_nonzero``
+rather than the ``np.`` functions that wrap them.
 """
 
 from __future__ import annotations
@@ -147,7 +151,7 @@ def _trimmed_circle(x: FloatArray, y: FloatArray) -> tuple[Circle, Circle]:
     for _ in range(TRIM_ROUNDS):
         if not circle.valid:
             break
-        nearest = np.argsort(_circle_distance(x, y, circle), kind="stable")[:keep]
+        nearest = _circle_distance(x, y, circle).argsort(kind="stable")[:keep]
         circle = fit_circle(x[nearest], y[nearest])
     return plain, circle
 
@@ -256,8 +260,8 @@ def _bumps(
         bump = _obstacle(x[s:e], y[s:e], 0.0)
         if bump.size > params.max_obstacle_size:
             continue
-        before = np.flatnonzero(on_wall[:s])[-FLANK_VOXELS:]
-        after = e + np.flatnonzero(on_wall[e:])[:FLANK_VOXELS]
+        before = on_wall[:s].nonzero()[0][-FLANK_VOXELS:]
+        after = e + on_wall[e:].nonzero()[0][:FLANK_VOXELS]
         if before.shape[0] < MIN_FLANK_VOXELS or after.shape[0] < MIN_FLANK_VOXELS:
             continue
         flanks = np.concatenate((before, after))
@@ -297,7 +301,7 @@ def _behind(ob: Obstacle, sight: tuple[FloatArray, FloatArray], margin: float) -
 
 
 def _order(x: FloatArray, y: FloatArray) -> IntArray:
-    return np.argsort(np.arctan2(y, x), kind="stable").astype(np.int64)
+    return np.arctan2(y, x).argsort(kind="stable")
 
 
 def detect_walls(
@@ -345,7 +349,7 @@ def detect_walls(
         if predict:
             xm, ym = x[m], y[m]
             on_circle = {
-                r: int((_circle_distance(xm, ym, circ) <= thr).sum()) if circ.valid else 0
+                r: np.count_nonzero(_circle_distance(xm, ym, circ) <= thr) if circ.valid else 0
                 for r, circ in circles.items()
             }
             n_left, n_right = on_circle[ROLE_LEFT], on_circle[ROLE_RIGHT]
@@ -364,7 +368,7 @@ def detect_walls(
             roles[m] = ROLE_ON_WALL
     walls: dict[int, Wall] = {}
     for role in (ROLE_LEFT, ROLE_RIGHT):
-        idx = np.flatnonzero(member[role])
+        idx = member[role].nonzero()[0]
         idx = idx[_order(x[idx], y[idx])]
         bump = _bumps(x[idx], y[idx], density[idx], circles[role], params, min_points)
         if bool(bump.any()):
@@ -406,7 +410,7 @@ def _small_objects(
     returns together are kept as a cluster of their own (and face the same tests: on a
     wall circle, too big, behind a wall).
     """
-    idx = np.flatnonzero(labels == NOISE)
+    idx = (labels == NOISE).nonzero()[0]
     if min_returns <= 0 or idx.shape[0] == 0 or float(density[idx].sum()) < min_returns:
         return []
     return [m for m in _split(idx, x, y, link, x.shape[0]) if density[m].sum() >= min_returns]
