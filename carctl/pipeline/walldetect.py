@@ -157,14 +157,15 @@ def _trimmed_circle(x: FloatArray, y: FloatArray) -> tuple[Circle, Circle]:
 
 
 def _outermost(
-    x: FloatArray, y: FloatArray, labels: IntArray, window: BoolArray, sign: float
+    y: FloatArray, labels: IntArray, candidates: BoolArray, sign: float
 ) -> tuple[int, float]:
     """Label of the cluster reaching farthest to one side (``sign`` +1 left, -1 right) among
-    the ``window`` voxels, and how far it reaches; (``NOISE``, 0) when none is there."""
-    idx = np.flatnonzero(window & (labels != NOISE) & (sign * y > 0.0))
+    the ``candidates`` (clustered voxels on that side), and how far it reaches; (``NOISE``,
+    0) when there are none."""
+    idx = candidates.nonzero()[0]
     if idx.shape[0] == 0:
         return NOISE, 0.0
-    i = int(idx[np.argmax(sign * y[idx])])
+    i = int(idx[(sign * y[idx]).argmax()])
     return int(labels[i]), float(sign * y[i])
 
 
@@ -176,9 +177,11 @@ def _pick_walls(x: FloatArray, y: FloatArray, labels: IntArray, radius: float) -
     away right beside the car, and what lies ahead on that side is the outer wall wrapping
     round in front, already the other side's wall.
     """
+    clustered = labels != NOISE
+    on_left, on_right = clustered & (y > 0.0), clustered & (y < 0.0)
     ahead = (x >= 0.0) & (x <= radius)
-    left, left_y = _outermost(x, y, labels, ahead, 1.0)
-    right, right_y = _outermost(x, y, labels, ahead, -1.0)
+    left, left_y = _outermost(y, labels, ahead & on_left, 1.0)
+    right, right_y = _outermost(y, labels, ahead & on_right, -1.0)
     if left == right and left != NOISE:  # one cluster wraps around in front of the car
         if left_y <= right_y:
             right = NOISE
@@ -186,9 +189,9 @@ def _pick_walls(x: FloatArray, y: FloatArray, labels: IntArray, radius: float) -
             left = NOISE
     beside = np.abs(x) <= radius
     if left == NOISE:
-        left, _ = _outermost(x, y, labels, beside & (labels != right), 1.0)
+        left, _ = _outermost(y, labels, beside & on_left & (labels != right), 1.0)
     if right == NOISE:
-        right, _ = _outermost(x, y, labels, beside & (labels != left), -1.0)
+        right, _ = _outermost(y, labels, beside & on_right & (labels != left), -1.0)
     return left, right
 
 
