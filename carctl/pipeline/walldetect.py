@@ -244,31 +244,34 @@ def _bumps(
         return out
     signed = np.hypot(x - circle.cx, y - circle.cy) - circle.r
     car_side = 1.0 if math.hypot(circle.cx, circle.cy) > circle.r else -1.0
-    on_wall = np.abs(signed) <= 0.5 * depth
     inward = signed * car_side > depth
     if not bool(inward.any()):
         return out
-    # Runs of consecutive inward voxels along the wall.
-    edges = np.diff(np.concatenate(([0], inward.astype(np.int8), [0])))
-    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
+    on_wall = np.abs(signed) <= 0.5 * depth
+    # Runs of consecutive inward voxels along the wall: the padded mask flips at a run's
+    # start and after its end, alternately.
+    padded = np.zeros(n + 2, dtype=np.bool_)
+    padded[1:-1] = inward
+    flips = (padded[1:] != padded[:-1]).nonzero()[0].tolist()
+    for s0, e0 in zip(flips[::2], flips[1::2], strict=True):
         # The bump reaches out to the wall on both sides (its faces toward the wall).
         s, e = s0, e0
         while s > 0 and not on_wall[s - 1]:
             s -= 1
         while e < n and not on_wall[e]:
             e += 1
-        if out[s:e].any():
-            continue
-        bump = _obstacle(x[s:e], y[s:e], 0.0)
-        if bump.size > params.max_obstacle_size:
+        # The tests have no side effects: the cheapest go first.
+        if e - s < min_voxels or out[s:e].any():
             continue
         before = on_wall[:s].nonzero()[0][-FLANK_VOXELS:]
         after = e + on_wall[e:].nonzero()[0][:FLANK_VOXELS]
         if before.shape[0] < MIN_FLANK_VOXELS or after.shape[0] < MIN_FLANK_VOXELS:
             continue
+        bump = _obstacle(x[s:e], y[s:e], 0.0)
+        if bump.size > params.max_obstacle_size:
+            continue
         flanks = np.concatenate((before, after))
-        if e - s < min_voxels or counts[s:e].mean() < BUMP_DENSITY * counts[flanks].mean():
+        if counts[s:e].mean() < BUMP_DENSITY * counts[flanks].mean():
             continue
         near_before = float(np.hypot(x[before[-1]] - x[s], y[before[-1]] - y[s]))
         near_after = float(np.hypot(x[after[0]] - x[e - 1], y[after[0]] - y[e - 1]))
