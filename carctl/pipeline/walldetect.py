@@ -136,6 +136,13 @@ def _circle_distance(x: FloatArray, y: FloatArray, c: Circle) -> FloatArray:
     return np.abs(np.hypot(x - c.cx, y - c.cy) - c.r)
 
 
+def _count_near(x: FloatArray, y: FloatArray, c: Circle, thr: float) -> int:
+    """How many points lie within ``thr`` of the circle line; none near an invalid circle."""
+    if not c.valid:
+        return 0
+    return int(np.count_nonzero(_circle_distance(x, y, c) <= thr))
+
+
 def _trimmed_circle(x: FloatArray, y: FloatArray) -> tuple[Circle, Circle]:
     """Circle of the wall's majority: an obstacle standing against the wall cannot pull it.
 
@@ -341,7 +348,8 @@ def detect_walls(
     fits = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
     plain = {r: f[0] for r, f in fits.items()}
     circles = {r: f[1] for r, f in fits.items()}
-    others = [labels == c for c in np.unique(labels) if c not in (NOISE, left, right)]
+    # DBSCAN numbers its clusters 0..k-1 without gaps: every label in the range is there.
+    others = [labels == c for c in range(int(labels.max()) + 1) if c not in (left, right)]
     link = max(eps, NEIGHBOUR * voxel_size)
     others.extend(_small_objects(x, y, labels, density, link, params.small_object_min_returns))
     # Nearest clusters first, so a wall grows outward and each join refines its circle.
@@ -354,10 +362,7 @@ def detect_walls(
         side = ROLE_OBSTACLE
         if predict:
             xm, ym = x[m], y[m]
-            on_circle = {
-                r: np.count_nonzero(_circle_distance(xm, ym, circ) <= thr) if circ.valid else 0
-                for r, circ in circles.items()
-            }
+            on_circle = {r: _count_near(xm, ym, circ, thr) for r, circ in circles.items()}
             n_left, n_right = on_circle[ROLE_LEFT], on_circle[ROLE_RIGHT]
             confidence = abs(1.0 - (n_left + 1.0) / (n_right + 1.0))
             best = ROLE_LEFT if n_left > n_right else ROLE_RIGHT
@@ -376,13 +381,15 @@ def detect_walls(
     for role in (ROLE_LEFT, ROLE_RIGHT):
         idx = member[role].nonzero()[0]
         idx = idx[_order(x[idx], y[idx])]
-        bump = _bumps(x[idx], y[idx], density[idx], circles[role], params, min_points)
+        wx, wy = x[idx], y[idx]
+        bump = _bumps(wx, wy, density[idx], circles[role], params, min_points)
         if bool(bump.any()):
             obstacle_masks.extend(_split(idx[bump], x, y, eps, n))
             idx = idx[~bump]
-            plain[role] = fit_circle(x[idx], y[idx])
+            wx, wy = x[idx], y[idx]
+            plain[role] = fit_circle(wx, wy)
         roles[idx] = role
-        walls[role] = Wall(x[idx], y[idx], plain[role]) if idx.shape[0] else NO_WALL
+        walls[role] = Wall(wx, wy, plain[role]) if idx.shape[0] else NO_WALL
     obstacles: list[Obstacle] = []
     half = 0.5 * voxel_size
     sights = [_sight(w) for w in walls.values()] if obstacle_masks else []
