@@ -53,6 +53,7 @@ def _components(n: int, a: IntArray, b: IntArray) -> IntArray:
     """Smallest node index of each node's connected component over edges (a, b)."""
     root = np.arange(n, dtype=np.int64)
     ra, rb = a, b  # the edges' roots while every node is its own
+    jumps = (n - 1).bit_length()
     # Same-shape integer arrays: ``(p == q).all()`` is ``np.array_equal`` without its
     # checks, which cost more than the comparison on a scan's hundred voxels. Done when
     # both ends of every edge share a root: as every root is its own root, the component's
@@ -61,12 +62,11 @@ def _components(n: int, a: IntArray, b: IntArray) -> IntArray:
         lo = np.minimum(ra, rb)
         np.minimum.at(root, a, lo)
         np.minimum.at(root, b, lo)
-        # Point every node at its root's root until stable: collapses chains in log steps.
-        while True:
-            jumped = root[root]
-            if bool((jumped == root).all()):
-                break
-            root = jumped
+        # Point every node at its root's root: a chain has fewer than n links, so after
+        # ``jumps`` steps every node points at the end of its chain, a root of its own.
+        # Cheaper than testing for a fixed point after each step.
+        for _ in range(jumps):
+            root = root[root]
         ra, rb = root[a], root[b]
     return root
 
