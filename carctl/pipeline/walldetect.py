@@ -18,6 +18,7 @@ rather than the ``np.`` functions that wrap them.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -426,15 +427,31 @@ def _small_objects(
     idx = (labels == NOISE).nonzero()[0]
     if min_returns <= 0 or idx.shape[0] == 0 or float(density[idx].sum()) < min_returns:
         return []
-    return [m for m in _split(idx, x, y, link, x.shape[0]) if density[m].sum() >= min_returns]
+    chain = _chains(idx, x, y, link)
+    # Most noise voxels are single specks: total the returns of every chain at once and
+    # build masks for the dense ones only. Returns are whole numbers, so the totals are
+    # exact whatever the order of their sums.
+    returns = np.bincount(chain, weights=density[idx])
+    dense = (returns >= min_returns).nonzero()[0].tolist()
+    return _masks(idx, chain, dense, x.shape[0])
+
+
+def _chains(idx: IntArray, x: FloatArray, y: FloatArray, eps: float) -> IntArray:
+    """Group number (0, 1, ...) of each voxel ``idx``, grouping voxels chained within ``eps``."""
+    return dbscan(np.column_stack((x[idx], y[idx])), eps, 1)
+
+
+def _masks(idx: IntArray, group: IntArray, numbers: Iterable[int], n: int) -> list[BoolArray]:
+    """One mask over all ``n`` voxels per group number in ``numbers``."""
+    out: list[BoolArray] = []
+    for c in numbers:
+        m = np.zeros(n, dtype=np.bool_)
+        m[idx[group == c]] = True
+        out.append(m)
+    return out
 
 
 def _split(idx: IntArray, x: FloatArray, y: FloatArray, eps: float, n: int) -> list[BoolArray]:
     """Voxels cut from a wall, as one mask per group of voxels chained within ``eps``."""
-    sub = dbscan(np.column_stack((x[idx], y[idx])), eps, 1)
-    out: list[BoolArray] = []
-    for c in range(int(sub.max()) + 1 if sub.shape[0] else 0):
-        m = np.zeros(n, dtype=np.bool_)
-        m[idx[sub == c]] = True
-        out.append(m)
-    return out
+    chain = _chains(idx, x, y, eps)
+    return _masks(idx, chain, range(int(chain.max()) + 1 if chain.shape[0] else 0), n)
