@@ -355,6 +355,20 @@ def test_turning_is_the_shifted_lines_signed_curvature() -> None:
     assert mirrored is not None and turning(mirrored, 0.0)[mid] == pytest.approx(-0.2, rel=0.05)
 
 
+def test_turning_is_continuous_where_a_line_heads_backward_across_pi() -> None:
+    # The same left bend turned to start heading backward, just short of π: its headings
+    # cross ±π, where a difference of the wrapped headings would be a 2π spike.
+    c = _arc_line(5.0)
+    turn = math.pi - 0.2
+    cos, sin = math.cos(turn), math.sin(turn)
+    back = resample(cos * c[:, 0] - sin * c[:, 1], sin * c[:, 0] + cos * c[:, 1], 4.0)
+    assert back is not None
+    heading = np.arctan2(back.ty, back.tx)
+    assert float(np.abs(np.diff(heading)).max()) > math.pi  # the jump is there
+    mid = slice(10, -10)
+    assert turning(back, 0.0)[mid] == pytest.approx(0.2, rel=0.05)
+
+
 def test_a_pass_on_a_bends_inside_is_slower_than_one_outside() -> None:
     # A left bend of radius 4 m, 2.4 m wide, a box across its middle from 0.3 m right to
     # 0.3 m left of the centre, 2.5 m ahead: either gap is wide enough. Moving to the

@@ -101,8 +101,8 @@ def resample(x: FloatArray, y: FloatArray, length: float) -> Line | None:
     """``x, y`` every ``STEP`` up to ``length``, or ``None`` for fewer than two points."""
     if x.shape[0] < 2:
         return None
-    seg = np.hypot(np.diff(x), np.diff(y))
-    s_in = np.concatenate(([0.0], np.cumsum(seg)))
+    s_in = np.zeros(x.shape[0])
+    np.cumsum(np.hypot(x[1:] - x[:-1], y[1:] - y[:-1]), out=s_in[1:])
     total = min(float(s_in[-1]), length)
     if total < 2.0 * STEP:
         return None
@@ -137,7 +137,7 @@ def blocked_bands(
     dx = sx[None, :] - line.x[:, None]
     dy = sy[None, :] - line.y[:, None]
     along = dx * line.tx[:, None] + dy * line.ty[:, None]
-    near = np.flatnonzero(np.abs(along) < radius)  # row-major: (point, return) pairs
+    near = (np.abs(along) < radius).ravel().nonzero()[0]  # row-major: (point, return) pairs
     if near.shape[0] == 0:
         return first
     m_idx = near // n_returns
@@ -173,11 +173,15 @@ def thin_returns(x: FloatArray, y: FloatArray, spacing: float) -> BoolArray:
     clearance passes the surface between them by all but a millimetre of it.
     """
     n = x.shape[0]
+    keep = np.ones(n, dtype=np.bool_)
     if n < 2:
-        return np.ones(n, dtype=np.bool_)
-    walked = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+        return keep
+    walked = np.cumsum(np.hypot(x[1:] - x[:-1], y[1:] - y[:-1]))
     bucket = np.floor(walked / spacing)
-    return np.asarray(np.concatenate(([True], bucket[1:] != bucket[:-1])), dtype=np.bool_)
+    # The first return starts bucket 0; each later one is kept where its bucket changes.
+    keep[1] = bucket[0] != 0.0
+    keep[2:] = bucket[1:] != bucket[:-1]
+    return keep
 
 
 def chord_block(
@@ -198,7 +202,7 @@ def chord_block(
 
 def _offset_at(line: Line, px: float, py: float) -> tuple[int, float]:
     """Index of the line point nearest (px, py) and the point's offset left of it."""
-    k = int(np.argmin((line.x - px) ** 2 + (line.y - py) ** 2))
+    k = int(((line.x - px) ** 2 + (line.y - py) ** 2).argmin())
     off = (px - line.x[k]) * line.nx[k] + (py - line.y[k]) * line.ny[k]
     return k, float(off)
 
@@ -258,8 +262,10 @@ def plan_pass(
         # Bands of consecutive clear offsets, those on the ``keep`` side first, then nearest
         # the driver's line; the first whose middle the car can also reach straight from
         # where it is.
-        edges = np.diff(np.concatenate(([0], clear.astype(np.int8), [0])))
-        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+        padded = np.zeros(clear.shape[0] + 2, dtype=np.int8)
+        padded[1:-1] = clear
+        edges = padded[1:] - padded[:-1]
+        starts, ends = (edges == 1).nonzero()[0], (edges == -1).nonzero()[0] - 1
         lo, hi = offsets[starts], offsets[ends]
         distance = _band_distance(lo, hi, own)
         other_side = ~_on_side(0.5 * (lo + hi), own, keep)
@@ -297,13 +303,24 @@ def turning(line: Line, offset: float) -> FloatArray:
     its points, 0.5 m apart, so the resampled line's own neighbours give spikes. A line
     on a bend's inside turns tighter than the centre, one outside wider.
     """
-    heading = np.unwrap(np.arctan2(line.ty, line.tx))
+    heading = _unwrapped(np.arctan2(line.ty, line.tx))
     base = 0.5 * CURVATURE_BASE
     ahead = np.interp(line.s + base, line.s, heading)
     behind = np.interp(line.s - base, line.s, heading)
     length = np.minimum(line.s + base, line.s[-1]) - np.maximum(line.s - base, line.s[0])
     k = (ahead - behind) / np.maximum(length, STEP)
     return np.asarray(k / np.maximum(1.0 - k * offset, 0.1), dtype=np.float64)
+
+
+def _unwrapped(heading: FloatArray) -> FloatArray:
+    """``np.unwrap(heading)``. A line's tangents turn a few degrees between its points, so
+    its headings jump by 2π only where it points backward across ±π; without a jump,
+    unwrapping only adds zeros, and its general machinery took a third of the pass
+    speed's time. (The zeros would turn a -0.0 into 0.0; -0.0 == 0.0 downstream.)"""
+    step = heading[1:] - heading[:-1]
+    if float(np.abs(step).max(initial=0.0)) < math.pi:
+        return heading
+    return np.asarray(np.unwrap(heading), dtype=np.float64)
 
 
 def _pass_speed(

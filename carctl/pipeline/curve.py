@@ -125,7 +125,7 @@ class CentrePreview:
 
 def _nearest(px: FloatArray, py: FloatArray, qx: float, qy: float) -> tuple[float, float, float]:
     d2 = (px - qx) ** 2 + (py - qy) ** 2
-    k = int(np.argmin(d2))
+    k = int(d2.argmin())
     return float(px[k]), float(py[k]), float(d2[k])
 
 
@@ -196,9 +196,10 @@ def trace_centre(
         ys.append(cy)
         hx, hy = dx / n, dy / n
     x, y = np.asarray(xs), np.asarray(ys)
-    seg = np.hypot(np.diff(x), np.diff(y))
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    heading = np.arctan2(np.diff(y), np.diff(x))
+    seg_x, seg_y = x[1:] - x[:-1], y[1:] - y[:-1]
+    s = np.zeros(x.shape[0])
+    np.cumsum(np.hypot(seg_x, seg_y), out=s[1:])
+    heading = np.arctan2(seg_y, seg_x)
     curvature = np.zeros_like(x)
     if heading.shape[0] >= 3:
         # Heading change over two segments per path length: smooths the points' noise.

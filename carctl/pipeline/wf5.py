@@ -110,8 +110,8 @@ def points_centre(walls: Walls, px: float, py: float) -> tuple[float, float] | N
     width there; None when a wall has no points."""
     if walls.left_x.shape[0] == 0 or walls.right_x.shape[0] == 0:
         return None
-    kl = int(np.argmin((walls.left_x - px) ** 2 + (walls.left_y - py) ** 2))
-    kr = int(np.argmin((walls.right_x - px) ** 2 + (walls.right_y - py) ** 2))
+    kl = int(((walls.left_x - px) ** 2 + (walls.left_y - py) ** 2).argmin())
+    kr = int(((walls.right_x - px) ** 2 + (walls.right_y - py) ** 2).argmin())
     lx, ly = float(walls.left_x[kl]), float(walls.left_y[kl])
     rx, ry = float(walls.right_x[kr]), float(walls.right_y[kr])
     return (lx + rx) / 2.0, (ly + ry) / 2.0
@@ -124,8 +124,8 @@ def checked_target(
     centre = points_centre(walls, distance, 0.0)
     if centre is None:
         return target
-    kl = int(np.argmin((walls.left_x - centre[0]) ** 2 + (walls.left_y - centre[1]) ** 2))
-    kr = int(np.argmin((walls.right_x - centre[0]) ** 2 + (walls.right_y - centre[1]) ** 2))
+    kl = int(((walls.left_x - centre[0]) ** 2 + (walls.left_y - centre[1]) ** 2).argmin())
+    kr = int(((walls.right_x - centre[0]) ** 2 + (walls.right_y - centre[1]) ** 2).argmin())
     width = math.hypot(
         float(walls.left_x[kl] - walls.right_x[kr]), float(walls.left_y[kl] - walls.right_y[kr])
     )
@@ -190,7 +190,7 @@ def free_distance(points: Points, curvature: float, half_width: float) -> float:
     side = 1.0 if radius > 0.0 else -1.0
     off = np.abs(np.hypot(x, y - radius) - abs(radius))
     # The angle along the arc only for the returns in the car-wide band, not for all.
-    band = np.flatnonzero(off < half_width)
+    band = (off < half_width).nonzero()[0]
     phi = np.arctan2(x[band], side * (radius - y[band]))
     ahead = phi[phi > 0.0]
     return float(abs(radius) * ahead.min()) if ahead.shape[0] else math.inf
