@@ -26,6 +26,7 @@ from carctl.pipeline.wf5 import (
     checked_target,
     clear_steering,
     free_distance,
+    free_distances,
     predicted_distance,
     speed_floor,
     steering_bound,
@@ -300,6 +301,24 @@ def test_free_distance_follows_the_steered_arc() -> None:
     assert along > 2.0 * straight  # the arc of the curve itself stays clear
 
 
+def test_free_distances_of_many_arcs_equal_each_arcs_own_to_the_bit() -> None:
+    # A curve's walls with a box in it and scattered returns, every arc from full lock
+    # left to right (straight among them) and two nearly straight ones.
+    rng = np.random.default_rng(3)
+    scatter = rng.uniform((-2.0, -3.0), (6.0, 3.0), (300, 2))
+    box = np.vstack((segment(2.0, 0.1, 2.0, 0.4), segment(2.0, 0.4, 2.5, 0.4)))
+    pts = scan_to_points(g.cast(g.curve(5.0)), 240.0, 30.0)
+    scene = points(np.column_stack((pts.x, pts.y)), scatter, box)
+    wheelbase = 0.325
+    curvatures = [math.tan(a) / wheelbase for a in np.linspace(-0.5, 0.5, ARC_CHOICES)]
+    curvatures += [5e-4, -2e-3]
+    many = free_distances(scene, curvatures, 0.18)
+    each = [free_distance(scene, k, 0.18) for k in curvatures]
+    assert many.tolist() == each
+    assert math.isfinite(min(each)) and max(each) > min(each)
+    assert free_distances(points(np.zeros((0, 2))), curvatures, 0.18).tolist() == [math.inf] * 27
+
+
 def test_a_blocked_steered_arc_gives_way_to_the_nearest_clear_one() -> None:
     # A post 1 m ahead, 5 cm left: the straight arc meets it. Of the arcs clear of it for
     # 1.5 m, the one nearest straight on is taken: to the right, its next step toward
@@ -312,6 +331,12 @@ def test_a_blocked_steered_arc_gives_way_to_the_nearest_clear_one() -> None:
     assert free_distance(post, math.tan(chosen) / wheelbase, half) >= need
     nearer = chosen + 2.0 * bound / (ARC_CHOICES - 1)
     assert free_distance(post, math.tan(nearer) / wheelbase, half) < need
+    # Returns beyond the need along every arc change nothing (the steering skips them).
+    far = np.column_stack((np.full(50, need + half + 0.1), np.linspace(-2.0, 2.0, 50)))
+    assert (
+        clear_steering(points(np.array([[1.0, 0.05]]), far), 0.0, bound, wheelbase, half, need)
+        == chosen
+    )
     # A wall across the way: no arc is clear, the one running clear the farthest is taken.
     wall = points(segment(0.8, -3.0, 0.8, 3.0))
     blocked = clear_steering(wall, 0.0, bound, wheelbase, half, need)

@@ -184,8 +184,7 @@ def free_distance(points: Points, curvature: float, half_width: float) -> float:
         return math.inf
     x, y = points.x, points.y
     if abs(curvature) < 1e-3:
-        hit = (x > 0.0) & (np.abs(y) < half_width)
-        return float(x[hit].min()) if hit.any() else math.inf
+        return _free_straight(x, y, half_width)
     radius = 1.0 / curvature
     side = 1.0 if radius > 0.0 else -1.0
     off = np.abs(np.hypot(x, y - radius) - abs(radius))
@@ -194,6 +193,47 @@ def free_distance(points: Points, curvature: float, half_width: float) -> float:
     phi = np.arctan2(x[band], side * (radius - y[band]))
     ahead = phi[phi > 0.0]
     return float(abs(radius) * ahead.min()) if ahead.shape[0] else math.inf
+
+
+def _free_straight(x: FloatArray, y: FloatArray, half_width: float) -> float:
+    hit = (x > 0.0) & (np.abs(y) < half_width)
+    return float(x[hit].min()) if hit.any() else math.inf
+
+
+def free_distances(points: Points, curvatures: list[float], half_width: float) -> FloatArray:
+    """:func:`free_distance` of several arcs, equal to it to the bit, with one pass over
+    the returns for all of them: near a box the steering tries 25 arcs on every scan."""
+    out = np.full(len(curvatures), math.inf)
+    if points.size == 0 or not curvatures:
+        return out
+    x, y = points.x, points.y
+    curvature = np.asarray(curvatures, dtype=np.float64)
+    straight = np.abs(curvature) < 1e-3
+    if bool(straight.any()):
+        out[straight] = _free_straight(x, y, half_width)
+    arcs = (~straight).nonzero()[0]
+    if arcs.shape[0] == 0:
+        return out
+    radius = 1.0 / curvature[arcs]
+    size = np.abs(radius)
+    across = y - radius[:, None]
+    # In the band, |hypot(x, across) - |r|| < half width. np.hypot is slow, so the squared
+    # distance first keeps a ring a little wider than the band (never narrower, whatever
+    # the rounding), and the band test proper runs on that ring alone.
+    d2 = x * x + across * across
+    slack = 1e-9 * (size + half_width)
+    inner = np.maximum(size - half_width - slack, 0.0) ** 2
+    outer = (size + half_width + slack) ** 2
+    arc, ret = ((d2 >= inner[:, None]) & (d2 <= outer[:, None])).nonzero()
+    band = np.abs(np.hypot(x[ret], across[arc, ret]) - size[arc]) < half_width
+    arc, ret = arc[band], ret[band]
+    side = np.where(radius > 0.0, 1.0, -1.0)
+    phi = np.arctan2(x[ret], side[arc] * (radius[arc] - y[ret]))
+    ahead = phi > 0.0
+    nearest = np.full(arcs.shape[0], np.inf)
+    np.minimum.at(nearest, arc[ahead], phi[ahead])
+    out[arcs] = size * nearest
+    return out
 
 
 ARC_CHOICES = 25
@@ -218,7 +258,11 @@ def clear_steering(
     if free >= need or bound <= 0.0:
         return steering
     angles = np.linspace(-bound, bound, ARC_CHOICES)
-    frees = np.array([free_distance(points, math.tan(a) / wheelbase, half) for a in angles])
+    # A return farther than ``need`` plus the half width from the car is farther than
+    # ``need`` along every arc: it can neither make an arc clear nor rank the blocked ones.
+    near = points.ranges < need + half + 1e-6
+    candidates = Points(points.x[near], points.y[near], points.angles[near], points.ranges[near])
+    frees = free_distances(candidates, [math.tan(a) / wheelbase for a in angles], half)
     ok = frees >= need
     if bool(ok.any()):
         return float(angles[ok][np.argmin(np.abs(angles[ok] - steering))])
