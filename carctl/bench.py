@@ -17,10 +17,10 @@ import numpy as np
 from carctl.config import Config
 from carctl.control import Controller
 from carctl.params import LiveParams, ParamStore
-from carctl.pipeline.profile import stage_timings
+from carctl.pipeline.profile import TimedDriver, stage_timings
 from carctl.pipeline.registry import DRIVERS, make_driver
 from carctl.sim.lidar import RayCaster
-from carctl.sim.obstacles import Box
+from carctl.sim.obstacles import Box, parse_obstacles
 from carctl.sim.runner import StackPilot, run_fast
 from carctl.sim.track import Track, load_track
 from carctl.sim.world import World
@@ -90,6 +90,28 @@ def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
     }
 
 
+LAP_BOXES = "auto:4:0"
+"""The boxes of the lap chain: the obstacle bench's first placement on the seed track."""
+
+
+def lap_latency(config: Config, laps: int) -> dict[str, object]:
+    """WF5 with obstacle avoidance timed on every scan of ``laps`` closed-loop laps of the
+    seed track with ``LAP_BOXES``: the costly moments (a pass planned at speed, the 25
+    trial arcs beside a box) in the share a drive has them."""
+    track = load_track("seed")
+    world = World(track, config, parse_obstacles(LAP_BOXES, track), seed=0)
+    store = ParamStore(LiveParams().model_copy())
+    store.set("general.driver", "wf5")
+    store.set("wall_following.use_obstacle_avoidance", True)
+    timed = TimedDriver(make_driver("wf5", config.car))
+    pilot = StackPilot(timed, store, Controller(config.car))
+    result = run_fast(world, pilot, laps, track_name=track.name, driver_name="wf5")
+    out = timed.summary()
+    out["laps"] = result.completed
+    out["crashes"] = result.crashes
+    return out
+
+
 def headless_rss_mb(laps: int) -> float:
     """Peak RSS of a whole ``carctl sim --headless`` run in a child process."""
     cmd = [sys.executable, "-m", "carctl", "sim", "--headless", "--laps", str(laps), "--json"]
@@ -124,6 +146,7 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
             params.model_copy(update={"wall_following": wf}),
             n=n,
         )
+        latency["wf5_avoid_lap"] = lap_latency(config, 1 if quick else 2)
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {
         name: closed_loop(config, name, 1 if quick else 3)

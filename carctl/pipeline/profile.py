@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from carctl.messages import Scan
+from carctl.messages import DriveRequest, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import Driver, VehicleEstimate
 
@@ -106,3 +106,35 @@ def stage_timings(
     out["stages"] = {name: _percentiles_ms(v) for name, v in probe.samples.items()}
     out["n"] = n
     return out
+
+
+class TimedDriver:
+    """A driver that times every step it is given, total and per stage, for latency over
+    the scans a real drive produces (``carctl bench``'s lap chains) rather than one scan
+    repeated."""
+
+    def __init__(self, driver: Driver, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.driver = driver
+        self.name = driver.name
+        self._clock = clock
+        self._probe = RecordingProbe(clock)
+        if hasattr(driver, "probe"):
+            driver.probe = self._probe
+        self.totals: list[float] = []
+
+    def reset(self) -> None:
+        self.driver.reset()
+
+    def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
+        t0 = self._clock()
+        self._probe.start()
+        request = self.driver.step(scan, params, state)
+        self.totals.append(self._clock() - t0)
+        return request
+
+    def summary(self) -> dict[str, object]:
+        """The shape of :func:`stage_timings`: ``{"p50", "p99", "stages", "n"}``."""
+        out: dict[str, object] = dict(_percentiles_ms(self.totals)) if self.totals else {}
+        out["stages"] = {name: _percentiles_ms(v) for name, v in self._probe.samples.items()}
+        out["n"] = len(self.totals)
+        return out
