@@ -56,7 +56,7 @@ def lidar_throughput(track: Track, n: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def _sample_scan(config: Config) -> Any:
+def sample_scan(config: Config) -> Any:
     """A scan from the seed track at the entry of its first curve: walls, a curve, noise."""
     world = World(load_track("seed"), config, seed=0)
     s, _ = world.track.progress(world.state.x, world.state.y)
@@ -65,7 +65,7 @@ def _sample_scan(config: Config) -> Any:
     return world.scan()
 
 
-def _obstacle_scan(config: Config) -> Any:
+def obstacle_scan(config: Config) -> Any:
     """The start of the seed track with a 0.5 × 0.3 m box 3 m ahead on the centre line:
     the avoidance has a blocked line to plan around, its costly case."""
     track = load_track("seed")
@@ -130,7 +130,7 @@ def voxel_params(params: LiveParams) -> LiveParams:
 def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     config = Config()
     params = LiveParams()
-    scan = _sample_scan(config)
+    scan = sample_scan(config)
     n = 200 if quick else 2000
     latency = {}
     for name in DRIVERS:
@@ -142,7 +142,7 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
         wf = params.wall_following.model_copy(update={"use_obstacle_avoidance": True})
         latency["wf5_avoid"] = stage_timings(
             make_driver("wf5", config.car),
-            _obstacle_scan(config),
+            obstacle_scan(config),
             params.model_copy(update={"wall_following": wf}),
             n=n,
         )
