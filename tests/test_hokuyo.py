@@ -61,8 +61,10 @@ async def test_scans_arrive_in_metres_with_stamps(fake: FakeHokuyo) -> None:
     assert first.range_min == pytest.approx(0.02) and first.range_max == pytest.approx(30.0)
     assert second.stamp > first.stamp
     assert first.sensor_stamp is not None and second.sensor_stamp is not None
-    # In seconds, a scan period or more apart: the fake stamps a scan when it sends it, and
-    # a stalled host sends one late (0.053 s seen once in a fresh-clone CI run), never early.
+    # In seconds, a scan period apart: the fake stamps a scan with the time it was due, as
+    # a spinning sensor does, so a host that sends the first one late (0.022 s between the
+    # stamps of send time seen once) does not bring the next one's stamp closer. Only a
+    # scan later than half a period restarts the cadence, and then the gap is longer.
     assert 0.025 - 0.002 <= second.sensor_stamp - first.sensor_stamp < 0.5
     assert client.version is not None and "UST-10LX" in client.version.product
 

@@ -181,8 +181,10 @@ class FakeHokuyo:
 
     # --- time and scans -------------------------------------------------------------------
 
-    def sensor_time_ms(self) -> int:
-        elapsed = int((self._clock.now() - self._t0) * 1000.0)
+    def sensor_time_ms(self, at: float | None = None) -> int:
+        """The sensor's millisecond clock at clock time ``at`` (now when None)."""
+        now = self._clock.now() if at is None else at
+        elapsed = int((now - self._t0) * 1000.0)
         return (self._start_time_ms + elapsed) % TIMESTAMP_MODULUS
 
     def _scan_mm(self) -> npt.NDArray[np.int64] | None:
@@ -219,7 +221,7 @@ class FakeHokuyo:
         return np.where(np.isfinite(nearest), nearest, _NO_ECHO_MM).astype(np.int64)
 
     def _scan_reply(
-        self, echo: bytes, status: bytes, mm: npt.NDArray[np.int64], stream: _Stream
+        self, echo: bytes, status: bytes, mm: npt.NDArray[np.int64], stream: _Stream, stamp: int
     ) -> bytes:
         values = self._clustered(mm, stream.start, stream.end, stream.cluster)
         width = SCAN_COMMANDS[stream.request.command]
@@ -228,9 +230,7 @@ class FakeHokuyo:
             intensities = np.where(values >= self.spec.dmin, 2000, 0)
         elif width == 2:
             values = np.minimum(values, (1 << 12) - 1)
-        return encode_scan_reply(
-            echo, status, self.sensor_time_ms(), values, intensities, min(width, 3)
-        )
+        return encode_scan_reply(echo, status, stamp, values, intensities, min(width, 3))
 
     async def _tick_loop(self) -> None:
         period = self.spec.scan_period
@@ -249,10 +249,13 @@ class FakeHokuyo:
             mm = self._scan_mm()
             if mm is None:
                 continue
+            # Stamped with the time the scan was due, as a spinning sensor's clock stamps
+            # its revolutions on a fixed cadence, however late the host sends them.
+            stamp = self.sensor_time_ms(deadline)
             for session in streaming:
-                self._send_stream_scan(session, mm)
+                self._send_stream_scan(session, mm, stamp)
 
-    def _send_stream_scan(self, session: _Session, mm: npt.NDArray[np.int64]) -> None:
+    def _send_stream_scan(self, session: _Session, mm: npt.NDArray[np.int64], stamp: int) -> None:
         stream = session.stream
         assert stream is not None
         if stream.skip > 0:
@@ -264,7 +267,7 @@ class FakeHokuyo:
         req = stream.request
         count = 0 if stream.endless else stream.remaining
         echo = Request(req.command, req.params[:11] + b"%02d" % count, req.tag).echo
-        self._write(session, self._scan_reply(echo, b"99", mm, stream))
+        self._write(session, self._scan_reply(echo, b"99", mm, stream, stamp))
         self.stats.scans_sent += 1
         if not stream.endless and stream.remaining <= 0:
             session.stream = None
@@ -478,7 +481,7 @@ class FakeHokuyo:
             self._reply(session, req.echo, b"50")
             return
         stream = _Stream(req, start, end, cluster, 0, 1, False, SCAN_COMMANDS[req.command] == 6)
-        self._write(session, self._scan_reply(req.echo, b"00", mm, stream))
+        self._write(session, self._scan_reply(req.echo, b"00", mm, stream, self.sensor_time_ms()))
 
     _handlers_by_command: ClassVar[dict[bytes, Callable[[FakeHokuyo, _Session, Request], None]]] = {
         b"VV": _cmd_vv,
