@@ -43,6 +43,9 @@ def test_a_timed_driver_times_each_step_and_its_stages_and_passes_everything_on(
         assert request.speed == float(k)
     timed.reset()
     assert inner.resets == 1
+    assert inner.probe is not NULL_PROBE
+    timed.detach()
+    assert inner.probe is NULL_PROBE  # the driver races on unprobed again
     out = timed.summary()
     assert out["n"] == 3
     # Each step reads the clock at its start, the probe's start, two marks and its end.

@@ -73,39 +73,24 @@ def stage_timings(
     chain in ``carctl bench --json``. Drivers without a ``probe`` report no stages.
     """
     est = state or VehicleEstimate(speed=3.0)
-    probe = RecordingProbe()
-    has_probe = hasattr(driver, "probe")
-    old = getattr(driver, "probe", None)
-    if has_probe:
-        driver.probe = probe  # type: ignore[attr-defined]
+    driver.reset()
+    for _ in range(warmup):
+        driver.step(scan, params, est)
+    timed = TimedDriver(driver)
     try:
-        driver.reset()
-        stamp = scan.stamp
-        for _ in range(warmup):
-            driver.step(scan, params, est)
-        probe.samples.clear()
-        totals: list[float] = []
-        clock = time.perf_counter
         for k in range(n):
-            timed = Scan(
+            stamped = Scan(
                 scan.ranges,
                 scan.angle_min,
                 scan.angle_increment,
-                stamp + 0.025 * (k + 1),
+                scan.stamp + 0.025 * (k + 1),
                 scan.range_min,
                 scan.range_max,
             )
-            t0 = clock()
-            probe.start()
-            driver.step(timed, params, est)
-            totals.append(clock() - t0)
+            timed.step(stamped, params, est)
     finally:
-        if has_probe:
-            driver.probe = old  # type: ignore[attr-defined]
-    out: dict[str, object] = dict(_percentiles_ms(totals))
-    out["stages"] = {name: _percentiles_ms(v) for name, v in probe.samples.items()}
-    out["n"] = n
-    return out
+        timed.detach()
+    return timed.summary()
 
 
 class TimedDriver:
@@ -118,9 +103,15 @@ class TimedDriver:
         self.name = driver.name
         self._clock = clock
         self._probe = RecordingProbe(clock)
-        if hasattr(driver, "probe"):
-            driver.probe = self._probe
+        self._old_probe: Probe | None = getattr(driver, "probe", None)
+        if self._old_probe is not None:
+            driver.probe = self._probe  # type: ignore[attr-defined]
         self.totals: list[float] = []
+
+    def detach(self) -> None:
+        """Give the driver back the probe it had (stages are no longer recorded)."""
+        if self._old_probe is not None:
+            self.driver.probe = self._old_probe  # type: ignore[attr-defined]
 
     def reset(self) -> None:
         self.driver.reset()
