@@ -22,7 +22,7 @@ from carctl.config import Config
 from carctl.messages import Scan
 from carctl.params import LiveParams
 from carctl.pipeline.points import scan_to_points
-from carctl.pipeline.profile import RecordingProbe
+from carctl.pipeline.profile import RecordingProbe, restamped
 from carctl.pipeline.recognition import recognise
 from carctl.pipeline.voxels import voxelise
 from carctl.sim.clutter import Clutter
@@ -96,9 +96,7 @@ def time_with_wf5(scan: Scan, params: LiveParams, n: int) -> dict[str, float]:
     wf = params.wall_following
     times: list[float] = []
     for k in range(n + 20):
-        timed = Scan(
-            scan.ranges, scan.angle_min, scan.angle_increment, scan.stamp + 0.025 * (k + 1)
-        )
+        timed = restamped(scan, k)
         t0 = time.perf_counter()
         recognise(scan_to_points(timed, wf.usable_laser_range, wf.max_laser_range), params)
         driver.step(timed, params, est)

@@ -29,6 +29,7 @@ from carctl.config import Config  # noqa: E402
 from carctl.messages import Scan  # noqa: E402
 from carctl.params import LiveParams  # noqa: E402
 from carctl.pipeline.base import VehicleEstimate  # noqa: E402
+from carctl.pipeline.profile import restamped  # noqa: E402
 from carctl.pipeline.registry import make_driver  # noqa: E402
 
 
@@ -54,14 +55,7 @@ def timed_steps(scan: Scan, params: LiveParams, steps: int, period: float) -> li
         if period > 0.0:
             due += period
             time.sleep(max(0.0, due - time.perf_counter()))
-        stamped = Scan(
-            scan.ranges,
-            scan.angle_min,
-            scan.angle_increment,
-            scan.stamp + 0.025 * (k + 1),
-            scan.range_min,
-            scan.range_max,
-        )
+        stamped = restamped(scan, k)
         t0 = time.perf_counter()
         driver.step(stamped, params, state)
         out.append((time.perf_counter() - t0) * 1e3)

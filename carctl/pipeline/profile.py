@@ -7,6 +7,7 @@ A driver that wants its stages timed has a ``probe`` attribute and calls
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from typing import Protocol
@@ -59,6 +60,12 @@ def _percentiles_ms(values: list[float]) -> dict[str, float]:
     return {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
 
 
+def restamped(scan: Scan, k: int) -> Scan:
+    """``scan`` as the k-th of a run that repeats it one scan period (25 ms) apart, so a
+    driver that keeps time (PID, pass memory) sees time pass."""
+    return dataclasses.replace(scan, stamp=scan.stamp + 0.025 * (k + 1))
+
+
 def stage_timings(
     driver: Driver,
     scan: Scan,
@@ -79,15 +86,7 @@ def stage_timings(
     timed = TimedDriver(driver)
     try:
         for k in range(n):
-            stamped = Scan(
-                scan.ranges,
-                scan.angle_min,
-                scan.angle_increment,
-                scan.stamp + 0.025 * (k + 1),
-                scan.range_min,
-                scan.range_max,
-            )
-            timed.step(stamped, params, est)
+            timed.step(restamped(scan, k), params, est)
     finally:
         timed.detach()
     return timed.summary()
