@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from carctl.bench import obstacle_scan, sample_scan, voxel_params  # noqa: E402
+from carctl.bench import avoid_params, obstacle_scan, sample_scan, voxel_params  # noqa: E402
 from carctl.config import Config  # noqa: E402
 from carctl.messages import Scan  # noqa: E402
 from carctl.params import LiveParams  # noqa: E402
@@ -37,8 +37,7 @@ def chain(name: str, config: Config) -> tuple[Scan, LiveParams]:
     """The scan and parameters of one of ``carctl bench``'s WF5 chains."""
     base = LiveParams()
     if name == "avoid":
-        wf = base.wall_following.model_copy(update={"use_obstacle_avoidance": True})
-        return obstacle_scan(config), base.model_copy(update={"wall_following": wf})
+        return obstacle_scan(config), avoid_params(base)
     if name == "voxel":
         return sample_scan(config), voxel_params(base)
     return sample_scan(config), base

@@ -127,6 +127,12 @@ def voxel_params(params: LiveParams) -> LiveParams:
     return params.model_copy(update={"wall_following": wf})
 
 
+def avoid_params(params: LiveParams) -> LiveParams:
+    """``params`` with WF5 passing obstacles (``use_obstacle_avoidance``)."""
+    wf = params.wall_following.model_copy(update={"use_obstacle_avoidance": True})
+    return params.model_copy(update={"wall_following": wf})
+
+
 def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     config = Config()
     params = LiveParams()
@@ -139,12 +145,8 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
         latency["wf5_voxel"] = stage_timings(
             make_driver("wf5", config.car), scan, voxel_params(params), n=n
         )
-        wf = params.wall_following.model_copy(update={"use_obstacle_avoidance": True})
         latency["wf5_avoid"] = stage_timings(
-            make_driver("wf5", config.car),
-            obstacle_scan(config),
-            params.model_copy(update={"wall_following": wf}),
-            n=n,
+            make_driver("wf5", config.car), obstacle_scan(config), avoid_params(params), n=n
         )
         latency["wf5_avoid_lap"] = lap_latency(config, 1 if quick else 2)
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}

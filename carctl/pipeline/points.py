@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from carctl.messages import FloatArray, Scan
 
@@ -26,6 +27,10 @@ class Points:
     @property
     def size(self) -> int:
         return int(self.x.shape[0])
+
+    def where(self, keep: npt.NDArray[np.bool_]) -> Points:
+        """The returns ``keep`` marks, in their order."""
+        return Points(self.x[keep], self.y[keep], self.angles[keep], self.ranges[keep])
 
 
 def empty_points() -> Points:

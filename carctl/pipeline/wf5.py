@@ -261,8 +261,7 @@ def clear_steering(
     # A return farther than ``need`` plus the half width from the car is farther than
     # ``need`` along every arc: it can neither make an arc clear nor rank the blocked ones.
     near = points.ranges < need + half + 1e-6
-    candidates = Points(points.x[near], points.y[near], points.angles[near], points.ranges[near])
-    frees = free_distances(candidates, [math.tan(a) / wheelbase for a in angles], half)
+    frees = free_distances(points.where(near), [math.tan(a) / wheelbase for a in angles], half)
     ok = frees >= need
     if bool(ok.any()):
         return float(angles[ok][np.argmin(np.abs(angles[ok] - steering))])
@@ -312,7 +311,7 @@ def solid_points(rec: Recognition, points: Points) -> Points:
     near = np.hypot(v.x, v.y) < SPECK_RANGE
     keep = solid_voxels(rec) & ~(near & (v.counts < 2))
     inside = in_voxels(v, keep, points.x, points.y)
-    return Points(points.x[inside], points.y[inside], points.angles[inside], points.ranges[inside])
+    return points.where(inside)
 
 
 def walls_of(rec: Recognition) -> Walls:
