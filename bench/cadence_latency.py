@@ -1,11 +1,12 @@
 """Latency of one WF5 step timed back to back and at the LiDAR's cadence (40 Hz).
 
-``carctl bench`` runs a driver on the same scan 2,000 times in a row: caches and branch
-predictors stay warm, and one slow stretch of the machine (a VM's host taking the core)
-lands on many samples in a row. On the car the step runs once per scan and the process
-waits for the next one in between, which is what this script times too: a sleep until the
-next 25 ms mark between steps. Rounds alternate the two ways, so a slow phase of the
-machine hits both alike. Run it on the car to see the figure that matters there.
+``carctl bench`` runs a driver on the same scan 1,000 times in a row, in ten turns with
+the other chains: caches and branch predictors stay warm, and one slow stretch of the
+machine (a VM's host taking the core) lands on many samples in a row. On the car the step
+runs once per scan and the process waits for the next one in between, which is what this
+script times too: a sleep until the next 25 ms mark between steps. Rounds alternate the
+two ways, so a slow phase of the machine hits both alike. Run it on the car to see the
+figure that matters there.
 
     .venv/bin/python bench/cadence_latency.py [--chain avoid|voxel|plain] [--steps 400]
         [--rounds 2] [--period 0.025] [--json]

@@ -17,7 +17,7 @@ import numpy as np
 from carctl.config import Config
 from carctl.control import Controller
 from carctl.params import LiveParams, ParamStore
-from carctl.pipeline.profile import TimedDriver, stage_timings
+from carctl.pipeline.profile import Chain, TimedDriver, interleaved_timings
 from carctl.pipeline.registry import DRIVERS, make_driver
 from carctl.sim.lidar import RayCaster
 from carctl.sim.obstacles import Box, parse_obstacles
@@ -93,6 +93,16 @@ def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
 LAP_BOXES = "auto:4:0"
 """The boxes of the lap chain: the obstacle bench's first placement on the seed track."""
 
+LATENCY_STEPS = 10_000
+"""Steps per scene chain: 11 s of the costliest chain, long enough that the host's bursts
+come in their usual share rather than in one run's luck."""
+
+LATENCY_ROUNDS = 10
+"""Turns the scene chains take one after the other (see ``interleaved_timings``)."""
+
+LATENCY_LAPS = 4
+"""Laps of the lap chain, about 3,500 scans; its ``p99_rounds`` are per lap."""
+
 
 def lap_latency(config: Config, laps: int) -> dict[str, object]:
     """WF5 with obstacle avoidance timed on every scan of ``laps`` closed-loop laps of the
@@ -106,7 +116,7 @@ def lap_latency(config: Config, laps: int) -> dict[str, object]:
     timed = TimedDriver(make_driver("wf5", config.car))
     pilot = StackPilot(timed, store, Controller(config.car))
     result = run_fast(world, pilot, laps, track_name=track.name, driver_name="wf5")
-    out = timed.summary()
+    out = timed.summary(laps)
     out["laps"] = result.completed
     out["crashes"] = result.crashes
     return out
@@ -137,18 +147,20 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     config = Config()
     params = LiveParams()
     scan = sample_scan(config)
-    n = 200 if quick else 2000
-    latency = {}
-    for name in DRIVERS:
-        latency[name] = stage_timings(make_driver(name, config.car), scan, params, n=n)
+    n, rounds = (200, 2) if quick else (LATENCY_STEPS, LATENCY_ROUNDS)
+    chains: dict[str, Chain] = {
+        name: (make_driver(name, config.car), scan, params) for name in DRIVERS
+    }
     if "wf5" in DRIVERS:
-        latency["wf5_voxel"] = stage_timings(
-            make_driver("wf5", config.car), scan, voxel_params(params), n=n
+        chains["wf5_voxel"] = (make_driver("wf5", config.car), scan, voxel_params(params))
+        chains["wf5_avoid"] = (
+            make_driver("wf5", config.car),
+            obstacle_scan(config),
+            avoid_params(params),
         )
-        latency["wf5_avoid"] = stage_timings(
-            make_driver("wf5", config.car), obstacle_scan(config), avoid_params(params), n=n
-        )
-        latency["wf5_avoid_lap"] = lap_latency(config, 1 if quick else 2)
+    latency: dict[str, dict[str, object]] = interleaved_timings(chains, n, rounds)
+    if "wf5" in DRIVERS:
+        latency["wf5_avoid_lap"] = lap_latency(config, 1 if quick else LATENCY_LAPS)
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {
         name: closed_loop(config, name, 1 if quick else 3)
@@ -168,9 +180,11 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
 
 
 def format_report(report: dict[str, Any]) -> str:
-    lines = ["Pipeline latency (ms)            p50      p99"]
+    lines = ["Pipeline latency (ms)            p50      p99   p99 of each round"]
     for chain, data in report["latency_ms"].items():
-        lines.append(f"  {chain:<28} {data['p50']:7.3f}  {data['p99']:7.3f}")
+        rounds = data.get("p99_rounds", [])
+        spread = f"   {min(rounds):.2f}–{max(rounds):.2f} ({len(rounds)})" if rounds else ""
+        lines.append(f"  {chain:<28} {data['p50']:7.3f}  {data['p99']:7.3f}{spread}")
         for stage, st in data.get("stages", {}).items():
             lines.append(f"    {stage:<26} {st['p50']:7.3f}  {st['p99']:7.3f}")
     lines.append("LiDAR ray casting (1081 beams)")

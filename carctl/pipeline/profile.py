@@ -66,6 +66,10 @@ def restamped(scan: Scan, k: int) -> Scan:
     return dataclasses.replace(scan, stamp=scan.stamp + 0.025 * (k + 1))
 
 
+Chain = tuple[Driver, Scan, LiveParams]
+"""A driver, the scan it is timed on and the parameters it runs with."""
+
+
 def stage_timings(
     driver: Driver,
     scan: Scan,
@@ -79,17 +83,42 @@ def stage_timings(
     Returns ``{"p50", "p99", "stages": {STAGE: {"p50", "p99"}}, "n"}`` — the shape of one
     chain in ``carctl bench --json``. Drivers without a ``probe`` report no stages.
     """
+    chains = {"chain": (driver, scan, params)}
+    return interleaved_timings(chains, n, 1, state, warmup)["chain"]
+
+
+def interleaved_timings(
+    chains: dict[str, Chain],
+    n: int,
+    rounds: int,
+    state: VehicleEstimate | None = None,
+    warmup: int = 20,
+) -> dict[str, dict[str, object]]:
+    """Time each chain ``n`` steps in all, in ``rounds`` turns taken one chain after the
+    other; the shape of :func:`stage_timings` per chain, with ``p99_rounds``, the p99 of
+    each turn, when there are several.
+
+    A shared host slows a vCPU in bursts of tens of milliseconds. Back to back, a chain
+    timed through a burst reports a p99 the next run does not; in turns, every chain takes
+    its share of the bursts, and the pooled p99 is that of the whole run.
+    """
     est = state or VehicleEstimate(speed=3.0)
-    driver.reset()
-    for _ in range(warmup):
-        driver.step(scan, params, est)
-    timed = TimedDriver(driver)
+    per_round = max(1, n // rounds)
+    timed: dict[str, TimedDriver] = {}
+    for name, (driver, scan, params) in chains.items():
+        driver.reset()
+        for _ in range(warmup):
+            driver.step(scan, params, est)
+        timed[name] = TimedDriver(driver)
     try:
-        for k in range(n):
-            timed.step(restamped(scan, k), params, est)
+        for r in range(rounds):
+            for name, (_, scan, params) in chains.items():
+                for k in range(r * per_round, (r + 1) * per_round):
+                    timed[name].step(restamped(scan, k), params, est)
     finally:
-        timed.detach()
-    return timed.summary()
+        for t in timed.values():
+            t.detach()
+    return {name: t.summary(rounds) for name, t in timed.items()}
 
 
 class TimedDriver:
@@ -122,9 +151,17 @@ class TimedDriver:
         self.totals.append(self._clock() - t0)
         return request
 
-    def summary(self) -> dict[str, object]:
-        """The shape of :func:`stage_timings`: ``{"p50", "p99", "stages", "n"}``."""
+    def summary(self, rounds: int = 1) -> dict[str, object]:
+        """The shape of :func:`stage_timings`: ``{"p50", "p99", "stages", "n"}``, and with
+        several ``rounds`` ``p99_rounds``, the p99 of each equal share of the steps in turn.
+        """
         out: dict[str, object] = dict(_percentiles_ms(self.totals)) if self.totals else {}
         out["stages"] = {name: _percentiles_ms(v) for name, v in self._probe.samples.items()}
         out["n"] = len(self.totals)
+        if rounds > 1 and len(self.totals) >= rounds:
+            share = len(self.totals) // rounds
+            out["p99_rounds"] = [
+                _percentiles_ms(self.totals[r * share : (r + 1) * share])["p99"]
+                for r in range(rounds)
+            ]
         return out
