@@ -12,8 +12,14 @@ it), then drives on; again if it stops again.
 Only after a stop the car braked for itself (it moved within ``ARMED_S``): a car put down
 in front of a box does not back off by surprise when the dead-man is pressed. And only
 while the path the body sweeps is clear of every return the LiDAR sees. It sees ±135°, so
-the ground straight behind the car is blind: the car backs over at most half a metre of
-the ground it has just driven across.
+the ground straight behind the car is blind: the car backs only over ground it has just
+driven across, up to half a metre of it. That is kept as a credit of metres, which driving
+forward earns and backing spends, so a car that stops, backs, creeps on and stops again
+never ends up more than half a metre behind the farthest point it reached.
+
+A block the car cannot get past in ``MAX_ATTEMPTS`` back-offs, none followed by
+``PROGRESS_M`` of driving on, is one for a person: the car then stands, and its request
+says ``stuck``, until the way ahead opens.
 """
 
 from __future__ import annotations
@@ -52,6 +58,22 @@ MARGIN = 0.05
 
 PATH_STEP = 0.05
 """m between the poses at which the body is tested along that path."""
+
+REACH = BACK_S * BACK_SPEED
+"""m of ground just driven across the car may back over (the most the credit holds)."""
+
+MIN_BACK = 0.1
+"""m of credit below which a back-off is not worth starting."""
+
+MAX_ATTEMPTS = 3
+"""Back-offs in a row without getting on, after which the car stands ``stuck``."""
+
+PROGRESS_M = 1.0
+"""m driven forward after a back-off that count as having got past the block."""
+
+MAX_DT = 0.1
+"""s of a gap between scans over which the speed is integrated at most: a stalled scan
+stream must not earn credit for ground the car may not have crossed."""
 
 
 @dataclass(frozen=True)
@@ -116,9 +138,28 @@ class Recovery:
         self._still_since: float | None = None
         self._until = -math.inf
         self._steering = 0.0
+        self._last: float | None = None
+        self._credit = 0.0
+        self._forward = 0.0
+        self.attempts = 0
+        """Back-offs since the car last drove ``PROGRESS_M`` on."""
 
     def reset(self) -> None:
         self._moved_at, self._still_since, self._until = -math.inf, None, -math.inf
+        self._last, self._credit, self._forward, self.attempts = None, 0.0, 0.0, 0
+
+    def _travel(self, stamp: float, speed: float) -> None:
+        """Earn credit driving forward, spend it backing; forward progress ends a streak."""
+        dt = 0.0 if self._last is None else min(max(stamp - self._last, 0.0), MAX_DT)
+        self._last = stamp
+        moved = speed * dt
+        if moved > 0.0:
+            self._credit = min(REACH, self._credit + moved)
+            self._forward += moved
+            if self._forward >= PROGRESS_M:
+                self.attempts = 0
+        elif moved < 0.0:
+            self._credit = max(0.0, self._credit + moved)
 
     def step(
         self,
@@ -133,18 +174,24 @@ class Recovery:
         car's signed speed, ``x, y`` the returns that count as solid (LiDAR frame)."""
         if abs(speed) > MOVING:
             self._moved_at = stamp
+        self._travel(stamp, speed)
         if stamp < self._until:
-            left = (self._until - stamp) * BACK_SPEED
-            if path_clear(x, y, self._steering, left, self._body, self._car.wheelbase):
+            left = min((self._until - stamp) * BACK_SPEED, self._credit)
+            if left > 0.0 and path_clear(
+                x, y, self._steering, left, self._body, self._car.wheelbase
+            ):
                 return self._request(stamp, wanted)
-            self._until = -math.inf  # something came into the way: stand
+            self._until = -math.inf  # something came into the way, or the credit ran out
             return None
-        blocked = (
+        stopped = (
             wanted.speed < STILL
             and abs(speed) < STILL
             and wanted.limited_by.split("+")[0] in STOP_CAUSES
-            and stamp - self._moved_at <= ARMED_S
         )
+        if stopped and self.attempts >= MAX_ATTEMPTS:
+            self._still_since = None
+            return self._stuck(stamp, wanted)
+        blocked = stopped and stamp - self._moved_at <= ARMED_S
         if not blocked:
             self._still_since = None
             return None
@@ -152,13 +199,27 @@ class Recovery:
             self._still_since = stamp
         if stamp - self._still_since < WAIT_S:
             return None
+        reach = min(REACH, self._credit)
+        if reach < MIN_BACK:
+            return None  # no ground just driven across to back over
         lock = math.copysign(self._car.max_steering_angle, target_y)
         for steering in (-lock, 0.0):  # nose toward the target's side, else straight back
-            if path_clear(x, y, steering, BACK_S * BACK_SPEED, self._body, self._car.wheelbase):
-                self._steering, self._until, self._still_since = steering, stamp + BACK_S, None
+            if path_clear(x, y, steering, reach, self._body, self._car.wheelbase):
+                self._steering, self._still_since = steering, None
+                self._until = stamp + reach / BACK_SPEED
+                self.attempts += 1
+                self._forward = 0.0
                 return self._request(stamp, wanted)
         return None
 
+    def _info(self) -> dict[str, object]:
+        return {"steering": self._steering, "until": self._until, "attempts": self.attempts}
+
     def _request(self, stamp: float, wanted: DriveRequest) -> DriveRequest:
-        debug = {**wanted.debug, "recovery": {"steering": self._steering, "until": self._until}}
+        debug = {**wanted.debug, "recovery": self._info()}
         return DriveRequest(-BACK_SPEED, self._steering, stamp, -BACK_SPEED, "recovery", debug)
+
+    def _stuck(self, stamp: float, wanted: DriveRequest) -> DriveRequest:
+        """Standing for good before the block: the tries are used up."""
+        debug = {**wanted.debug, "recovery": {**self._info(), "stuck": True}}
+        return DriveRequest(0.0, wanted.steering, stamp, 0.0, "stuck", debug)
