@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -122,13 +121,34 @@ def lap_latency(config: Config, laps: int) -> dict[str, object]:
     return out
 
 
+_PEAK_RSS_LAUNCHER = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+    os.execv(sys.argv[1], sys.argv[1:])
+_, status, usage = os.wait4(pid, 0)
+print(usage.ru_maxrss)
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
+
+
+def peak_rss_mb(cmd: list[str]) -> float:
+    """Peak RSS (MB) of the command ``cmd`` run to its end.
+
+    Linux carries a process's peak RSS across exec, so a child started from this process
+    (by vfork or fork) reports this process's peak when that is the higher: the bench's own
+    100+ MB, not the run's. A small launcher starts the command and reads its peak from
+    ``wait4``; the launcher's few MB are all the command inherits."""
+    launch = [sys.executable, "-c", _PEAK_RSS_LAUNCHER, *cmd]
+    done = subprocess.run(launch, check=True, capture_output=True, text=True)
+    return int(done.stdout.split()[-1]) / 1024.0
+
+
 def headless_rss_mb(laps: int) -> float:
     """Peak RSS of a whole ``carctl sim --headless`` run in a child process."""
     cmd = [sys.executable, "-m", "carctl", "sim", "--headless", "--laps", str(laps), "--json"]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    subprocess.run(cmd, check=True, capture_output=True)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(before, after) / 1024.0
+    return peak_rss_mb(cmd)
 
 
 def voxel_params(params: LiveParams) -> LiveParams:

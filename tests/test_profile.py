@@ -4,6 +4,8 @@ its report."""
 from __future__ import annotations
 
 import itertools
+import subprocess
+import sys
 
 import pytest
 
@@ -162,3 +164,22 @@ def test_the_report_shows_the_spread_of_the_rounds_p99() -> None:
     assert avoid.split() == ["wf5_avoid", "1.100", "2.200", "1.50–3.25", "(3)"]
     assert next(line for line in lines if "wf2" in line).split() == ["wf2", "0.080", "0.160"]
     assert any(line.split() == ["walls", "0.250", "0.500"] for line in lines)
+
+
+def test_peak_rss_is_the_commands_own_not_the_callers() -> None:
+    from carctl.bench import peak_rss_mb
+
+    ballast = bytearray(300 * 1024 * 1024)  # this process holds 300 MB more...
+    for i in range(0, len(ballast), 4096):
+        ballast[i] = 1
+    grow = "import sys; b = bytearray(64 * 1024 * 1024); b[::4096] = b'x' * len(b[::4096])"
+    peak = peak_rss_mb([sys.executable, "-c", grow])
+    assert 64.0 <= peak < 150.0  # ...yet the command's 64 MB and its interpreter are measured
+    del ballast
+
+
+def test_peak_rss_fails_with_its_command() -> None:
+    from carctl.bench import peak_rss_mb
+
+    with pytest.raises(subprocess.CalledProcessError):
+        peak_rss_mb([sys.executable, "-c", "raise SystemExit(3)"])

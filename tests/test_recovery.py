@@ -101,12 +101,18 @@ def arrive(rec: Recovery, t: float, metres: float = 0.6, target_y: float = 0.4) 
     rec.step(t, 0.15, stop(), target_y, NONE, NONE)
 
 
-def back_off(rec: Recovery, t: float) -> tuple[list[DriveRequest], float]:
-    """Stand from ``t`` until the car backs off, then back at ``BACK_SPEED`` until the
-    recovery hands the car back; the backing requests and the time it ended."""
+def start_back_off(rec: Recovery, t: float) -> float:
+    """Stand from ``t`` until the car backs off; the time of the first backing request."""
     while rec.step(t, 0.0, stop(), 0.4, NONE, NONE) is None:
         t += 0.025
         assert t < 100.0, "never backed off"
+    return t
+
+
+def back_off(rec: Recovery, t: float) -> tuple[list[DriveRequest], float]:
+    """Stand from ``t`` until the car backs off, then back at ``BACK_SPEED`` until the
+    recovery hands the car back; the backing requests and the time it ended."""
+    t = start_back_off(rec, t)
     backing: list[DriveRequest] = []
     while (r := rec.step(t, -BACK_SPEED, stop(), 0.4, NONE, NONE)) is not None:
         backing.append(r)
@@ -163,9 +169,7 @@ def test_the_car_backs_only_over_ground_it_has_just_driven_across() -> None:
 def test_a_backing_faster_than_planned_ends_when_the_ground_is_used_up() -> None:
     rec = Recovery(CAR)
     arrive(rec, 0.0)
-    t = 0.025
-    while rec.step(t, 0.0, stop(), 0.4, NONE, NONE) is None:
-        t += 0.025
+    t = start_back_off(rec, 0.025)
     steps = 0
     while rec.step(t, -1.0, stop(), 0.4, NONE, NONE) is not None:  # twice BACK_SPEED
         steps += 1
@@ -254,9 +258,7 @@ def test_a_blocked_path_back_is_not_taken() -> None:
 def test_backing_stops_when_something_comes_into_the_way() -> None:
     rec = Recovery(CAR)
     arrive(rec, 0.0)
-    t = 0.1
-    while rec.step(t, 0.0, stop(), 0.4, NONE, NONE) is None:
-        t += 0.025
+    t = start_back_off(rec, 0.1)
     behind = pts(*[(BODY.rear - 0.15, y) for y in np.arange(-1.0, 1.01, 0.04)])
     assert rec.step(t + 0.025, -0.3, stop(), 0.4, *behind) is None
     # ... and it does not resume when the way clears: it stands, then decides anew.
