@@ -94,9 +94,9 @@ def interleaved_timings(
     state: VehicleEstimate | None = None,
     warmup: int = 20,
 ) -> dict[str, dict[str, object]]:
-    """Time each chain ``n`` steps in all, in ``rounds`` turns taken one chain after the
-    other; the shape of :func:`stage_timings` per chain, with ``p99_rounds``, the p99 of
-    each turn, when there are several.
+    """Time each chain in ``rounds`` turns of ``n // rounds`` steps (at least one), taken
+    one chain after the other; the shape of :func:`stage_timings` per chain, with
+    ``p99_rounds``, the p99 of each turn, when there are several.
 
     A shared host slows a vCPU in bursts of tens of milliseconds. Back to back, a chain
     timed through a burst reports a p99 the next run does not; in turns, every chain takes
