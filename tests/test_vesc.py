@@ -287,6 +287,54 @@ def test_lost_end_byte_before_a_long_frame_keeps_the_long_frame() -> None:
     assert dec.stats == codec.DecoderStats(frames=2, crc_errors=0, garbage_bytes=0)
 
 
+def test_a_stray_end_byte_does_not_hold_the_next_frame_back() -> None:
+    # 03 before a short frame 02 LL reads as a long header of 0x02LL = 512+ bytes: the
+    # decoder must not wait for them while the frame behind it is complete.
+    reply = codec.encode_frame(codec.encode_values(sample_values(), FW5))
+    dec = codec.FrameDecoder()
+    assert dec.feed(b"\x03" + reply) == [reply[2:-3]]
+    assert dec.stats == codec.DecoderStats(frames=1, crc_errors=0, garbage_bytes=1)
+    # Fed a byte at a time, the frame comes out with its last byte, not 512 bytes later.
+    first, last = codec.encode_frame(b"\x04"), codec.encode_frame(b"\x05")
+    stream = first + b"\x03" + reply + last
+    dec = codec.FrameDecoder()
+    out = [dec.feed(stream[k : k + 1]) for k in range(len(stream))]
+    assert out[len(first) + len(reply)] == [reply[2:-3]]
+    assert [p for got in out for p in got] == [b"\x04", reply[2:-3], b"\x05"]
+    assert dec.stats == codec.DecoderStats(frames=3, crc_errors=0, garbage_bytes=1)
+
+
+LONG_600 = bytes(range(256)) * 2 + bytes(88)  # header 03 02 58: a short start byte inside
+
+
+@pytest.mark.parametrize("chunk", [1, 64, 10_000])
+def test_a_long_frame_whose_length_starts_like_a_short_frame_still_decodes(chunk: int) -> None:
+    stream = codec.encode_frame(LONG_600) + codec.encode_frame(b"\x04")
+    assert stream[1] == codec.SHORT_START
+    dec = codec.FrameDecoder()
+    got = [p for k in range(0, len(stream), chunk) for p in dec.feed(stream[k : k + chunk])]
+    assert got == [LONG_600, b"\x04"]
+    assert dec.stats == codec.DecoderStats(frames=2, crc_errors=0, garbage_bytes=0)
+
+
+@pytest.mark.parametrize("chunk", [1, 64, 10_000])
+@pytest.mark.parametrize("between", [[], [b"\x06"], [b"\x06", b"\x07xy"]])
+def test_a_frame_after_a_stray_end_byte_that_lost_its_own_keeps_the_long_frame(
+    chunk: int, between: list[bytes]
+) -> None:
+    # 03, then frames (the last of which lost its END byte), then a long frame: that frame
+    # ends on the long frame's start byte, and the long frame, maybe still arriving, must be
+    # waited for. Before, the wait for the stray byte's 512+ bytes made it complete.
+    frames = [codec.encode_frame(p) for p in [*between, b"\x04ab"]]
+    frames[-1] = frames[-1][:-1]
+    tail = codec.encode_frame(LONG_600) + codec.encode_frame(b"\x05")
+    stream = b"\x03" + b"".join(frames) + tail
+    dec = codec.FrameDecoder()
+    got = [p for k in range(0, len(stream), chunk) for p in dec.feed(stream[k : k + chunk])]
+    assert got == [*between, b"\x04ab", LONG_600, b"\x05"]
+    assert dec.stats.frames == len(between) + 3
+
+
 BACK_TO_BACK = [
     codec.get_values(),
     b"F",  # CRC 28 02: a start byte in the CRC

@@ -50,16 +50,21 @@ class FrameDecoder:
     decoder out of step; so where no valid frame follows an accepted one, a valid frame that
     starts in its last three bytes is decoded next. Only a frame already complete in the buffer
     counts: the END byte always reads as a long-frame start, and waiting for that length would
-    hold back every frame. Never raises on input.
+    hold back every frame. For the same reason a long-frame header still waiting for its bytes
+    gives way to a complete frame starting right behind its start byte. Never raises on input.
     """
 
     def __init__(self, max_payload: int = DEFAULT_MAX_PAYLOAD) -> None:
         self._buf = bytearray()
         self._max = max_payload
+        # The buffer starts with the END byte of a frame already given out, kept because it
+        # may also start a long frame (see ``feed``): not garbage if it is skipped.
+        self._held = False
         self.stats = DecoderStats()
 
     def reset(self) -> None:
         self._buf.clear()
+        self._held = False
 
     def feed(self, data: bytes) -> list[bytes]:
         buf = self._buf
@@ -71,6 +76,15 @@ class FrameDecoder:
         # stream is in step, so finding none there is the sign of an overlap (a header cut
         # short cannot hide a complete one), and the frames' own path pays nothing for it.
         last = -1
+        # A stray END byte before a short frame 02 LL reads as a long header of 512+ bytes;
+        # waiting for them would hold the frame back for several polls, so a complete frame
+        # right behind a waiting long header's start byte wins (``skipped``). Its bytes would
+        # have completed a long frame behind it, which the overlap rule then finds; so from
+        # there on, where an accepted frame may have lost its END byte and ends on the start
+        # of a long frame still arriving, that END byte is kept for it (``after_skip``).
+        skipped = after_skip = False
+        held = self._held
+        self._held = False
         mx = self._max
         stats = self.stats
         while i < n:
@@ -81,20 +95,34 @@ class FrameDecoder:
                 stats.frames += 1
                 i += total
                 last = i
+                after_skip = skipped
                 continue
+            garbage = not (held and i == 0)
             if i == last and (j := _overlapping(buf, i, n, mx)) >= 0:
                 i = j
+            elif i == last and after_skip and _frame_at(buf, i - 1, n, mx) == _INCOMPLETE:
+                break
             elif total == _NOT_START:
                 nxt = _next_start(buf, i + 1)
                 stats.garbage_bytes += nxt - i
                 i = nxt
             elif total == _INCOMPLETE:
+                if buf[i] == LONG_START and i + 1 < n and _frame_at(buf, i + 1, n, mx) > 0:
+                    stats.garbage_bytes += garbage
+                    i += 1
+                    skipped = True
+                    continue
                 break
             else:
-                if total == _BAD_FRAME:
+                if total == _BAD_FRAME and garbage:
                     stats.crc_errors += 1
-                stats.garbage_bytes += 1
+                stats.garbage_bytes += garbage
                 i += 1
+        if i == last and after_skip:
+            i -= 1
+            self._held = True
+        elif i == 0 and held:
+            self._held = True  # still waiting on the byte kept last time
         del buf[:i]
         return out
 
