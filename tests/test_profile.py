@@ -9,6 +9,7 @@ import sys
 
 import pytest
 
+from carctl.clock import SteppedClock
 from carctl.config import CarConfig, Config
 from carctl.messages import DriveRequest, Scan
 from carctl.params import LiveParams
@@ -109,31 +110,23 @@ def test_chains_take_turns_and_each_sees_time_pass_across_its_rounds() -> None:
         assert driver.resets == 1  # type: ignore[attr-defined]
 
 
-class _Clock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
 class _Slowing(_Staged):
-    """Takes 1 ms a step on its first three scans, then 5 ms, on a fake clock."""
+    """Takes 1 ms a step on its first three scans, then 5 ms, on a stepped clock."""
 
-    def __init__(self, clock: _Clock) -> None:
+    def __init__(self, clock: SteppedClock) -> None:
         super().__init__()
         self._clock = clock
         self.steps = 0
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         self.steps += 1
-        self._clock.now += 0.001 if self.steps <= 3 else 0.005
+        self._clock.advance(0.001 if self.steps <= 3 else 0.005)
         return super().step(scan, params, state)
 
 
 def test_the_p99_of_each_round_shows_a_slow_round_the_pooled_p99_spreads_over() -> None:
-    clock = _Clock()
-    timed = TimedDriver(_Slowing(clock), clock=clock)
+    clock = SteppedClock()
+    timed = TimedDriver(_Slowing(clock), clock=clock.now)
     scan = g.cast(g.corridor())
     for _ in range(6):
         timed.step(scan, LiveParams(), VehicleEstimate(speed=1.0))
