@@ -100,7 +100,8 @@ LATENCY_ROUNDS = 10
 """Turns the scene chains take one after the other (see ``interleaved_timings``)."""
 
 LATENCY_LAPS = 4
-"""Laps of the lap chain, about 3,500 scans; its ``p99_rounds`` are per lap."""
+"""Laps of the lap chain, about 3,500 scans; its ``p99_rounds`` are those of as many equal
+shares of the scans, about a lap each."""
 
 
 def lap_latency(config: Config, laps: int) -> dict[str, object]:
