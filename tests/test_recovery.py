@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -26,7 +27,7 @@ from carctl.pipeline.recovery import (
     path_clear,
 )
 from carctl.pipeline.registry import make_driver
-from carctl.sim.obstacles import parse_obstacles
+from carctl.sim.obstacles import Box, parse_obstacles
 from carctl.sim.runner import RunResult, SimSession, StackPilot, run_session
 from carctl.sim.track import load_track
 from carctl.sim.world import World
@@ -200,9 +201,17 @@ def test_after_three_tries_without_getting_on_the_car_stands_stuck() -> None:
     for r in out:
         assert r is not None and r.limited_by == "stuck" and r.speed == 0.0
         assert r.debug["recovery"]["stuck"] is True and r.debug["target"] == [0.3, 0.4]
-    # The way opens: the car drives on; once it has got PROGRESS_M on, a new block gets
-    # its tries again.
+    # A gap that reads open on one scan does not start the car toward the block...
     t += ARMED_S + 2.0
+    flicker = rec.step(t, 0.0, go(), 0.4, NONE, NONE)
+    assert flicker is not None and flicker.limited_by == "stuck" and flicker.speed == 0.0
+    assert drive(rec, t + 0.025, t + 0.1)[-1] is not None  # closed again: still stuck
+    # ... a way open for WAIT_S does: the car drives on, and once it has got PROGRESS_M on,
+    # a new block gets its tries again.
+    t += 0.125
+    held = drive(rec, t, t + WAIT_S - 0.03, wanted=go())
+    assert all(r is not None and r.limited_by == "stuck" for r in held)
+    t += WAIT_S
     assert rec.step(t, 0.0, go(), 0.4, NONE, NONE) is None
     arrive(rec, t + PROGRESS_M + 0.2, metres=PROGRESS_M + 0.1)
     backing, _ = back_off(rec, t + PROGRESS_M + 0.225)
@@ -303,3 +312,44 @@ def test_a_car_put_down_rolling_before_the_box_does_not_back_over_ground_it_neve
     assert not any(r.limited_by == "recovery" for r in requests)  # it rolled ~0.1 m only
     s, _ = world.track.progress(world.state.x, world.state.y)
     assert s < 39.5 and math.hypot(world.state.vx, world.state.vy) < 0.05
+
+
+def test_a_track_blocked_from_wall_to_wall_gets_three_tries_then_the_car_stands() -> None:
+    track = load_track("seed")
+    p, t = track.point_at(6.0)  # a box 3 m wide across the first straight
+    block = Box(float(p[0]), float(p[1]), 0.3, 3.0, math.atan2(float(t[1]), float(t[0])))
+    world = World(track, CFG, obstacles=[block], seed=0)
+    store = ParamStore()
+    store.set("wall_following.use_obstacle_avoidance", True)
+    pilot = StackPilot(make_driver("wf5", CAR), store, Controller(CAR))
+    requests: list[DriveRequest] = []
+    poses: list[tuple[float, float, float]] = []
+
+    def record(scan: object, est: object, req: DriveRequest) -> None:
+        requests.append(req)
+        s, _ = world.track.progress(world.state.x, world.state.y)
+        poses.append((s, world.state.x, world.state.y))
+
+    pilot.on_step = record
+    session = SimSession(world, pilot, 1, track_name="seed", driver_name="wf5", max_sim_time=30.0)
+    result = run_session(session)
+    assert result.crashes == 0
+    causes = [r.limited_by.split("+")[0] for r in requests]
+    backs = [c for c, _ in itertools.groupby(causes) if c == "recovery"]
+    assert len(backs) == MAX_ATTEMPTS
+    assert causes[-1] == "stuck" and requests[-1].speed == 0.0
+    # Never more than the credit behind the farthest point reached along the track.
+    s = np.unwrap(np.array([q[0] for q in poses]) / track.length * 2 * np.pi)
+    s *= track.length / (2 * np.pi)
+    assert float((np.maximum.accumulate(s) - s).max()) <= REACH + 0.1
+    # Standing stuck, it does not lurch toward the box each time a gap flickers open for a
+    # scan (it did every second or so): only a way open for WAIT_S lets it go.
+    first = causes.index("stuck")
+    starts = sum(
+        1
+        for a, b in itertools.pairwise(requests[first:])
+        if a.limited_by == "stuck" and b.limited_by != "stuck" and b.speed > 0.0
+    )
+    assert starts <= 2
+    tail = np.array([q[1:] for q in poses[-400:]])
+    assert float(np.hypot(*(tail - tail[-1]).T).max()) < 0.02  # the last 10 s: < 2 cm

@@ -19,7 +19,8 @@ never ends up more than half a metre behind the farthest point it reached.
 
 A block the car cannot get past in ``MAX_ATTEMPTS`` back-offs, none followed by
 ``PROGRESS_M`` of driving on, is one for a person: the car then stands, and its request
-says ``stuck``, until the way ahead opens.
+says ``stuck``, until the way ahead has read open for ``WAIT_S`` (a standing car's planner
+sees a gap flicker open for a scan, and each such scan had it lurch toward the block).
 """
 
 from __future__ import annotations
@@ -141,12 +142,14 @@ class Recovery:
         self._last: float | None = None
         self._credit = 0.0
         self._forward = 0.0
+        self._open_since: float | None = None
         self.attempts = 0
         """Back-offs since the car last drove ``PROGRESS_M`` on."""
 
     def reset(self) -> None:
         self._moved_at, self._still_since, self._until = -math.inf, None, -math.inf
         self._last, self._credit, self._forward, self.attempts = None, 0.0, 0.0, 0
+        self._open_since = None
 
     def _travel(self, stamp: float, speed: float) -> None:
         """Earn credit driving forward, spend it backing; forward progress ends a streak."""
@@ -188,9 +191,16 @@ class Recovery:
             and abs(speed) < STILL
             and wanted.limited_by.split("+")[0] in STOP_CAUSES
         )
-        if stopped and self.attempts >= MAX_ATTEMPTS:
+        if self.attempts >= MAX_ATTEMPTS and abs(speed) < STILL:
             self._still_since = None
-            return self._stuck(stamp, wanted)
+            if stopped:
+                self._open_since = None
+                return self._stuck(stamp, wanted)
+            if self._open_since is None:
+                self._open_since = stamp
+            if stamp - self._open_since < WAIT_S:
+                return self._stuck(stamp, wanted)
+            return None  # open long enough: the car drives on, and may earn its tries back
         blocked = stopped and stamp - self._moved_at <= ARMED_S
         if not blocked:
             self._still_since = None
