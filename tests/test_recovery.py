@@ -218,6 +218,23 @@ def test_after_three_tries_without_getting_on_the_car_stands_stuck() -> None:
     assert backing and backing[0].debug["recovery"]["attempts"] == 1
 
 
+def test_a_stuck_car_that_moved_waits_afresh_when_it_stands_again() -> None:
+    rec = Recovery(CAR)
+    t = 0.0
+    for _ in range(MAX_ATTEMPTS):
+        arrive(rec, t)
+        _, t = back_off(rec, t + 0.025)
+        t += 0.7
+    arrive(rec, t)
+    assert drive(rec, t + 0.025, t + 1.0)[-1] is not None  # stuck
+    t += 1.0
+    assert drive(rec, t, t + WAIT_S + 0.05, wanted=go())[-1] is None  # open: let go
+    t += WAIT_S + 0.05
+    rec.step(t, 0.5, go(), 0.4, NONE, NONE)  # it rolls a little, then stands again
+    again = drive(rec, t + 0.025, t + 0.2, wanted=go())
+    assert all(r is not None and r.limited_by == "stuck" for r in again)
+
+
 def test_reset_forgets_the_credit_and_the_tries() -> None:
     rec = Recovery(CAR)
     arrive(rec, 0.0)

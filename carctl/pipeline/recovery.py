@@ -191,7 +191,9 @@ class Recovery:
             and abs(speed) < STILL
             and wanted.limited_by.split("+")[0] in STOP_CAUSES
         )
-        if self.attempts >= MAX_ATTEMPTS and abs(speed) < STILL:
+        if abs(speed) >= STILL:
+            self._open_since = None  # a later stand starts its wait afresh
+        elif self.attempts >= MAX_ATTEMPTS:
             self._still_since = None
             if stopped:
                 self._open_since = None
