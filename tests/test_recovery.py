@@ -291,6 +291,28 @@ def test_backing_stops_when_something_comes_into_the_way() -> None:
     assert rec.step(t + 0.05, -0.1, stop(), 0.4, NONE, NONE) is None
 
 
+def _drive(
+    world: World, seconds: float, recovery: bool = True
+) -> tuple[list[DriveRequest], list[tuple[float, float]], RunResult]:
+    """WF5 with obstacle avoidance driving ``world`` for up to ``seconds``: its requests,
+    the car's position on each scan, and the run's result."""
+    store = ParamStore()
+    store.set("wall_following.use_obstacle_avoidance", True)
+    store.set("wall_following.obstacle_recovery", recovery)
+    pilot = StackPilot(make_driver("wf5", CAR), store, Controller(CAR))
+    requests: list[DriveRequest] = []
+    positions: list[tuple[float, float]] = []
+
+    def record(scan: object, est: object, req: DriveRequest) -> None:
+        requests.append(req)
+        positions.append((world.state.x, world.state.y))
+
+    pilot.on_step = record
+    track = world.track.name
+    session = SimSession(world, pilot, 1, track_name=track, driver_name="wf5", max_sim_time=seconds)
+    return requests, positions, run_session(session)
+
+
 def _hairpin_exit(
     recovery: bool, run_up: float = 0.6
 ) -> tuple[World, list[DriveRequest], RunResult]:
@@ -302,14 +324,8 @@ def _hairpin_exit(
     yaw = -1.12
     world.vehicle.reset(-1.85 - run_up * math.cos(yaw), 11.93 - run_up * math.sin(yaw), yaw)
     world.vehicle.state.vx = 1.0
-    store = ParamStore()
-    store.set("wall_following.use_obstacle_avoidance", True)
-    store.set("wall_following.obstacle_recovery", recovery)
-    pilot = StackPilot(make_driver("wf5", CAR), store, Controller(CAR))
-    requests: list[DriveRequest] = []
-    pilot.on_step = lambda scan, est, req: requests.append(req)
-    session = SimSession(world, pilot, 1, track_name="seed", driver_name="wf5", max_sim_time=8.0)
-    return world, requests, run_session(session)
+    requests, _, result = _drive(world, 8.0, recovery)
+    return world, requests, result
 
 
 def test_the_car_backs_out_of_a_hairpin_exit_it_cannot_pass() -> None:
@@ -336,27 +352,14 @@ def test_a_track_blocked_from_wall_to_wall_gets_three_tries_then_the_car_stands(
     p, t = track.point_at(6.0)  # a box 3 m wide across the first straight
     block = Box(float(p[0]), float(p[1]), 0.3, 3.0, math.atan2(float(t[1]), float(t[0])))
     world = World(track, CFG, obstacles=[block], seed=0)
-    store = ParamStore()
-    store.set("wall_following.use_obstacle_avoidance", True)
-    pilot = StackPilot(make_driver("wf5", CAR), store, Controller(CAR))
-    requests: list[DriveRequest] = []
-    poses: list[tuple[float, float, float]] = []
-
-    def record(scan: object, est: object, req: DriveRequest) -> None:
-        requests.append(req)
-        s, _ = world.track.progress(world.state.x, world.state.y)
-        poses.append((s, world.state.x, world.state.y))
-
-    pilot.on_step = record
-    session = SimSession(world, pilot, 1, track_name="seed", driver_name="wf5", max_sim_time=30.0)
-    result = run_session(session)
+    requests, positions, result = _drive(world, 30.0)
     assert result.crashes == 0
     causes = [r.limited_by.split("+")[0] for r in requests]
     backs = [c for c, _ in itertools.groupby(causes) if c == "recovery"]
     assert len(backs) == MAX_ATTEMPTS
     assert causes[-1] == "stuck" and requests[-1].speed == 0.0
     # Never more than the credit behind the farthest point reached along the track.
-    s = np.unwrap(np.array([q[0] for q in poses]) / track.length * 2 * np.pi)
+    s = np.unwrap(np.array([track.progress(*q)[0] for q in positions]) / track.length * 2 * np.pi)
     s *= track.length / (2 * np.pi)
     assert float((np.maximum.accumulate(s) - s).max()) <= REACH + 0.1
     # Standing stuck, it does not lurch toward the box each time a gap flickers open for a
@@ -368,5 +371,5 @@ def test_a_track_blocked_from_wall_to_wall_gets_three_tries_then_the_car_stands(
         if a.limited_by == "stuck" and b.limited_by != "stuck" and b.speed > 0.0
     )
     assert starts <= 2
-    tail = np.array([q[1:] for q in poses[-400:]])
+    tail = np.array(positions[-400:])
     assert float(np.hypot(*(tail - tail[-1]).T).max()) < 0.02  # the last 10 s: < 2 cm
