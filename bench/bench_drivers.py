@@ -16,8 +16,8 @@ from carctl.config import Config
 from carctl.messages import Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
-from carctl.pipeline.profile import stage_timings
 from carctl.pipeline.registry import DRIVERS
+from carctl.pipeline.timing import stage_timings
 
 
 def realistic_scans() -> dict[str, Scan]:

@@ -22,8 +22,8 @@ from carctl.config import Config
 from carctl.messages import Scan
 from carctl.params import LiveParams
 from carctl.pipeline.points import scan_to_points
-from carctl.pipeline.profile import RecordingProbe, restamped
 from carctl.pipeline.recognition import recognise
+from carctl.pipeline.timing import RecordingProbe, restamped
 from carctl.pipeline.voxels import voxelise
 from carctl.sim.clutter import Clutter
 from carctl.sim.track import load_track

@@ -30,8 +30,8 @@ from carctl.config import Config  # noqa: E402
 from carctl.messages import Scan  # noqa: E402
 from carctl.params import LiveParams  # noqa: E402
 from carctl.pipeline.base import VehicleEstimate  # noqa: E402
-from carctl.pipeline.profile import restamped  # noqa: E402
 from carctl.pipeline.registry import make_driver  # noqa: E402
+from carctl.pipeline.timing import restamped  # noqa: E402
 
 
 def chain(name: str, config: Config) -> tuple[Scan, LiveParams]:

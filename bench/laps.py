@@ -74,21 +74,17 @@ def run_cli(run: Run) -> dict[str, Any]:
 
 def run_inprocess(run: Run) -> dict[str, Any]:
     from carctl.config import Config
-    from carctl.control import Controller
     from carctl.params import LiveParams, ParamStore
-    from carctl.pipeline.registry import make_driver
-    from carctl.sim.runner import StackPilot, run_fast
     from carctl.sim.track import load_track
     from carctl.sim.world import World
+    from carctl.stack.fast import FastStack
 
     config = Config()
     track = load_track(None if run.track == "seed" else run.track)
     store = ParamStore(LiveParams())
     store.update({"driver": run.driver, **_sets(run)})
-    driver = make_driver(run.driver, config.car)
-    pilot = StackPilot(driver, store, Controller(config.car))
     world = World(track, config, mu=run.mu, seed=run.seed)
-    result = run_fast(world, pilot, run.laps, track_name=track.name, driver_name=run.driver)
+    result = FastStack(world, config, store).run(run.laps, track_name=track.name)
     return result.to_json()
 
 

@@ -18,13 +18,20 @@ from collections.abc import Callable
 import numpy as np
 
 from carctl.config import Config
-from carctl.learn.drivers import QL_MODEL, ImitationDriver, QlDriver, forget_models, shipped
 from carctl.learn.episodes import make_pilot
-from carctl.learn.features import extract
 from carctl.messages import Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.learned.drivers import (
+    QL_MODEL,
+    ImitationDriver,
+    QlDriver,
+    forget_models,
+    shipped,
+)
+from carctl.pipeline.learned.features import extract
 from carctl.pipeline.wf5 import Wf5Driver
+from carctl.runtime.core import OnStep
 from carctl.sim.runner import SimSession
 from carctl.sim.track import load_track
 from carctl.sim.world import World
@@ -33,9 +40,9 @@ from carctl.sim.world import World
 def lap_scans(config: Config) -> list[tuple[Scan, VehicleEstimate]]:
     track = load_track(None)
     world = World(track, config, seed=0)
-    pilot = make_pilot(Wf5Driver(config.car), config)
+    pilot = make_pilot(Wf5Driver(config.car), config, world)
     seen: list[tuple[Scan, VehicleEstimate]] = []
-    pilot.on_step = lambda scan, est, req: seen.append((scan, est))
+    pilot.core.observers.append(OnStep(lambda i, scan, est, out: seen.append((scan, est))))
     session = SimSession(world, pilot, 1, track_name=track.name, driver_name="wf5")
     while not session.done:
         session.step()

@@ -35,8 +35,8 @@ from carctl.messages import DriveRequest, Scan  # noqa: E402
 from carctl.params import ParamStore  # noqa: E402
 from carctl.pipeline.base import VehicleEstimate  # noqa: E402
 from carctl.pipeline.step import StepOutcome  # noqa: E402
-from carctl.recording import RunRecorder  # noqa: E402
-from carctl.runtime import ControlStatus  # noqa: E402
+from carctl.record.recorder import RunRecorder  # noqa: E402
+from carctl.runtime.loops import ControlStatus  # noqa: E402
 from carctl.sim.track import load_track  # noqa: E402
 from carctl.sim.world import World  # noqa: E402
 

@@ -36,12 +36,12 @@ sys.path.insert(0, str(ROOT))
 from carctl.clock import Clock  # noqa: E402
 from carctl.config import Config  # noqa: E402
 from carctl.params import ParamStore  # noqa: E402
-from carctl.runtime import CONTROL_DT, Runtime  # noqa: E402
+from carctl.runtime.loops import CONTROL_DT, Runtime  # noqa: E402
 from carctl.sim.devices import SimulatedCar  # noqa: E402
-from carctl.sim.protocol import run_protocol  # noqa: E402
 from carctl.sim.runner import Referee  # noqa: E402
 from carctl.sim.track import load_track  # noqa: E402
 from carctl.sim.world import World  # noqa: E402
+from carctl.stack.simulated import RealTimeOptions, run_protocol  # noqa: E402
 
 CONTROL_TASK = "control loop"
 TOKEN = "bench-token-0123456789"
@@ -122,10 +122,20 @@ async def measure(args: argparse.Namespace) -> dict[str, Any]:
 
     sim = asyncio.create_task(
         run_protocol(
-            world, config, ParamStore(), referee, autodrive=True, until_done=False,
-            on_ready=on_ready, stop=stop, out=out, hud=True,
+            world,
+            config,
+            ParamStore(),
+            referee,
+            RealTimeOptions(
+                autodrive=True,
+                until_done=False,
+                on_ready=on_ready,
+                stop=stop,
+                out=out,
+                hud=True,
+            ),
         )
-    )  # fmt: skip
+    )
     runs: dict[str, list[dict[str, float]]] = {
         "bare_alone": [alone],
         "bare": [],

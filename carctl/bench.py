@@ -14,15 +14,14 @@ from typing import Any
 import numpy as np
 
 from carctl.config import Config
-from carctl.control import Controller
 from carctl.params import LiveParams, ParamStore
-from carctl.pipeline.profile import Chain, TimedDriver, interleaved_timings
 from carctl.pipeline.registry import DRIVERS, make_driver
+from carctl.pipeline.timing import Chain, TimedDriver, interleaved_timings
 from carctl.sim.lidar import RayCaster
 from carctl.sim.obstacles import Box, parse_obstacles
-from carctl.sim.runner import StackPilot, run_fast
 from carctl.sim.track import Track, load_track
 from carctl.sim.world import World
+from carctl.stack.fast import FastStack
 
 SHARED_TRACKS = Path(__file__).resolve().parents[2] / "shared" / "tracks" / "f1tenth_racetracks"
 
@@ -80,8 +79,7 @@ def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
     world = World(track, config, seed=0)
     store = ParamStore(LiveParams().model_copy())
     store.set("general.driver", driver)
-    pilot = StackPilot(make_driver(driver, config.car), store, Controller(config.car))
-    result = run_fast(world, pilot, laps, track_name=track.name, driver_name=driver)
+    result = FastStack(world, config, store).run(laps, track_name=track.name)
     return {
         "realtime_factor": result.sim_time_s / result.wall_time_s,
         "sim_time_s": result.sim_time_s,
@@ -114,8 +112,7 @@ def lap_latency(config: Config, laps: int) -> dict[str, object]:
     store.set("general.driver", "wf5")
     store.set("wall_following.use_obstacle_avoidance", True)
     timed = TimedDriver(make_driver("wf5", config.car))
-    pilot = StackPilot(timed, store, Controller(config.car))
-    result = run_fast(world, pilot, laps, track_name=track.name, driver_name="wf5")
+    result = FastStack(world, config, store, driver=timed).run(laps, track_name=track.name)
     out = timed.summary(laps)
     out["laps"] = result.completed
     out["crashes"] = result.crashes

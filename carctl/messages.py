@@ -5,6 +5,7 @@ Each is an immutable snapshot with the time it was taken, so consumers can judge
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Literal
@@ -13,6 +14,9 @@ import numpy as np
 import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
+
+CONTROL_DT = 0.01
+"""s: the control loop's period. Every motor command is one tick's, in every mode."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,11 @@ class DriveRequest:
     speed_limit: float = float("inf")
     limited_by: str = ""
     debug: dict[str, Any] = field(default_factory=dict)
+
+
+def finite_request(req: DriveRequest) -> bool:
+    """A request the motor may be given: a NaN or an infinity is a fault, never a speed."""
+    return math.isfinite(req.speed) and math.isfinite(req.steering)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ from typing import Any
 
 from carctl.clock import MonotonicClock
 from carctl.config import Config
-from carctl.control import CONTROL_DT
 from carctl.hw.gamepad import (
     ABS_RZ,
     EV_ABS,
@@ -27,11 +26,12 @@ from carctl.hw.gamepad import (
 )
 from carctl.messages import MotorCommand
 from carctl.params import ParamStore
-from carctl.runtime import Runtime
+from carctl.runtime.control import CONTROL_DT
+from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
-from carctl.sim.protocol import config_for_fakes
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.simulated import config_for_fakes
 
 BUTTON_CODES = {"lb": 310, "rb": 311}
 RESUME_TRIES = 3

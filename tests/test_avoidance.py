@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from carctl.config import Config
-from carctl.control import Controller
 from carctl.messages import FloatArray, Scan
 from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.avoidance import (
@@ -28,9 +27,9 @@ from carctl.pipeline.recognition import recognise, solid_voxels
 from carctl.pipeline.registry import make_driver
 from carctl.pipeline.wf5 import solid_points
 from carctl.sim.obstacles import Box, parse_obstacles
-from carctl.sim.runner import SimSession, StackPilot, run_session
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.fast import FastStack
 from tests.recognition_scenes import box, points, segment
 from tests.scangen import cast, polyline
 
@@ -173,9 +172,9 @@ def test_closed_loop_passes_boxes_on_the_seed_track(seed: int) -> None:
     store = ParamStore()
     store.set("wall_following.use_obstacle_avoidance", True)
     world = World(track, CFG, obstacles=boxes, seed=0)
-    pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
-    result = run_session(SimSession(world, pilot, 1, track_name="seed", driver_name="wf5"))
+    result = FastStack(world, CFG, store).run(1, track_name="seed")
     assert result.completed == 1 and result.crashes == 0
+    assert result.safety_trips["count"] == 0  # passed with the supervisor watching
 
 
 def test_boxes_in_a_row_on_both_sides_and_past_a_curve_entry() -> None:
@@ -196,10 +195,7 @@ def test_boxes_in_a_row_on_both_sides_and_past_a_curve_entry() -> None:
         store = ParamStore()
         store.set("wall_following.use_obstacle_avoidance", avoid)
         world = World(track, CFG, obstacles=boxes, seed=0)
-        pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
-        results.append(
-            run_session(SimSession(world, pilot, 1, track_name="seed", driver_name="wf5"))
-        )
+        results.append(FastStack(world, CFG, store).run(1, track_name="seed"))
     plain, avoiding = results
     assert plain.crashes == 1 and plain.crash is not None and plain.crash["time"] < 5.0
     assert avoiding.completed == 1 and avoiding.crashes == 0

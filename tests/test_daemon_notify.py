@@ -12,8 +12,8 @@ import pytest
 
 from carctl.daemon.notify import Notifier
 from carctl.params import ParamStore
-from carctl.run import run_car
-from carctl.runtime import Runtime
+from carctl.runtime.loops import Runtime
+from carctl.stack.car import run_car
 from tests.notify_server import NotifyServer
 from tests.safety_rig import Rig
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from carctl.clock import MonotonicClock
 from carctl.config import Config, GamepadConfig, LidarConfig, VescConfig
-from carctl.doctor import run_doctor
+from carctl.hw.doctor import run_doctor
 from carctl.hw.gamepad import EV_KEY, ScriptedSource, xbox_info
 from carctl.sim.fake_hokuyo import FakeHokuyo
 from carctl.sim.fake_vesc import FakeVesc, SimplePlant

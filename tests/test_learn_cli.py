@@ -9,7 +9,7 @@ import pytest
 
 from carctl.cli import main
 from carctl.config import Config
-from carctl.learn.drivers import QlDriver
+from carctl.pipeline.learned.drivers import QlDriver
 
 
 def test_qlearn_trains_validates_and_writes_a_loadable_model(

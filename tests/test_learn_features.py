@@ -9,16 +9,17 @@ import pytest
 
 from carctl.config import Config
 from carctl.learn.collect import LabellingDriver
-from carctl.learn.drivers import ImitationDriver, QlDriver
 from carctl.learn.episodes import make_pilot
-from carctl.learn.features import FeatureSpec, beam_windows, extract
 from carctl.learn.imitation import IMITATION_FEATURES
-from carctl.learn.mlp import Mlp
 from carctl.learn.qlearn import QL_FEATURES, meta_for
 from carctl.messages import FloatArray, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.learned.drivers import ImitationDriver, QlDriver
+from carctl.pipeline.learned.features import FeatureSpec, beam_windows, extract
+from carctl.pipeline.learned.mlp import Mlp
 from carctl.pipeline.wf5 import Wf5Driver
+from carctl.runtime.core import OnStep
 from carctl.sim.runner import SimSession
 from carctl.sim.track import load_track
 from carctl.sim.world import World
@@ -84,8 +85,8 @@ def _drive(driver: object, seconds: float, record: list[tuple[Scan, VehicleEstim
     config = Config()
     track = load_track(None)
     world = World(track, config, seed=5)
-    pilot = make_pilot(driver, config)  # type: ignore[arg-type]
-    pilot.on_step = lambda scan, est, req: record.append((scan, est))
+    pilot = make_pilot(driver, config, world)  # type: ignore[arg-type]
+    pilot.core.observers.append(OnStep(lambda i, scan, est, out: record.append((scan, est))))
     session = SimSession(
         world, pilot, 1, track_name=track.name, driver_name="x", max_sim_time=seconds
     )

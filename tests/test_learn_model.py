@@ -12,10 +12,10 @@ import pytest
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.neural_network import MLPRegressor
 
-from carctl.learn.drivers import IMITATION_MODEL, QL_MODEL, shipped
 from carctl.learn.imitation import to_mlp
-from carctl.learn.mlp import Mlp, load_model, save_model
 from carctl.learn.qlearn import HIDDEN, QL_FEATURES
+from carctl.pipeline.learned.drivers import IMITATION_MODEL, QL_MODEL, shipped
+from carctl.pipeline.learned.mlp import Mlp, load_model, save_model
 
 
 def test_save_load_round_trip(tmp_path: Path) -> None:

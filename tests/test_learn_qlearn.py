@@ -9,8 +9,6 @@ import numpy as np
 import pytest
 
 from carctl.config import Config
-from carctl.learn.drivers import N_ACTIONS, NO_DELTA, decode_action
-from carctl.learn.mlp import Mlp, train_selected
 from carctl.learn.qlearn import (
     CLEAN_BONUS,
     Agent,
@@ -21,6 +19,8 @@ from carctl.learn.qlearn import (
     sector_reward,
 )
 from carctl.messages import FloatArray
+from carctl.pipeline.learned.drivers import N_ACTIONS, NO_DELTA, decode_action
+from carctl.pipeline.learned.mlp import Mlp, train_selected
 from carctl.sim.track import load_track
 
 

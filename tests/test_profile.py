@@ -14,7 +14,7 @@ from carctl.config import CarConfig, Config
 from carctl.messages import DriveRequest, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
-from carctl.pipeline.profile import NULL_PROBE, Probe, TimedDriver, interleaved_timings
+from carctl.pipeline.timing import NULL_PROBE, Probe, TimedDriver, interleaved_timings
 from tests import scangen as g
 
 

@@ -14,16 +14,15 @@ import pytest
 
 from carctl.clock import MonotonicClock
 from carctl.config import Config
-from carctl.control import Controller
 from carctl.params import ParamStore
-from carctl.pipeline.registry import make_driver
-from carctl.runtime import Runtime
+from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
-from carctl.sim.protocol import config_for_fakes, run_protocol
-from carctl.sim.runner import Referee, RunResult, SimSession, StackPilot, run_session
-from carctl.sim.telemetry import TelemetrySink
+from carctl.sim.runner import Referee, RunResult
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.fast import FastStack
+from carctl.stack.simulated import RealTimeOptions, config_for_fakes, run_protocol
+from carctl.telemetry.sink import TelemetrySink
 
 CFG = Config()
 
@@ -40,8 +39,7 @@ async def test_protocol_lap_matches_fast_mode(tmp_path: Path) -> None:
     track = load_track("seed")
     fast_world = World(track, CFG, seed=0)
     store = _store("wf5")
-    pilot = StackPilot(make_driver("wf5", CFG.car), store, Controller(CFG.car))
-    fast = run_session(SimSession(fast_world, pilot, 1, track_name="seed", driver_name="wf5"))
+    fast = FastStack(fast_world, CFG, store).run(1, track_name="seed")
 
     world = World(track, CFG, seed=0)
     referee = Referee(world, 1, track_name="seed", driver_name="wf5")
@@ -49,7 +47,7 @@ async def test_protocol_lap_matches_fast_mode(tmp_path: Path) -> None:
     csv = tmp_path / "protocol.csv"
     sink = TelemetrySink(CFG, csv, datetime.now())
     real = await run_protocol(
-        world, CFG, _store("wf5"), referee, autodrive=True, out=out, telemetry=sink
+        world, CFG, _store("wf5"), referee, RealTimeOptions(autodrive=True, out=out, telemetry=sink)
     )
     assert "LiDAR: tcp://127.0.0.1:" in out.getvalue()
     assert "VESC: /dev/pts/" in out.getvalue()
@@ -77,12 +75,14 @@ async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop()
             CFG,
             ParamStore(),
             referee,
-            autodrive=True,
-            devices_only=True,
-            until_done=False,
-            out=io.StringIO(),
-            stop=stop,
-            on_ready=lambda car, runtime: ready.set_result(car),
+            RealTimeOptions(
+                autodrive=True,
+                devices_only=True,
+                until_done=False,
+                out=io.StringIO(),
+                stop=stop,
+                on_ready=lambda car, runtime: ready.set_result(car),
+            ),
         )
     )
     car = await ready
@@ -141,10 +141,20 @@ async def start_run(
 
     task = asyncio.create_task(
         run_protocol(
-            world, config, _store("wf5"), referee, autodrive=autodrive, until_done=False,
-            out=out or io.StringIO(), stop=stop, on_ready=on_ready, **kw,
+            world,
+            config,
+            _store("wf5"),
+            referee,
+            RealTimeOptions(
+                autodrive=autodrive,
+                until_done=False,
+                out=out or io.StringIO(),
+                stop=stop,
+                on_ready=on_ready,
+                **kw,
+            ),
         )
-    )  # fmt: skip
+    )
     car, runtime = await ready
     return Running(world, car, runtime, stop, task)
 

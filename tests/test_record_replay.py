@@ -25,14 +25,14 @@ from carctl.params import ParamStore
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.step import StepOutcome
 from carctl.record import McapRecorder, ParamEvent, RecordingError, read_recording, schemas
-from carctl.recording import RunRecorder
-from carctl.replay import replay
-from carctl.runtime import ControlStatus, Runtime
+from carctl.record.recorder import RunRecorder
+from carctl.record.replay import replay
+from carctl.runtime.loops import ControlStatus, Runtime
 from carctl.sim.devices import SimulatedCar
-from carctl.sim.protocol import run_protocol
 from carctl.sim.runner import Referee
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.simulated import RealTimeOptions, run_protocol
 
 CFG = Config()
 
@@ -58,11 +58,7 @@ async def _record_protocol_run(path: Path, seconds: float = 3.0) -> None:
         CFG,
         store,
         referee,
-        autodrive=True,
-        out=io.StringIO(),
-        on_ready=ready,
-        stop=stop,
-        record=path,
+        RealTimeOptions(autodrive=True, out=io.StringIO(), on_ready=ready, stop=stop, record=path),
     )
 
 

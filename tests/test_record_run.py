@@ -16,13 +16,13 @@ from carctl.config import Config
 from carctl.hw.gamepad import EV_KEY, Gamepad, ScriptedSource, xbox_info
 from carctl.params import ParamStore
 from carctl.record import read_recording, schemas
-from carctl.replay import replay
-from carctl.run import run_car
-from carctl.runtime import Runtime
+from carctl.record.replay import replay
+from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
-from carctl.sim.protocol import config_for_fakes
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.car import run_car
+from carctl.stack.simulated import config_for_fakes
 
 VIEW = 314  # the Xbox "view" button, the default gamepad.record_button
 
@@ -63,7 +63,7 @@ async def test_run_records_from_cli_gamepad_and_hud(tmp_path: Path) -> None:
         )
         rt = await asyncio.wait_for(ready, 20.0)
         assert rt.recorder.recording and f"Recording: {cli_file}" in out.getvalue()
-        await eventually(lambda: rt.scan_steps > 30)
+        await eventually(lambda: rt.core.scan_steps > 30)
         pad_src.push((EV_KEY, VIEW, 1))  # toggles: the CLI's recording stops
         await eventually(lambda: not rt.recorder.recording)
         pad_src.push((EV_KEY, VIEW, 0))
@@ -71,8 +71,8 @@ async def test_run_records_from_cli_gamepad_and_hud(tmp_path: Path) -> None:
         pad_src.push((EV_KEY, VIEW, 1))  # and a new one starts under data_dir
         await eventually(lambda: rt.recorder.recording)
         pad_src.push((EV_KEY, VIEW, 0))
-        steps = rt.scan_steps
-        await eventually(lambda: rt.scan_steps > steps + 20)
+        steps = rt.core.scan_steps
+        await eventually(lambda: rt.core.scan_steps > steps + 20)
 
         hud = next(line for line in out.getvalue().splitlines() if line.startswith("HUD: "))
         origin = hud.removeprefix("HUD: ").split("/#")[0]

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from carctl.config import Config
-from carctl.control import Controller
-from carctl.messages import DriveRequest
+from carctl.messages import DriveRequest, Scan
 from carctl.params import ParamStore
+from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.recovery import (
     ARMED_S,
     BACK_S,
@@ -26,11 +26,13 @@ from carctl.pipeline.recovery import (
     Recovery,
     path_clear,
 )
-from carctl.pipeline.registry import make_driver
+from carctl.pipeline.step import StepOutcome
+from carctl.runtime.core import OnStep
 from carctl.sim.obstacles import Box, parse_obstacles
-from carctl.sim.runner import RunResult, SimSession, StackPilot, run_session
+from carctl.sim.runner import RunResult
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.fast import FastStack
 
 CFG = Config()
 CAR = CFG.car
@@ -299,18 +301,18 @@ def _drive(
     store = ParamStore()
     store.set("wall_following.use_obstacle_avoidance", True)
     store.set("wall_following.obstacle_recovery", recovery)
-    pilot = StackPilot(make_driver("wf5", CAR), store, Controller(CAR))
+    stack = FastStack(world, world.config, store)
     requests: list[DriveRequest] = []
     positions: list[tuple[float, float]] = []
 
-    def record(scan: object, est: object, req: DriveRequest) -> None:
-        requests.append(req)
+    def record(step: int, scan: Scan, est: VehicleEstimate, outcome: StepOutcome) -> None:
+        assert outcome.request is not None
+        requests.append(outcome.request)
         positions.append((world.state.x, world.state.y))
 
-    pilot.on_step = record
-    track = world.track.name
-    session = SimSession(world, pilot, 1, track_name=track, driver_name="wf5", max_sim_time=seconds)
-    return requests, positions, run_session(session)
+    stack.core.observers.append(OnStep(record))
+    result = stack.run(1, track_name=world.track.name, max_sim_time=seconds)
+    return requests, positions, result
 
 
 def _hairpin_exit(

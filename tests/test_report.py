@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import carctl
-from carctl.report import cmd_report, generate_report, read_run, summarize
+from carctl.cli.report import cmd_report
+from carctl.report import generate_report, read_run, summarize
 from carctl.report.svg import downsample, nice_ticks
 from carctl.telemetry import CsvLog, TelemetryFrame, TelemetryStats
 

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from carctl.control import CONTROL_DT
 from carctl.messages import DriveRequest, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
+from carctl.runtime.control import CONTROL_DT
 from tests.safety_rig import JITTER, Rig, base_config, record
 
 SCAN_AGE = 0.1

@@ -15,11 +15,11 @@ import pytest
 from carctl.cli import main
 from carctl.clock import MonotonicClock
 from carctl.config import Config
-from carctl.control import CONTROL_DT
 from carctl.errors import UsageError
 from carctl.params import ParamStore
-from carctl.run import run_car
-from carctl.runtime import Runtime
+from carctl.runtime.control import CONTROL_DT
+from carctl.runtime.loops import Runtime
+from carctl.stack.car import run_car
 from tests.safety_rig import JITTER, Rig, record
 
 SHUTDOWN_BUDGET = 0.2

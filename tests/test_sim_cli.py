@@ -140,7 +140,7 @@ def test_obstacle_file_and_errors(tmp_path: Path) -> None:
         parse_obstacles(str(bad), track)
 
 
-def test_an_obstacle_in_the_way_is_a_crash(
+def test_a_blocked_track_trips_the_estop_and_without_it_is_a_crash(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     track = load_track("seed")
@@ -150,7 +150,17 @@ def test_an_obstacle_in_the_way_is_a_crash(
     wall.write_text(
         json.dumps([{"x": float(p[0]), "y": float(p[1]), "length": 0.3, "width": 3.0, "yaw": 0.0}])
     )
+    # The car's supervisor is in the loop: its emergency stop halts the car short of the
+    # wall, and the JSON says so.
     result = _headless(capsys, "--obstacles", str(wall))
+    assert result["crashes"] == 0 and result["completed"] == 0 and result["ended"] == "stuck"
+    trips = result["safety_trips"]
+    assert isinstance(trips, dict) and trips["count"] >= 1
+    assert trips["first"][0]["kind"] == "estop"
+    # Without it (a configuration that turns it off), the same drive is a crash.
+    off = tmp_path / "no-estop.toml"
+    off.write_text("[safety]\nemergency_stop = false\n")
+    result = _headless(capsys, "--obstacles", str(wall), "--config", str(off))
     assert result["crashes"] == 1 and result["completed"] == 0
 
 
@@ -215,7 +225,7 @@ def test_headless_telemetry_csv_and_report(
 def test_interactive_sim_keeps_hud_tuning_across_runs_headless_does_not(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import carctl.sim.protocol as protocol
+    import carctl.stack.simulated as protocol
     from carctl.sim.runner import RunResult
 
     seen: list[float] = []

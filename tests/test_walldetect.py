@@ -4,8 +4,8 @@ import numpy as np
 
 from carctl.params import LiveParams, WallDetectionParams
 from carctl.pipeline.points import Points
-from carctl.pipeline.profile import RecordingProbe
 from carctl.pipeline.recognition import Recognition, recognise
+from carctl.pipeline.timing import RecordingProbe
 from carctl.pipeline.walldetect import (
     ROLE_LEFT,
     ROLE_NOISE,

@@ -165,12 +165,12 @@ async def test_hold_to_drive_moves_the_simulated_car() -> None:
 
     from carctl.config import Config
     from carctl.params import ParamStore
-    from carctl.runtime import Runtime
+    from carctl.runtime.loops import Runtime
     from carctl.sim.devices import SimulatedCar
-    from carctl.sim.protocol import run_protocol
     from carctl.sim.runner import Referee
     from carctl.sim.track import load_track
     from carctl.sim.world import World
+    from carctl.stack.simulated import RealTimeOptions, run_protocol
 
     base = Config()
     config = base.model_copy(
@@ -190,10 +190,20 @@ async def test_hold_to_drive_moves_the_simulated_car() -> None:
 
     sim = asyncio.create_task(
         run_protocol(
-            world, config, store, referee, autodrive=False, until_done=False,
-            on_ready=on_ready, stop=stop, out=out, hud=True,
+            world,
+            config,
+            store,
+            referee,
+            RealTimeOptions(
+                autodrive=False,
+                until_done=False,
+                on_ready=on_ready,
+                stop=stop,
+                out=out,
+                hud=True,
+            ),
         )
-    )  # fmt: skip
+    )
     try:
         await asyncio.wait_for(ready.wait(), 10.0)
         runtime = runtimes[0]

@@ -14,7 +14,7 @@ from aiohttp.test_utils import TestClient, TestServer
 from carctl.config import Config
 from carctl.params import ParamStore
 from carctl.record import read_recording
-from carctl.recording import RunRecorder
+from carctl.record.recorder import RunRecorder
 from carctl.web import HudHub, create_app
 from carctl.web.runs import add_runs_routes, runs_settings
 

@@ -19,12 +19,12 @@ from carctl.cli import main
 from carctl.config import Config, parse_config
 from carctl.errors import ConfigError, UsageError
 from carctl.params import ParamStore
-from carctl.runtime import Runtime
+from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
-from carctl.sim.protocol import run_protocol
 from carctl.sim.runner import Referee
 from carctl.sim.track import load_track
 from carctl.sim.world import World
+from carctl.stack.simulated import RealTimeOptions, run_protocol
 from carctl.web.tls import CERT_NAME, KEY_NAME, server_context, write_certificate
 
 
@@ -92,10 +92,20 @@ async def simulated_hud(config: Config) -> AsyncIterator[str]:
 
     sim = asyncio.create_task(
         run_protocol(
-            world, config, ParamStore(), referee, autodrive=False, until_done=False,
-            on_ready=on_ready, stop=stop, out=out, hud=True,
+            world,
+            config,
+            ParamStore(),
+            referee,
+            RealTimeOptions(
+                autodrive=False,
+                until_done=False,
+                on_ready=on_ready,
+                stop=stop,
+                out=out,
+                hud=True,
+            ),
         )
-    )  # fmt: skip
+    )
     try:
         await asyncio.wait_for(ready.wait(), 10.0)
         match = re.search(r"^HUD: (\S+)$", out.getvalue(), re.MULTILINE)

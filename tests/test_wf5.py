@@ -533,7 +533,7 @@ def test_use_voxel_finds_the_walls_among_spurious_returns(seed: int) -> None:
 
 
 def test_use_voxel_marks_the_recognition_stages() -> None:
-    from carctl.pipeline.profile import stage_timings
+    from carctl.pipeline.timing import stage_timings
 
     scan = g.cast(g.corridor(), noise=0.01)
     out = stage_timings(Wf5Driver(CarConfig()), scan, _voxel_params(True), n=5, warmup=1)
@@ -544,7 +544,7 @@ def test_use_voxel_marks_the_recognition_stages() -> None:
 
 def test_bench_times_the_voxel_chain_per_stage() -> None:
     from carctl.bench import voxel_params
-    from carctl.pipeline.profile import stage_timings
+    from carctl.pipeline.timing import stage_timings
 
     base = LiveParams()
     params = voxel_params(base)

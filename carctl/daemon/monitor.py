@@ -15,7 +15,7 @@ from typing import Protocol
 
 from carctl.clock import Clock
 from carctl.daemon.notify import Notifier
-from carctl.runtime import ControlStatus
+from carctl.safety.status import ControlStatus
 
 log = logging.getLogger(__name__)
 
@@ -35,11 +35,15 @@ class _Connected(Protocol):
 
 
 class Monitored(Protocol):
-    """What the monitor reads of :class:`carctl.runtime.Runtime`."""
+    """What the monitor reads of :class:`carctl.runtime.loops.Runtime`."""
 
-    ticks: int
-    status: ControlStatus
     clock: Clock
+
+    @property
+    def ticks(self) -> int: ...
+
+    @property
+    def status(self) -> ControlStatus: ...
 
     @property
     def lidar(self) -> _Latest: ...

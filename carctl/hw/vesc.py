@@ -47,6 +47,26 @@ class VescState:
     def fault_name(self) -> str:
         return codec.fault_name(self.fault)
 
+    @classmethod
+    def from_values(cls, v: codec.Values, car: CarConfig, stamp: float) -> VescState:
+        """A decoded GET_VALUES reply in SI units (the client's and the fast simulator's)."""
+        return cls(
+            erpm=v.erpm,
+            speed=car.erpm_to_speed(v.erpm),
+            v_in=v.v_in,
+            motor_current=v.motor_current,
+            input_current=v.input_current,
+            duty=v.duty,
+            temp_fet=v.temp_fet,
+            temp_motor=v.temp_motor,
+            tachometer=v.tachometer,
+            tachometer_abs=v.tachometer_abs,
+            amp_hours=v.amp_hours,
+            watt_hours=v.watt_hours,
+            fault=v.fault,
+            stamp=stamp,
+        )
+
 
 @dataclass
 class VescStats:
@@ -250,24 +270,7 @@ class VescClient:
         now = self._clock.now()
         self._last_state_at = now
         self.stats.states += 1
-        self.state.publish(
-            VescState(
-                erpm=v.erpm,
-                speed=self._car.erpm_to_speed(v.erpm),
-                v_in=v.v_in,
-                motor_current=v.motor_current,
-                input_current=v.input_current,
-                duty=v.duty,
-                temp_fet=v.temp_fet,
-                temp_motor=v.temp_motor,
-                tachometer=v.tachometer,
-                tachometer_abs=v.tachometer_abs,
-                amp_hours=v.amp_hours,
-                watt_hours=v.watt_hours,
-                fault=v.fault,
-                stamp=now,
-            )
-        )
+        self.state.publish(VescState.from_values(v, self._car, now))
 
     def _drop_link(self) -> None:
         if self.connected:

@@ -15,11 +15,11 @@ import numpy as np
 
 from carctl.config import Config
 from carctl.learn.episodes import make_pilot, place
-from carctl.learn.features import FeatureSpec, extract
-from carctl.learn.mlp import Mlp
 from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.learned.features import FeatureSpec, extract
+from carctl.pipeline.learned.mlp import Mlp
 from carctl.pipeline.wf5 import Wf5Driver
 from carctl.sim.runner import SimSession
 from carctl.sim.track import Track
@@ -119,7 +119,7 @@ def run_episode(
         learner if ep.learner_drives else None,
         config.car.max_steering_angle,
     )
-    pilot = make_pilot(driver, config, {"general.dynamic_friction": ep.friction})
+    pilot = make_pilot(driver, config, world, {"general.dynamic_friction": ep.friction})
     session = SimSession(
         world, pilot, 1000, track_name=track.name, driver_name="wf5", max_sim_time=ep.duration
     )

@@ -11,23 +11,30 @@ import math
 from dataclasses import dataclass, field
 
 from carctl.config import Config
-from carctl.control import Controller
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver
 from carctl.sim.laptimer import LapTimer, segment_crosses
-from carctl.sim.runner import SimSession, StackPilot
+from carctl.sim.runner import SimSession
 from carctl.sim.track import Gate, Track
 from carctl.sim.world import World
+from carctl.stack.fast import FastStack, StackPilot
+
+
+def fast_stack(
+    driver: Driver, config: Config, world: World, changes: dict[str, object] | None = None
+) -> FastStack:
+    """The car's fast-mode stack (supervisor included) around ``driver`` on ``world``; the
+    live ``driver`` parameter names it so the step never swaps it for a registry one."""
+    store = ParamStore()
+    store.update({"general.driver": driver.name, **(changes or {})}, "learn")
+    return FastStack(world, config, store, driver=driver)
 
 
 def make_pilot(
-    driver: Driver, config: Config, changes: dict[str, object] | None = None
+    driver: Driver, config: Config, world: World, changes: dict[str, object] | None = None
 ) -> StackPilot:
-    """The car's stack around ``driver``; the live ``driver`` parameter names it so the
-    pilot never swaps it for a registry one."""
-    store = ParamStore()
-    store.update({"general.driver": driver.name, **(changes or {})}, "learn")
-    return StackPilot(driver, store, Controller(config.car))
+    """The pilot of :func:`fast_stack`, for a :class:`SimSession` stepped by hand."""
+    return fast_stack(driver, config, world, changes).pilot
 
 
 def place(world: World, s: float, lateral: float = 0.0, yaw_offset: float = 0.0) -> None:
@@ -93,7 +100,7 @@ def reference_run(
 ) -> Reference:
     """Drive ``laps`` laps with ``driver`` (WF5) and keep what the learner is compared with."""
     world = World(track, config, seed=seed)
-    pilot = make_pilot(driver, config)
+    pilot = make_pilot(driver, config, world)
     clock = GateClock(track.gates())
     session = SimSession(world, pilot, laps, track_name=track.name, driver_name=driver.name)
     snaps: list[Snapshot] = []

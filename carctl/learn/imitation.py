@@ -1,7 +1,7 @@
 """Imitation of WF5: scikit-learn's MLPRegressor from features to (steering, speed).
 
 Trained with scikit-learn, shipped as plain arrays: the weights are copied into a
-:class:`~carctl.learn.mlp.Mlp` so the car needs neither scikit-learn nor pickle.
+:class:`~carctl.pipeline.learned.mlp.Mlp` so the car needs neither scikit-learn nor pickle.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ from sklearn.neural_network import MLPRegressor
 
 from carctl.config import Config
 from carctl.learn.collect import SPEED_SCALE, plan_episodes, run_episode
-from carctl.learn.drivers import ImitationDriver, forget_models
 from carctl.learn.episodes import make_pilot
-from carctl.learn.features import FeatureSpec
-from carctl.learn.mlp import Mlp, save_model
 from carctl.messages import FloatArray
+from carctl.pipeline.learned.drivers import ImitationDriver, forget_models
+from carctl.pipeline.learned.features import FeatureSpec
+from carctl.pipeline.learned.mlp import Mlp, save_model
 from carctl.sim.runner import SimSession
 from carctl.sim.track import Track
 from carctl.sim.world import World
@@ -84,7 +84,7 @@ def closed_loop(
     """What ``carctl sim --headless --driver imitation`` does with this model."""
     forget_models()
     world = World(track, config, seed=seed)
-    pilot = make_pilot(ImitationDriver(config.car, model), config)
+    pilot = make_pilot(ImitationDriver(config.car, model), config, world)
     session = SimSession(world, pilot, laps, track_name=track.name, driver_name="imitation")
     while not session.done:
         session.step()

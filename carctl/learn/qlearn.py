@@ -3,7 +3,7 @@
 
 Design choices, and why:
 
-* The network is numpy (:mod:`carctl.learn.mlp`), not ``MLPRegressor.partial_fit``: a
+* The network is numpy (:mod:`carctl.pipeline.learned.mlp`), not ``MLPRegressor.partial_fit``: a
   Q update must move only the output of the action taken, needs a frozen target copy
   (Double DQN) and a Huber loss, and driving needs a forward pass of microseconds. All
   of that is a few lines with our own backprop and awkward through scikit-learn.
@@ -36,15 +36,16 @@ from typing import Any, TextIO
 import numpy as np
 
 from carctl.config import Config
-from carctl.learn.drivers import N_ACTIONS, NO_DELTA, QlDriver
-from carctl.learn.episodes import GateClock, Reference, make_pilot, reference_run
-from carctl.learn.features import FeatureSpec
-from carctl.learn.mlp import Adam, Mlp, save_model, train_selected
+from carctl.learn.episodes import GateClock, Reference, fast_stack, make_pilot, reference_run
 from carctl.messages import FloatArray
+from carctl.pipeline.learned.drivers import N_ACTIONS, NO_DELTA, QlDriver
+from carctl.pipeline.learned.features import FeatureSpec
+from carctl.pipeline.learned.mlp import Adam, Mlp, save_model, train_selected
 from carctl.pipeline.wf5 import Wf5Driver
-from carctl.sim.runner import SimSession, StackPilot
+from carctl.sim.runner import SimSession
 from carctl.sim.track import Track
 from carctl.sim.world import World
+from carctl.stack.fast import SAFETY_TRIP, StackPilot
 
 MARGIN = 0.05
 """The seed's 0.05 s: a sector only earns a positive reward when clearly faster than WF5."""
@@ -354,13 +355,13 @@ class Trainer:
             world = session.world
             pilot = session.pilot
             assert isinstance(pilot, StackPilot)
-            base = pilot.driver
+            base = pilot.core.driver
             assert isinstance(base, Wf5Driver)
             n_sectors = min(cur.sectors_per_episode, len(ref.times) - 1 - snap.index)
         else:
             world = World(self.track, self.config, seed=ref.seed)
             base = Wf5Driver(self.config.car)
-            pilot = make_pilot(base, self.config)
+            pilot = make_pilot(base, self.config, world)
             clock = GateClock(self.track.gates())
             n_sectors = len(clock.gates) * (1 if phase == "lap" else 3)
             session = SimSession(world, pilot, 1, track_name=self.track.name, driver_name="ql")
@@ -388,14 +389,16 @@ class Trainer:
             sector.clear()
 
         ql = self._driver(decide, base)
-        pilot.driver = ql
-        pilot.store.update({"general.driver": "ql"}, "learn")
+        pilot.core.store.update({"general.driver": "ql"}, "learn")
+        pilot.core.stepper.use(ql)
         start = len(clock.times)  # crossings already made before the learner drove
         first = max(0, start - 1)  # the first sector the learner drives from its start
         session.referee.laps = 10_000  # the episode ends after its sectors, not by laps
         session.referee.cap = world.time + 8.0 * n_sectors + 10.0
         done_sectors = 0
-        while not session.done and done_sectors < n_sectors:
+        trips = pilot.core.events  # a trip of the car's supervisor fails the episode too
+        trips_before = trips.total
+        while not session.done and done_sectors < n_sectors and trips.total == trips_before:
             session.step()
             k = len(clock.times) - 1  # the sector that ends if a gate is crossed now
             if clock.update(world) and k >= first and k >= 0 and len(clock.times) >= 2:
@@ -404,7 +407,7 @@ class Trainer:
                 settle(r)
                 total += r
                 done_sectors += 1
-        crashed = session.done and done_sectors < n_sectors
+        crashed = done_sectors < n_sectors
         if crashed:
             settle(0.0)
             if prev is not None:
@@ -597,11 +600,10 @@ def evaluate_ql(
 ) -> EvalResult:
     """Greedy QL hybrid laps from the start line on one seed."""
     world = World(track, config, seed=seed)
-    pilot = make_pilot(QlDriver(config.car, net=net, meta=meta), config)
-    session = SimSession(world, pilot, laps, track_name=track.name, driver_name="ql")
-    while not session.done:
-        session.step()
-    return EvalResult(list(world.timer.laps), world.crash is not None, session.ended)
+    stack = fast_stack(QlDriver(config.car, net=net, meta=meta), config, world)
+    res = stack.run(laps, track_name=track.name, stop_on_trip=True)
+    failed = res.crashes > 0 or res.ended == SAFETY_TRIP  # the car's e-stop would stop it
+    return EvalResult(list(res.laps), failed, res.ended)
 
 
 # -- checkpoints ----------------------------------------------------------------------

@@ -11,10 +11,12 @@ from carctl.params import LiveParams
 
 @dataclass(frozen=True)
 class VehicleEstimate:
-    """What the driver may know about the car besides the scan (no odometry on the car)."""
+    """What the driver may know about the car besides the scan: its own commands and the
+    VESC's wheel speed (odometry a driver may use as a prior, never as truth)."""
 
-    speed: float
-    steering: float = 0.0
+    speed: float  # commanded (after the acceleration ramp)
+    steering: float = 0.0  # commanded
+    measured_speed: float | None = None  # the VESC's wheel speed from its ERPM, if fresh
 
 
 class Driver(Protocol):

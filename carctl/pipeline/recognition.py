@@ -14,7 +14,7 @@ import numpy as np
 from carctl.params import LiveParams
 from carctl.pipeline.clusters import Clusters, cluster
 from carctl.pipeline.points import Points
-from carctl.pipeline.profile import NULL_PROBE, Probe
+from carctl.pipeline.timing import NULL_PROBE, Probe
 from carctl.pipeline.voxels import BoolArray, Voxels, voxelise
 from carctl.pipeline.walldetect import (
     ROLE_NOISE,

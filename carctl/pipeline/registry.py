@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from carctl.config import CarConfig
-from carctl.learn.drivers import ImitationDriver, QlDriver
 from carctl.pipeline.base import Driver
 from carctl.pipeline.disparity import DisparityDriver
+from carctl.pipeline.learned.drivers import ImitationDriver, QlDriver
 from carctl.pipeline.wf2 import Wf2Driver
 from carctl.pipeline.wf5 import Wf5Driver
 

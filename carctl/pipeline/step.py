@@ -12,11 +12,10 @@ import logging
 from dataclasses import dataclass
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, Scan
+from carctl.messages import DriveRequest, Scan, finite_request
 from carctl.params import LiveParams
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.registry import make_driver
-from carctl.safety.supervisor import finite_request
 
 log = logging.getLogger(__name__)
 
@@ -33,10 +32,18 @@ class StepOutcome:
 class ScanStepper:
     """Holds the current driver and runs one scan through it, faults included."""
 
-    def __init__(self, car: CarConfig, driver_name: str) -> None:
+    def __init__(self, car: CarConfig, driver_name: str, driver: Driver | None = None) -> None:
+        """``driver``: an instance to start with (e.g. a timed or trained one); it is
+        swapped like any other when the ``driver`` parameter names another."""
         self.car = car
-        self.driver: Driver = make_driver(driver_name, car)
+        self.driver: Driver = driver if driver is not None else make_driver(driver_name, car)
         self.steps_since_reset = 0  # 0: the driver has no controller state yet
+
+    def use(self, driver: Driver) -> None:
+        """Drive with ``driver`` from the next scan (its name should be the ``driver``
+        parameter's, or the next step swaps it for the registry's)."""
+        self.driver = driver
+        self.steps_since_reset = 0
 
     def step(self, scan: Scan, params: LiveParams, est: VehicleEstimate) -> StepOutcome:
         """Never raises for a driver's fault: the outcome carries it and the driver is reset."""

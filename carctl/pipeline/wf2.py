@@ -15,8 +15,8 @@ from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import fit_circle
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
-from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.target import centre_near
+from carctl.pipeline.timing import NULL_PROBE, Probe
 
 SUBSAMPLE = 4
 """WF2 fits its circles to every 4th wall point."""

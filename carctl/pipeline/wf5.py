@@ -29,10 +29,10 @@ from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace_centre
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
-from carctl.pipeline.profile import NULL_PROBE, Probe
 from carctl.pipeline.recognition import Recognition, recognise, solid_voxels
 from carctl.pipeline.recovery import Recovery
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
+from carctl.pipeline.timing import NULL_PROBE, Probe
 from carctl.pipeline.voxels import in_voxels
 from carctl.pipeline.walls import Walls, split_walls
 

@@ -1,7 +1,6 @@
 """Offline HTML reports of telemetry runs (the seed's LaTeX reports, appendices L–T)."""
 
-from carctl.report.cli import cmd_report
 from carctl.report.html import generate_report
 from carctl.report.runs import Run, RunSummary, read_run, summarize
 
-__all__ = ["Run", "RunSummary", "cmd_report", "generate_report", "read_run", "summarize"]
+__all__ = ["Run", "RunSummary", "generate_report", "read_run", "summarize"]

@@ -1,7 +1,7 @@
 """The safety supervisor: dead-man sources, drive modes, safety filters and the fault latch.
 
 Everything here is pure and synchronous (the caller passes the time), so each rule is
-unit-tested on a stepped clock; :mod:`carctl.runtime` feeds it once per control tick.
+unit-tested on a stepped clock; :mod:`carctl.runtime.loops` feeds it once per control tick.
 """
 
 from carctl.safety.battery import BatteryGuard

@@ -8,21 +8,21 @@ acceleration controller; ``request=None`` means brake and centre the steering.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from carctl.config import CarConfig, Config, SafetyConfig
 from carctl.hw.gamepad import GamepadState
 from carctl.hw.vesc import VescState
-from carctl.messages import DriveRequest, Scan
+from carctl.messages import DriveRequest, Scan, finite_request
 from carctl.safety.battery import BatteryGuard
 from carctl.safety.deadman import Deadman, HeartbeatSource, read_deadman
 from carctl.safety.estop import EmergencyStop
 from carctl.safety.latch import FaultLatch
+from carctl.safety.status import DriveMode
 from carctl.safety.teleop import manual_request
 from carctl.safety.watchdog import check_inputs
 
-LOCKED, MANUAL, AUTONOMOUS = "LOCKED", "MANUAL", "AUTONOMOUS"
+LOCKED, MANUAL, AUTONOMOUS = DriveMode.LOCKED, DriveMode.MANUAL, DriveMode.AUTONOMOUS
 
 
 @dataclass(frozen=True)
@@ -44,14 +44,12 @@ class SafetyInputs:
 
 @dataclass(frozen=True)
 class Decision:
-    mode: str
+    mode: DriveMode
     reason: str
     request: DriveRequest | None
     filters: dict[str, str] = field(default_factory=dict)
-
-
-def finite_request(req: DriveRequest) -> bool:
-    return math.isfinite(req.speed) and math.isfinite(req.steering)
+    faults: tuple[str, ...] = ()  # the faults found in this tick (each latches)
+    estop: bool = False  # the emergency stop holds the car this tick
 
 
 class Supervisor:
@@ -134,7 +132,7 @@ class Supervisor:
         if faults:
             self.last_fault = faults[0]
         mode, reason, req = self._choose(inp, dm, faults, checked.waiting, allowed)
-        return Decision(mode, reason, req, self._filters(faults))
+        return Decision(mode, reason, req, self._filters(faults), tuple(faults), self.estop.active)
 
     def _choose(
         self,
@@ -143,7 +141,7 @@ class Supervisor:
         faults: list[str],
         waiting: list[str],
         allowed: bool,
-    ) -> tuple[str, str, DriveRequest | None]:
+    ) -> tuple[DriveMode, str, DriveRequest | None]:
         if faults:
             return LOCKED, faults[0], None
         if waiting:

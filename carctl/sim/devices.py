@@ -16,8 +16,9 @@ from pathlib import Path
 from carctl.clock import Clock
 from carctl.messages import MotorDemand
 from carctl.sim.fake_hokuyo import FakeHokuyo
-from carctl.sim.fake_vesc import FakeVesc, PlantReadings
+from carctl.sim.fake_vesc import FakeVesc
 from carctl.sim.laptimer import LapEvent
+from carctl.sim.vesc_model import PlantReadings
 from carctl.sim.world import World
 from carctl.tasks import cancel_and_wait
 

@@ -20,17 +20,10 @@ from typing import Protocol
 from carctl.clock import Clock
 from carctl.hw import vesc_codec as codec
 from carctl.messages import MotorDemand
+from carctl.sim.vesc_model import Battery, PlantReadings, VescElectrics
 from carctl.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class PlantReadings:
-    """What the VESC measures on the motor."""
-
-    erpm: float
-    motor_current: float
 
 
 class VescPlant(Protocol):
@@ -108,46 +101,6 @@ class SimplePlant:
             self._current = -d.value if abs(self._erpm) > 1 else 0.0
 
 
-class Battery:
-    """A LiPo pack: open-circuit voltage falls with charge used, sags by I·R under load."""
-
-    def __init__(
-        self,
-        cells: int = 3,
-        capacity_ah: float = 5.0,
-        internal_resistance: float = 0.03,
-        state_of_charge: float = 1.0,
-    ) -> None:
-        self.cells = cells
-        self.capacity_ah = capacity_ah
-        self.resistance = internal_resistance
-        self.soc = state_of_charge
-        self.amp_hours = 0.0
-        self.amp_hours_charged = 0.0
-        self.watt_hours = 0.0
-        self.watt_hours_charged = 0.0
-
-    def open_circuit_voltage(self) -> float:
-        """4.2 V per cell full, 3.3 V empty, a little steeper at both ends."""
-        s = min(1.0, max(0.0, self.soc))
-        per_cell = 3.3 + 0.75 * s + 0.15 * s**4 - 0.2 * (1.0 - s) ** 6
-        return self.cells * max(per_cell, 3.0)
-
-    def voltage(self, current: float) -> float:
-        return self.open_circuit_voltage() - self.resistance * current
-
-    def draw(self, current: float, dt: float) -> None:
-        ah = current * dt / 3600.0
-        v = self.voltage(current)
-        if ah >= 0:
-            self.amp_hours += ah
-            self.watt_hours += ah * v
-        else:
-            self.amp_hours_charged -= ah
-            self.watt_hours_charged -= ah * v
-        self.soc = min(1.0, max(0.0, self.soc - ah / self.capacity_ah))
-
-
 @dataclass
 class FakeVescStats:
     frames: int = 0
@@ -182,10 +135,9 @@ class FakeVesc:
         self._clock = clock
         self.firmware = firmware or codec.FirmwareVersion(5, 3, "FOCBOX", bytes(range(12)))
         self._ids = codec.command_ids(self.firmware)
-        self.battery = battery or Battery()
+        self.electrics = VescElectrics(battery or Battery(), erpm_per_volt)
         self.timeout = timeout_msec / 1000.0
         self.timeout_brake_current = timeout_brake_current
-        self._erpm_per_volt = erpm_per_volt
         self._link = link
         self._extra = extra_value_bytes
         self._tick = tick
@@ -200,11 +152,11 @@ class FakeVesc:
         self._path = ""
         self._task: asyncio.Task[None] | None = None
         self._last_command = 0.0
-        self._tacho = 0.0
-        self._tacho_abs = 0.0
-        self._input_current = 0.0
-        self._duty = 0.0
         self._t = 0.0
+
+    @property
+    def battery(self) -> Battery:
+        return self.electrics.battery
 
     @property
     def port(self) -> str:
@@ -266,34 +218,7 @@ class FakeVesc:
                 self._set_demand(MotorDemand("brake", self.timeout_brake_current))
             else:
                 self._set_demand(MotorDemand("coast"))
-        r = self.plant.readings()
-        v_oc = self.battery.open_circuit_voltage()
-        self._duty = max(-1.0, min(1.0, r.erpm / (self._erpm_per_volt * max(v_oc, 1.0))))
-        self._input_current = r.motor_current * abs(self._duty)
-        self.battery.draw(self._input_current, dt)
-        revs = r.erpm / 60.0 * dt * 6.0  # the tachometer counts 6 steps per electrical turn
-        self._tacho += revs
-        self._tacho_abs += abs(revs)
-        b = self.battery
-        return codec.Values(
-            temp_fet=30.0 + 0.2 * abs(r.motor_current),
-            temp_motor=35.0 + 0.3 * abs(r.motor_current),
-            motor_current=r.motor_current,
-            input_current=self._input_current,
-            id_current=0.0,
-            iq_current=r.motor_current,
-            duty=self._duty,
-            erpm=r.erpm,
-            v_in=b.voltage(self._input_current),
-            amp_hours=b.amp_hours,
-            amp_hours_charged=b.amp_hours_charged,
-            watt_hours=b.watt_hours,
-            watt_hours_charged=b.watt_hours_charged,
-            tachometer=round(self._tacho),
-            tachometer_abs=round(self._tacho_abs),
-            fault=self.fault,
-            status=0,
-        )
+        return self.electrics.update(self.plant.readings(), dt, self.fault)
 
     def _set_demand(self, demand: MotorDemand) -> None:
         self.demand = demand

@@ -12,11 +12,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
-from carctl.control import CONTROL_DT, Controller
-from carctl.messages import DriveRequest, MotorCommand, Scan
-from carctl.params import ParamStore
-from carctl.pipeline.base import Driver, VehicleEstimate
-from carctl.pipeline.registry import make_driver
+from carctl.messages import CONTROL_DT, MotorCommand
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.world import World
 
@@ -32,39 +28,6 @@ class Pilot(Protocol):
     def on_tick(self, world: World, dt: float) -> MotorCommand: ...
 
 
-class StackPilot:
-    """The car's own pipeline and control step, fed by the simulated LiDAR."""
-
-    def __init__(self, driver: Driver, store: ParamStore, controller: Controller) -> None:
-        self.driver = driver
-        self.store = store
-        self.controller = controller
-        self.request: DriveRequest | None = None
-        self.output = controller.brake()
-        # Told each step (scan, estimate, request), e.g. to record it for replay.
-        self.on_step: Callable[[Scan, VehicleEstimate, DriveRequest], None] | None = None
-
-    @property
-    def commanded_speed(self) -> float:
-        return self.output.speed
-
-    def on_scan(self, world: World) -> None:
-        params = self.store.current
-        if params.general.driver != self.driver.name:
-            self.driver = make_driver(params.general.driver, self.controller.car)
-        # Only what the car knows: its own commands, never the simulator's truth.
-        est = VehicleEstimate(speed=self.output.speed, steering=self.output.steering)
-        scan = world.scan()
-        self.request = self.driver.step(scan, params, est)
-        if self.on_step is not None:
-            self.on_step(scan, est, self.request)
-
-    def on_tick(self, world: World, dt: float) -> MotorCommand:
-        mu = self.store.current.general.dynamic_friction
-        self.output = self.controller.tick(self.request, mu, dt)
-        return self.output.command
-
-
 def format_lap_time(seconds: float) -> str:
     minutes, rest = divmod(seconds, 60.0)
     return f"{int(minutes)}:{rest:05.2f}"
@@ -77,7 +40,8 @@ def lap_line(event: LapEvent, laps: list[float]) -> str:
 
 @dataclass
 class RunResult:
-    """The headless contract's JSON (DESIGN.md), plus why the run ended."""
+    """The headless contract's JSON, plus why the run ended and the supervisor's trips
+    (``safety_trips``: their count and the first few with time, position and reason)."""
 
     track: str
     driver: str
@@ -91,6 +55,7 @@ class RunResult:
     wall_time_s: float = 0.0
     ended: str = ""
     crash: dict[str, float] | None = None
+    safety_trips: dict[str, Any] = field(default_factory=lambda: {"count": 0, "first": []})
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)

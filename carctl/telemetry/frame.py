@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+from carctl.messages import DriveRequest
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,3 +36,10 @@ class TelemetryFrame:
     sim_y: float | None = None
     sim_heading: float | None = None
     sim_speed: float | None = None
+
+
+def driver_limit(request: DriveRequest | None) -> float:
+    """The driver's speed limit as the seed logged it ("Maxspeed")."""
+    if request is None:
+        return 0.0
+    return request.speed_limit if math.isfinite(request.speed_limit) else request.speed

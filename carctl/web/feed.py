@@ -10,14 +10,35 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
+from carctl.messages import DriveRequest, Scan
+from carctl.record.recorder import RunRecorder
+from carctl.safety.deadman import HeartbeatSource
+from carctl.safety.status import ControlStatus
 from carctl.telemetry import TelemetryFrame
 from carctl.telemetry.stats import TelemetryStats
 from carctl.web.hub import HudHub
 
-if TYPE_CHECKING:
-    from carctl.runtime import Runtime
+
+class CarView(Protocol):
+    """What the HUD reads of the car (the runtime satisfies it; the HUD never imports it)."""
+
+    @property
+    def status(self) -> ControlStatus: ...
+
+    @property
+    def request(self) -> DriveRequest | None: ...
+
+    @property
+    def heartbeat(self) -> HeartbeatSource: ...
+
+    @property
+    def recorder(self) -> RunRecorder: ...
+
+    def latest_scan(self) -> Scan | None: ...
+
+    def telemetry_frame(self) -> TelemetryFrame: ...
 
 
 def hud_row(frame_row: dict[str, Any], filters: dict[str, str]) -> dict[str, Any]:
@@ -31,7 +52,7 @@ def hud_row(frame_row: dict[str, Any], filters: dict[str, str]) -> dict[str, Any
 
 async def feed(
     hub: HudHub,
-    runtime: Runtime,
+    runtime: CarView,
     stats: TelemetryStats,
     interval: float,
     frame: Callable[[], TelemetryFrame] | None = None,
@@ -41,7 +62,7 @@ async def feed(
     while True:
         row = stats.update(make_frame()).as_dict()
         hub.publish_telemetry(hud_row(row, runtime.status.filters))
-        scan = runtime.lidar.latest
+        scan = runtime.latest_scan()
         if scan is not None:
             hub.publish_scan(scan, runtime.request)
         await asyncio.sleep(interval)

@@ -21,7 +21,7 @@ from typing import Any
 from aiohttp import web
 
 from carctl.config import Config
-from carctl.recording import RunRecorder
+from carctl.record.recorder import RunRecorder
 from carctl.web.auth import origin_ok, require_token
 from carctl.web.keys import SETTINGS
 

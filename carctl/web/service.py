@@ -12,12 +12,11 @@ from aiohttp import web
 from carctl.clock import Clock
 from carctl.config import Config
 from carctl.params import ParamStore
-from carctl.runtime import Runtime
 from carctl.tasks import cancel_and_wait
 from carctl.telemetry import TelemetryFrame
 from carctl.telemetry.stats import TelemetryStats
 from carctl.web.app import create_app
-from carctl.web.feed import feed
+from carctl.web.feed import CarView, feed
 from carctl.web.hub import HudHub
 from carctl.web.hudtoken import hud_token
 from carctl.web.runs import add_runs_routes, runs_settings
@@ -47,7 +46,7 @@ class HudService:
 async def start_hud(
     config: Config,
     store: ParamStore,
-    runtime: Runtime,
+    runtime: CarView,
     clock: Clock,
     frame: Callable[[], TelemetryFrame] | None = None,
 ) -> HudService:

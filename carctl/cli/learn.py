@@ -7,19 +7,14 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
+from carctl.cli.common import Command
 from carctl.config import load_config
 from carctl.errors import UsageError
-from carctl.learn.drivers import IMITATION_MODEL, QL_MODEL
-from carctl.sim.track import load_track
+from carctl.pipeline.learned.drivers import IMITATION_MODEL, QL_MODEL
 
 
-def add_parser(sub: Any) -> None:
-    """``carctl learn``'s options (``sub`` is the CLI's subparsers object)."""
-    learn: argparse.ArgumentParser = sub.add_parser(
-        "learn", help="train the learned drivers on the simulator"
-    )
+def configure(learn: argparse.ArgumentParser) -> None:
     lsub = learn.add_subparsers(dest="learn_command", required=True)
 
     im = lsub.add_parser("imitation", help="MLP imitating WF5 (with DAgger)")
@@ -73,7 +68,9 @@ def _seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
-def cmd_learn(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
+    from carctl.sim.track import load_track
+
     config = load_config(args.config)
     track = load_track(args.track)
     if args.learn_command == "imitation":
@@ -151,3 +148,6 @@ def cmd_learn(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+COMMAND = Command("learn", "train the learned drivers on the simulator", configure, run)

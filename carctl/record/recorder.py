@@ -1,11 +1,12 @@
 """RunRecorder: records a running car into MCAP, started and stopped at any time.
 
-The runtime calls :meth:`on_step` after each pipeline step and :meth:`on_tick` after each
-control tick; both do nothing while no recording runs, and otherwise only encode and
-queue (carctl.record.writer). Starting and stopping come from ``--record FILE``, the
-gamepad's ``record_button`` (toggles; a button held at start does not count), and the
-HUD. The parameter store is watched all the time, so every accepted change lands in the
-recording at the moment the pipeline starts using it.
+The car's core (:class:`carctl.runtime.core.CarCore`, in every mode) calls :meth:`on_step`
+after each pipeline step and :meth:`on_tick` after each control tick; both do nothing
+while no recording runs, and otherwise only encode and queue (carctl.record.writer).
+Starting and stopping come from ``--record FILE``, the gamepad's ``record_button``
+(toggles; a button held at start does not count), and the HUD. The parameter store is
+watched all the time, so every accepted change lands in the recording at the moment the
+pipeline starts using it.
 """
 
 from __future__ import annotations
@@ -15,23 +16,19 @@ from collections.abc import Callable
 from dataclasses import asdict
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from carctl.config import Config
 from carctl.errors import UsageError
 from carctl.hw.gamepad import GamepadState
 from carctl.hw.vesc import VescState
-from carctl.messages import DriveRequest, Scan
+from carctl.messages import Scan
 from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.step import StepOutcome
 from carctl.record import schemas
 from carctl.record.writer import McapRecorder, RecorderStats
-
-if TYPE_CHECKING:
-    from carctl.runtime import ControlStatus
-    from carctl.sim.runner import StackPilot
-    from carctl.sim.world import World
+from carctl.safety.status import ControlStatus
 
 log = logging.getLogger(__name__)
 
@@ -261,28 +258,6 @@ class RunRecorder:
             rec.stats.problem = f"parameters not recordable: {exc}"
             return
         rec.put(schemas.PARAMS, self.clock(), payload, droppable=False)
-
-
-def record_fast_mode(
-    path: Path, config: Config, store: ParamStore, pilot: StackPilot, world: World
-) -> RunRecorder:
-    """Record a fast-mode run: the stack pilot's steps on the simulated clock.
-
-    Fast mode has no VESC, gamepad or supervisor, so only scans, outputs and parameters
-    are recorded; a replay of it is exact as long as the driver never faulted (fast mode
-    stops on a driver exception instead of braking).
-    """
-    recorder = RunRecorder(config, store, lambda: world.time)
-    recorder.start(path)
-    steps = 0
-
-    def on_step(scan: Scan, est: VehicleEstimate, req: DriveRequest) -> None:
-        nonlocal steps
-        steps += 1
-        recorder.on_step(steps, scan, est, StepOutcome(pilot.driver.name, req))
-
-    pilot.on_step = on_step
-    return recorder
 
 
 def check_record_path(path: Path) -> None:

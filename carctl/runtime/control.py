@@ -11,10 +11,9 @@ import math
 from dataclasses import dataclass
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, MotorCommand
+from carctl.messages import CONTROL_DT, DriveRequest, MotorCommand
 from carctl.pipeline.accel import AccelerationController
 
-CONTROL_DT = 0.01  # s, the control loop period
 STANDSTILL = 0.05  # m/s: below this a zero request brakes instead of holding ERPM 0
 
 
@@ -23,6 +22,9 @@ class ControlOutput:
     command: MotorCommand
     speed: float  # the commanded speed after the ramp
     steering: float
+
+
+__all__ = ["CONTROL_DT", "STANDSTILL", "ControlOutput", "Controller"]
 
 
 class Controller:

@@ -1,6 +1,6 @@
 """The learned drivers as the registry knows them: ``imitation`` and ``ql``.
 
-Both load their weights once per process from ``carctl/learn/models`` (or a given file)
+Both load their weights once per process from ``carctl/pipeline/learned/models`` (or a given file)
 and then cost one feature extraction and one small forward pass per scan.
 """
 
@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.learn.features import FeatureSpec, extract
-from carctl.learn.mlp import Mlp, load_model
 from carctl.messages import DriveRequest, FloatArray, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
+from carctl.pipeline.learned.features import FeatureSpec, extract
+from carctl.pipeline.learned.mlp import Mlp, load_model
 from carctl.pipeline.wf5 import TURN_GRIP, Wf5Driver, steering_bound
 
 MODELS = Path(__file__).resolve().parent / "models"

@@ -4,74 +4,42 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import sys
 from pathlib import Path
-from typing import Any
 
+from carctl.cli.common import Command, add_config, add_params, overrides
 from carctl.config import Config, load_config
 from carctl.errors import UsageError
 from carctl.messages import DriveRequest
-from carctl.params import GROUPS, parse_value, read_params_file, resolve
 from carctl.record.reader import Step, read_recording
-from carctl.replay import Replayer, ReplayReport, car_of, print_report, replay_paced, run_through
+from carctl.record.replay import (
+    Replayer,
+    ReplayReport,
+    car_of,
+    print_report,
+    replay_paced,
+    run_through,
+)
+from carctl.safety.status import DriveMode
 
 
-def add_parser(sub: Any) -> None:
-    """``carctl replay``'s options (``sub`` is the CLI's subparsers object)."""
-    p: argparse.ArgumentParser = sub.add_parser(
-        "replay", help="re-run the pipeline on a recording and show what changed"
-    )
+def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, help="the recording (.mcap)")
-    p.add_argument("--config", type=Path, help="configuration file (TOML), for the HUD")
-    p.add_argument(
-        "--params", type=Path, help="parameter file (JSON) overriding the recorded values"
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="override a recorded parameter (repeatable)",
-    )
+    add_config(p)
+    add_params(p, what="overriding the recorded values")
     p.add_argument("--driver", help="replay with this driver instead of the recorded one")
     p.add_argument("--realtime", action="store_true", help="pace to the recorded scan times")
     p.add_argument("--hud", action="store_true", help="serve the HUD (real time) while replaying")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
-def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
-    """``--params`` (only the keys the file names), then ``--set``, then ``--driver``."""
-    out: dict[str, Any] = {}
-    if args.params:
-        path: Path = args.params
-        read_params_file(path)  # validates: a bad file fails here with file, key and reason
-        data = json.loads(path.read_text(encoding="utf-8"))
-        for key, value in data.items():
-            if key in GROUPS and isinstance(value, dict):
-                for name, v in value.items():
-                    out[f"{key}.{name}"] = v
-            else:
-                g, p = resolve(key, str(path))
-                out[f"{g}.{p}"] = value
-    for item in args.set:
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            raise UsageError("--set", item, "expected NAME=VALUE")
-        g, p = resolve(name.strip(), "--set")
-        out[f"{g}.{p}"] = parse_value(value.strip())
-    if args.driver:
-        out["general.driver"] = args.driver
-    return out
-
-
-def cmd_replay(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     path: Path = args.file
     if not path.is_file():
         raise UsageError(str(path), "", "no such recording")
     rec = read_recording(path)
-    rp = Replayer(rec, car_of(rec, config.car), overrides_from(args))
+    rp = Replayer(rec, car_of(rec, config.car), overrides(args))
     if args.hud:
         report = asyncio.run(_with_hud(rp, config))
     elif args.realtime:
@@ -84,8 +52,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
     """The HUD shows each replayed scan with the new request; nothing can drive."""
-    from carctl.runtime import driver_limit
     from carctl.telemetry import TelemetryFrame
+    from carctl.telemetry.frame import driver_limit
     from carctl.telemetry.stats import TelemetryStats
     from carctl.web.app import create_app
     from carctl.web.feed import hud_row
@@ -118,7 +86,7 @@ async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
             max_speed=driver_limit(req),
             steering=req.steering if req else 0.0,
             erpm=0.0,
-            drive_mode="REPLAY",
+            drive_mode=DriveMode.REPLAY,
             safety=f"replay of {rp.rec.path.name}",
         )
         hub.publish_telemetry(hud_row(stats.update(frame).as_dict(), {}))
@@ -128,3 +96,8 @@ async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
         return await replay_paced(rp, show, realtime=True)
     finally:
         await runner.cleanup()
+
+
+COMMAND = Command(
+    "replay", "re-run the pipeline on a recording and show what changed", configure, run
+)

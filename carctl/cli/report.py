@@ -1,11 +1,18 @@
-"""``carctl report RUN.csv [RUN2.csv …] -o report.html``: the function cli.py calls."""
+"""``carctl report RUN.csv [RUN2.csv …] -o report.html``: one offline HTML file."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
+from carctl.cli.common import Command
 from carctl.report.html import generate_report
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", type=Path, help="telemetry CSV or seed .dat files")
+    p.add_argument("-o", "--output", type=Path, default=Path("report.html"))
 
 
 def cmd_report(paths: list[Path], out: Path) -> int:
@@ -24,3 +31,10 @@ def cmd_report(paths: list[Path], out: Path) -> int:
         return 2
     print(f"Report: {out}")
     return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return cmd_report(args.runs, args.output)
+
+
+COMMAND = Command("report", "HTML report of telemetry runs (offline, one file)", configure, run)

@@ -1,0 +1,31 @@
+"""``carctl run``: the car (what systemd starts). No ``--autodrive`` here: safety rule 4."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+from datetime import datetime
+
+from carctl.cli.common import Command, add_common, build_store
+from carctl.config import load_config
+from carctl.daemon.logs import configure_logging
+from carctl.record.recorder import check_record_path
+from carctl.stack.car import run_car
+from carctl.telemetry.sink import TelemetrySink
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    add_common(p, log_default="[log] level")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    configure_logging(args.log_level or config.log.level, config.log.levels)
+    store = build_store(args, persist_to=config.paths.resolved_params_file())
+    if args.record is not None:
+        check_record_path(args.record)
+    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
+    return asyncio.run(run_car(config, store, telemetry=sink, record=args.record))
+
+
+COMMAND = Command("run", "drive the car: real LiDAR, VESC and gamepad", configure, run)

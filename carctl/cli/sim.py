@@ -1,0 +1,159 @@
+"""``carctl sim``: the simulator with the car's full stack, in every mode.
+
+Fast mode (``--headless``) steps the world and the car's core on one simulated clock;
+``--headless --protocol`` and the interactive default run the car's stack in real time
+against the fake devices; ``--devices-only`` serves the fakes alone. All of them drive with
+the same safety supervisor, so every printed lap is one the car's e-stop allowed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+from datetime import datetime
+from typing import TYPE_CHECKING, TextIO
+
+from carctl.cli.common import Command, add_common, build_store, mu_of
+from carctl.config import load_config
+from carctl.daemon.logs import configure_logging
+from carctl.errors import UsageError
+from carctl.pipeline.registry import DRIVERS
+from carctl.record.recorder import check_record_path
+from carctl.telemetry.sink import TelemetrySink
+
+if TYPE_CHECKING:
+    from carctl.sim.runner import RunResult
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    add_common(p, log_default="warning")
+    p.add_argument("--headless", action="store_true", help="fast mode: stepped clock, no HUD")
+    p.add_argument("--laps", type=int, default=None, help="laps to drive (headless: 10)")
+    p.add_argument("--track", default=None, help="built-in track name or a .json/.csv file")
+    p.add_argument("--driver", choices=sorted(DRIVERS), help="driver (live parameter)")
+    p.add_argument("--mu", type=float, default=None, help="simulated friction coefficient")
+    p.add_argument("--obstacles", default=None, help="boxes: JSON file or auto:N[:SEED]")
+    p.add_argument("--seed", type=int, default=0, help="random seed (noise, placement)")
+    p.add_argument("--json", action="store_true", help="print one JSON result at the end")
+    p.add_argument(
+        "--autodrive", action="store_true", help="drive without a dead-man (simulation only)"
+    )
+    p.add_argument(
+        "--protocol",
+        action="store_true",
+        help="with --headless: real time through the car's drivers and the fake devices",
+    )
+    p.add_argument(
+        "--devices-only",
+        action="store_true",
+        help="only the simulated car and its fake devices, for an outside controller",
+    )
+    p.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here: `carctl run` builds the same parser and must never load the simulator.
+    from carctl.sim.obstacles import parse_obstacles
+    from carctl.sim.runner import Referee
+    from carctl.sim.track import load_track
+    from carctl.sim.world import World
+    from carctl.stack.fast import FastOptions, FastStack
+
+    configure_logging(args.log_level or "warning")
+    config = load_config(args.config)
+    if args.record is not None:
+        check_record_path(args.record)
+    # Tuning from the HUD in the interactive simulator is kept across runs, like on the
+    # car but in a file of its own; headless runs start from the defaults, reproducibly.
+    interactive = not (args.headless or args.devices_only) and config.web.enabled
+    store = build_store(
+        args, persist_to=config.paths.resolved_sim_params_file() if interactive else None
+    )
+    track = load_track(args.track)
+    obstacles = parse_obstacles(args.obstacles, track)
+    mu = mu_of(args, config)
+    laps = args.laps if args.laps is not None else (10 if args.headless else 1000)
+    if laps < 1:
+        raise UsageError("--laps", str(laps), "must be at least 1")
+    if args.lidar_port and not 0 < args.lidar_port < 65536:
+        raise UsageError("--lidar-port", str(args.lidar_port), "must be a TCP port (1-65535)")
+    world = World(track, config, obstacles, mu=mu, seed=args.seed)
+    out = sys.stderr if args.json else sys.stdout
+    if args.headless and not args.protocol:
+        options = FastOptions(telemetry=args.telemetry, record=args.record)
+        stack = FastStack(world, config, store, options=options)
+        result = stack.run(
+            laps, track_name=track.name, on_lap=lambda line: print(line, file=out, flush=True)
+        )
+        report(result, args.json, out)
+        return 0
+    autodrive = args.autodrive or args.headless
+    if not (autodrive or interactive or args.devices_only):
+        print(
+            "carctl sim: [web] enabled = false and no --autodrive: nothing can hold the "
+            "dead-man, so the car would stay LOCKED",
+            file=sys.stderr,
+        )
+        return 2
+    from carctl.stack.simulated import RealTimeOptions, run_protocol
+
+    driver_name = store.current.general.driver
+    if not args.headless:
+        what: str = "devices only" if args.devices_only else driver_name
+        if interactive and not autodrive:
+            what += ", drives while the HUD's hold-to-drive is held"
+        print(
+            f"Simulating {track.name} ({track.length:.1f} m), {what}, mu={mu}; Ctrl-C stops",
+            file=out,
+            flush=True,
+        )
+    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
+    opts = RealTimeOptions(
+        autodrive=autodrive,  # the simulator holds the dead-man (simulation only)
+        devices_only=args.devices_only,
+        until_done=args.headless or args.laps is not None,
+        lidar_port=args.lidar_port,
+        status=not args.headless,
+        hud=interactive,
+        record=args.record,
+        telemetry=sink,
+        out=out,
+    )
+    referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
+    result = asyncio.run(run_protocol(world, config, store, referee, opts))
+    report(result, args.json, out)
+    return 0
+
+
+def report(result: RunResult, as_json: bool, out: TextIO) -> None:
+    if result.crash:
+        c = result.crash
+        print(
+            f"Crash at t={c['time']:.2f} s, x={c['x']:.2f} y={c['y']:.2f}, {c['speed']:.2f} m/s",
+            file=out,
+        )
+    trips = result.safety_trips.get("count", 0)
+    if trips:
+        first = result.safety_trips["first"][0]
+        print(
+            f"Safety trips: {trips} (first at t={first['time']:.2f} s: {first['reason']})",
+            file=out,
+        )
+    if as_json:
+        print(json.dumps(result.to_json()), flush=True)
+    else:
+        print(summary(result), file=out, flush=True)
+
+
+def summary(result: RunResult) -> str:
+    laps = result.laps
+    best = f", best {min(laps):.2f} s" if laps else ""
+    return (
+        f"{result.completed} laps{best}, {result.distance_m:.1f} m, v_max {result.v_max:.2f} m/s, "
+        f"v_avg {result.v_avg:.2f} m/s, ended: {result.ended or 'stopped'}"
+    )
+
+
+COMMAND = Command("sim", "run the simulator with the full driving stack", configure, run)

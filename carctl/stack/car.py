@@ -1,0 +1,72 @@
+"""``carctl run``: the car's own process on the real LiDAR, VESC and gamepad.
+
+There is no ``--autodrive`` here (safety rule 4): motor power needs a held dead-man. On
+SIGTERM / SIGINT, or when anything in the run fails, the stack brakes before anything is
+torn down (:meth:`carctl.stack.live.LiveStack.stop`). This module imports nothing of the
+simulator: the car's process never loads it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+from typing import TextIO
+
+from carctl.clock import Clock, MonotonicClock
+from carctl.config import Config
+from carctl.daemon.monitor import ServiceMonitor
+from carctl.daemon.notify import Notifier
+from carctl.hw.gamepad import Gamepad
+from carctl.params import ParamStore
+from carctl.runtime.loops import Runtime
+from carctl.stack.live import LiveOptions, LiveStack
+from carctl.tasks import stop_on_signals
+from carctl.telemetry.sink import TelemetrySink
+
+
+async def run_car(
+    config: Config,
+    store: ParamStore,
+    *,
+    clock: Clock | None = None,
+    gamepad: Gamepad | None = None,
+    stop: asyncio.Event | None = None,
+    telemetry: TelemetrySink | None = None,
+    on_ready: asyncio.Future[Runtime] | None = None,
+    out: TextIO = sys.stdout,
+    notifier: Notifier | None = None,
+    record: Path | None = None,
+) -> int:
+    """Drive until ``stop`` is set or a signal arrives; brakes first on the way out.
+
+    Under systemd (``$NOTIFY_SOCKET``) it reports READY, STATUS and STOPPING and pings
+    the watchdog while the control loop ticks (:mod:`carctl.daemon.monitor`).
+    """
+    clock = clock or MonotonicClock()
+    done = stop or asyncio.Event()
+    notifier = notifier or Notifier.from_env()
+    options = LiveOptions(
+        hud=config.web.enabled, record=record, telemetry=telemetry, gamepad=gamepad, out=out
+    )
+    stack = LiveStack(config, store, clock, options)
+    runtime = stack.runtime
+    monitor = ServiceMonitor(notifier, runtime, ready_timeout=config.service.ready_timeout)
+    with stop_on_signals(done):
+        try:
+            await stack.start()
+            s = config.safety
+            stack.say(
+                f"carctl run: LiDAR {config.lidar.host}:{config.lidar.port}, "
+                f"VESC {config.vesc.port}; hold {s.manual_button.upper()} to drive by hand, "
+                f"{s.autonomous_button.upper()} to let {runtime.driver.name} drive"
+            )
+            stack.add_service(monitor.run(), "systemd watchdog")
+            if on_ready is not None:
+                on_ready.set_result(runtime)
+            await done.wait()
+        finally:
+            await stack.stop()  # brakes first; the watchdog pings stop with it
+            monitor.stopping()
+            notifier.close()
+    return 0
