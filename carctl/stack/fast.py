@@ -24,7 +24,7 @@ from carctl.record.recorder import RunRecorder
 from carctl.runtime.core import CarCore, Readings
 from carctl.sim.inprocess import InProcessLidar, InProcessVesc
 from carctl.sim.runner import RunResult, SimSession, lap_line, run_session
-from carctl.sim.telemetry import with_sim_truth
+from carctl.sim.truth import with_sim_truth
 from carctl.sim.world import World
 from carctl.stack.trips import TripWatch
 from carctl.telemetry import TelemetryFrame

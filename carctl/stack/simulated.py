@@ -23,7 +23,7 @@ from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.runner import Referee, RunResult, lap_line
-from carctl.sim.telemetry import with_sim_truth
+from carctl.sim.truth import with_sim_truth
 from carctl.sim.world import World
 from carctl.stack.live import LiveOptions, LiveStack
 from carctl.stack.trips import TripWatch
