@@ -13,7 +13,7 @@ import pytest
 from carctl.daemon.notify import Notifier
 from carctl.params import ParamStore
 from carctl.runtime.loops import Runtime
-from carctl.stack.car import run_car
+from carctl.stack.car import CarRun, run_car
 from tests.notify_server import NotifyServer
 from tests.safety_rig import Rig
 
@@ -72,11 +72,13 @@ async def test_run_car_is_ready_after_its_devices_pings_while_ticking_and_says_s
             run_car(
                 config,
                 ParamStore(),
-                gamepad=rig.gamepad(config),
-                stop=stop,
-                on_ready=ready,
-                out=io.StringIO(),
-                notifier=notifier,
+                CarRun(
+                    gamepad=rig.gamepad(config),
+                    stop=stop,
+                    on_ready=ready,
+                    out=io.StringIO(),
+                    notifier=notifier,
+                ),
             )
         )
         runtime = await ready

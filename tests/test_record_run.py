@@ -21,7 +21,7 @@ from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.track import load_track
 from carctl.sim.world import World
-from carctl.stack.car import run_car
+from carctl.stack.car import CarRun, run_car
 from carctl.stack.simulated import config_for_fakes
 
 VIEW = 314  # the Xbox "view" button, the default gamepad.record_button
@@ -53,12 +53,14 @@ async def test_run_records_from_cli_gamepad_and_hud(tmp_path: Path) -> None:
             run_car(
                 config,
                 ParamStore(),
-                clock=clock,
-                gamepad=pad,
-                stop=stop,
-                on_ready=ready,
-                out=out,
-                record=cli_file,
+                CarRun(
+                    clock=clock,
+                    gamepad=pad,
+                    stop=stop,
+                    on_ready=ready,
+                    out=out,
+                    record=cli_file,
+                ),
             )
         )
         rt = await asyncio.wait_for(ready, 20.0)

@@ -19,7 +19,7 @@ from carctl.errors import UsageError
 from carctl.params import ParamStore
 from carctl.runtime.control import CONTROL_DT
 from carctl.runtime.loops import Runtime
-from carctl.stack.car import run_car
+from carctl.stack.car import CarRun, run_car
 from tests.safety_rig import JITTER, Rig, record
 
 SHUTDOWN_BUDGET = 0.2
@@ -36,7 +36,11 @@ async def test_sigterm_at_full_speed_brakes_first_then_stops_within_200_ms(
         store.set("general.driver", "wf5")
         ready: asyncio.Future[Runtime] = asyncio.get_running_loop().create_future()
         task = asyncio.create_task(
-            run_car(config, store, gamepad=rig.gamepad(config), on_ready=ready, out=io.StringIO())
+            run_car(
+                config,
+                store,
+                CarRun(gamepad=rig.gamepad(config), on_ready=ready, out=io.StringIO()),
+            )
         )
         rig.runtime = await ready
         rig.watch(rig.runtime)

@@ -10,7 +10,7 @@ from carctl.cli.common import Command, add_common, build_store
 from carctl.config import load_config
 from carctl.daemon.logs import configure_logging
 from carctl.record.recorder import check_record_path
-from carctl.stack.car import run_car
+from carctl.stack.car import CarRun, run_car
 from carctl.telemetry.sink import TelemetrySink
 
 
@@ -25,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     if args.record is not None:
         check_record_path(args.record)
     sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
-    return asyncio.run(run_car(config, store, telemetry=sink, record=args.record))
+    return asyncio.run(run_car(config, store, CarRun(telemetry=sink, record=args.record)))
 
 
 COMMAND = Command("run", "drive the car: real LiDAR, VESC and gamepad", configure, run)

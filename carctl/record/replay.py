@@ -1,8 +1,9 @@
 """``carctl replay FILE``: the recorded scans through the pipeline again, and what changed.
 
 Each recorded step carries the scan and the vehicle estimate the runtime passed with it,
-so the replay calls the driver exactly as the car did (:class:`ScanStepper`, the
-runtime's own step) with the parameters the car had at that moment: the snapshot from
+so the replay calls the driver exactly as the car did (:class:`ScanStepper`: the per-scan
+step :class:`carctl.runtime.core.CarCore` runs in every mode, driver swaps and faults
+included) with the parameters the car had at that moment: the snapshot from
 the start of the recording, then each recorded change at its place in the file. With
 nothing overridden a replay therefore reproduces the recorded requests bit for bit; with
 ``--params``/``--set``/``--driver`` it shows where and how much the new outputs differ.

@@ -128,10 +128,14 @@ class CarCore:
             measured_speed=vesc.speed if fresh and vesc is not None else None,
         )
 
-    def on_scan(self, scan: Scan, vesc: VescState | None = None) -> StepOutcome:
+    def on_scan(
+        self, scan: Scan, vesc: VescState | None = None, est: VehicleEstimate | None = None
+    ) -> StepOutcome:
         """One scan through the driver. Exceptions and non-finite requests are caught here,
-        not only in the tick: the next scan could replace them before a tick sees them."""
-        est = self.estimate(vesc, scan.stamp)
+        not only in the tick: the next scan could replace them before a tick sees them.
+        ``est`` replaces the core's own estimate (a replay passes the recorded one)."""
+        if est is None:
+            est = self.estimate(vesc, scan.stamp)
         outcome = self.stepper.step(scan, self.store.current, est)
         self.scan_steps += 1
         for obs in self.observers:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
@@ -25,29 +26,37 @@ from carctl.tasks import stop_on_signals
 from carctl.telemetry.sink import TelemetrySink
 
 
-async def run_car(
-    config: Config,
-    store: ParamStore,
-    *,
-    clock: Clock | None = None,
-    gamepad: Gamepad | None = None,
-    stop: asyncio.Event | None = None,
-    telemetry: TelemetrySink | None = None,
-    on_ready: asyncio.Future[Runtime] | None = None,
-    out: TextIO = sys.stdout,
-    notifier: Notifier | None = None,
-    record: Path | None = None,
-) -> int:
-    """Drive until ``stop`` is set or a signal arrives; brakes first on the way out.
+@dataclass
+class CarRun:
+    """How ``carctl run`` (or a test) runs the car: besides the configuration, what is
+    injected (clock, gamepad, systemd notifier) and what is recorded."""
+
+    clock: Clock | None = None
+    gamepad: Gamepad | None = None
+    stop: asyncio.Event | None = None  # set to stop, as SIGTERM does
+    telemetry: TelemetrySink | None = None
+    record: Path | None = None
+    on_ready: asyncio.Future[Runtime] | None = None
+    out: TextIO = field(default_factory=lambda: sys.stdout)
+    notifier: Notifier | None = None
+
+
+async def run_car(config: Config, store: ParamStore, run: CarRun | None = None) -> int:
+    """Drive until ``run.stop`` is set or a signal arrives; brakes first on the way out.
 
     Under systemd (``$NOTIFY_SOCKET``) it reports READY, STATUS and STOPPING and pings
     the watchdog while the control loop ticks (:mod:`carctl.daemon.monitor`).
     """
-    clock = clock or MonotonicClock()
-    done = stop or asyncio.Event()
-    notifier = notifier or Notifier.from_env()
+    run = run or CarRun()
+    clock = run.clock or MonotonicClock()
+    done = run.stop or asyncio.Event()
+    notifier = run.notifier or Notifier.from_env()
     options = LiveOptions(
-        hud=config.web.enabled, record=record, telemetry=telemetry, gamepad=gamepad, out=out
+        hud=config.web.enabled,
+        record=run.record,
+        telemetry=run.telemetry,
+        gamepad=run.gamepad,
+        out=run.out,
     )
     stack = LiveStack(config, store, clock, options)
     runtime = stack.runtime
@@ -62,8 +71,8 @@ async def run_car(
                 f"{s.autonomous_button.upper()} to let {runtime.driver.name} drive"
             )
             stack.add_service(monitor.run(), "systemd watchdog")
-            if on_ready is not None:
-                on_ready.set_result(runtime)
+            if run.on_ready is not None:
+                run.on_ready.set_result(runtime)
             await done.wait()
         finally:
             await stack.stop()  # brakes first; the watchdog pings stop with it
