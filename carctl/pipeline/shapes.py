@@ -1,0 +1,156 @@
+"""Objects in one scan: short segments that stand in front of what is behind them, and the
+rectangle each one is.
+
+A car or a box seen by the LiDAR is a short run of returns with a jump in range at both
+ends, where the sensor sees past it to the wall behind. Walls are long runs. The
+rectangle fit (the L-shape search: the orientation whose bounding box hugs the points
+closest) gives a centre that does not slide as the visible faces change while the car
+drives past, which a centroid of the visible points would: that slide reads as motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from carctl.messages import FloatArray, Scan
+
+FIT_ANGLES = 18  # orientations tried over 90°: 5° steps
+CLOSENESS_FLOOR = 0.01  # m: distances below this count as on the edge (closeness criterion)
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    """What makes a run of returns an object rather than a wall."""
+
+    jump: float = 0.25  # m of range change between neighbours that starts a new segment
+    jump_ratio: float = 0.05  # … or this share of the range, whichever is larger
+    min_points: int = 3
+    max_extent: float = 0.9  # m: longer runs are walls
+    max_range: float = 12.0  # m: farther objects are too sparse to fit
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One object in one scan, in the car frame: its rectangle's centre, heading and sides
+    as seen (``length`` ≥ ``width``), and how many returns it had."""
+
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+    points: int
+
+
+def _valid(scan: Scan) -> tuple[FloatArray, FloatArray]:
+    r = scan.ranges
+    ok = np.isfinite(r) & (r >= scan.range_min)
+    return np.where(ok, r, np.inf), scan.angles
+
+
+def segments(scan: Scan, cfg: SegmentConfig) -> list[tuple[int, int]]:
+    """Index ranges ``[a, b)`` of runs that occlude what lies beyond both their ends."""
+    r, _ = _valid(scan)
+    n = len(r)
+    finite = np.isfinite(r)
+    with np.errstate(invalid="ignore"):  # inf - inf: no echo on both sides, a break
+        d = np.abs(np.diff(r))
+    limit = np.maximum(cfg.jump, cfg.jump_ratio * np.minimum(r[:-1], r[1:]))
+    breaks = np.flatnonzero(~(d <= limit)) + 1  # inf/NaN differences break too
+    starts = np.concatenate(([0], breaks))
+    ends = np.concatenate((breaks, [n]))
+    out: list[tuple[int, int]] = []
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        if b - a < cfg.min_points or not finite[a] or r[a] > cfg.max_range:
+            continue
+        # In front of both neighbours (or at the edge of the field of view).
+        before = r[a - 1] if a > 0 else np.inf
+        after = r[b] if b < n else np.inf
+        if before <= r[a] or after <= r[b - 1]:
+            continue
+        out.append((a, b))
+    return out
+
+
+def fit_rectangle(x: FloatArray, y: FloatArray) -> tuple[float, float, float, float, float]:
+    """The rectangle (cx, cy, yaw, length, width) whose edges the points hug closest.
+
+    For each trial orientation the points are projected on its two axes; the score sums
+    the inverse distance of each point to the nearer of its box's edges, so an L of two
+    visible faces (or one face) wins at its true orientation.
+    """
+    best_score, best = -math.inf, (0.0, 0.0, 0.0, 0.0, 0.0)
+    pts = np.column_stack((x, y))
+    for theta in np.linspace(0.0, math.pi / 2, FIT_ANGLES, endpoint=False):
+        c, s = math.cos(theta), math.sin(theta)
+        u = pts @ np.array([c, s])
+        v = pts @ np.array([-s, c])
+        du = np.minimum(u - u.min(), u.max() - u)
+        dv = np.minimum(v - v.min(), v.max() - v)
+        score = float(np.sum(1.0 / np.maximum(np.minimum(du, dv), CLOSENESS_FLOOR)))
+        if score > best_score:
+            cu, cv = (u.min() + u.max()) / 2, (v.min() + v.max()) / 2
+            lu, lv = u.max() - u.min(), v.max() - v.min()
+            cx, cy = cu * c - cv * s, cu * s + cv * c
+            yaw = float(theta) if lu >= lv else float(theta) + math.pi / 2
+            best_score, best = score, (cx, cy, yaw, max(lu, lv), min(lu, lv))
+    return best
+
+
+def _axis_diff(a: float, b: float) -> float:
+    """Angle between two undirected axes, 0..pi/2."""
+    d = (a - b) % math.pi
+    return min(d, math.pi - d)
+
+
+def complete_box(
+    det: Detection,
+    size: tuple[float, float],
+    sensor: tuple[float, float] = (0.0, 0.0),
+    heading: float | None = None,
+) -> Detection:
+    """The rectangle grown to the object's known ``size`` (length, width) away from the
+    ``sensor``: the hidden faces are on the far side, so the centre moves back.
+
+    One visible face cannot tell a car's side from its back; ``heading`` (e.g. its track's
+    direction of motion) says which axis is its length. Without it the longer side seen is.
+    """
+    length, width = size
+    yaw = det.yaw
+    if heading is not None and _axis_diff(yaw, heading) > math.pi / 4:
+        yaw += math.pi / 2  # the seen long side is the car's width
+        seen_l, seen_w = det.width, det.length
+    else:
+        seen_l, seen_w = det.length, det.width
+    grow_l, grow_w = max(0.0, length - seen_l), max(0.0, width - seen_w)
+    ax = np.array([math.cos(yaw), math.sin(yaw)])
+    ay = np.array([-ax[1], ax[0]])
+    centre = np.array([det.x, det.y])
+    away = centre - np.asarray(sensor)
+    away = away / max(float(np.linalg.norm(away)), 1e-6)
+    shift = ax * math.copysign(grow_l / 2, float(away @ ax)) + ay * math.copysign(
+        grow_w / 2, float(away @ ay)
+    )
+    c = centre + shift
+    l_out, w_out = max(length, seen_l), max(width, seen_w)
+    return Detection(float(c[0]), float(c[1]), yaw, l_out, w_out, det.points)
+
+
+def detect_objects(scan: Scan, cfg: SegmentConfig, mount_x: float = 0.0) -> list[Detection]:
+    """Every object of the scan as a fitted rectangle in the car frame (LiDAR at
+    ``mount_x`` ahead of the centre of mass)."""
+    r, ang = _valid(scan)
+    out: list[Detection] = []
+    for a, b in segments(scan, cfg):
+        x = r[a:b] * np.cos(ang[a:b]) + mount_x
+        y = r[a:b] * np.sin(ang[a:b])
+        if math.hypot(float(x[-1] - x[0]), float(y[-1] - y[0])) > cfg.max_extent:
+            continue
+        cx, cy, yaw, length, width = fit_rectangle(x, y)
+        if length > cfg.max_extent:
+            continue
+        out.append(Detection(cx, cy, yaw, length, width, b - a))
+    return out
