@@ -75,7 +75,7 @@ def test_protocol_recording_replays_exactly(protocol_recording: Path) -> None:
     steps = rec.steps
     assert len(steps) > 40  # 40 Hz for 3 s, minus the start
     assert all(s.output is not None for s in steps)
-    moving = [s for s in steps if s.output and s.output.est_speed > 0.5]
+    moving = [s for s in steps if s.output and s.output.estimate.speed > 0.5]
     assert moving, "the car never drove"
     changes = [e for e in rec.events if isinstance(e, ParamEvent) and e.kind == "change"]
     assert changes and changes[0].values == {"wall_following.max_speed": 4.0}
@@ -166,7 +166,9 @@ def test_recording_left_open_is_read_up_to_its_last_flush(tmp_path: Path) -> Non
         rec.put(schemas.PARAMS, 0.0, schemas.encode_params("snapshot", {}), droppable=False)
         for i in range(5):
             scan = _scan(0.025 * i)
-            out = schemas.encode_driver(i + 1, "wf5", 1.0, 0.0, DriveRequest(2.0, 0.1, 0.0), "")
+            out = schemas.encode_driver(
+                i + 1, "wf5", VehicleEstimate(1.0, 0.0), DriveRequest(2.0, 0.1, 0.0), ""
+            )
             rec.put_many(
                 ((schemas.SCAN, schemas.encode_scan(scan, i + 1)), (schemas.DRIVER, out)),
                 scan.stamp,

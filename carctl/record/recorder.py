@@ -198,9 +198,7 @@ class RunRecorder:
     def _on_step(
         self, rec: McapRecorder, step: int, scan: Scan, est: VehicleEstimate, outcome: StepOutcome
     ) -> None:
-        out = schemas.encode_driver(
-            step, outcome.driver, est.speed, est.steering, outcome.request, outcome.error
-        )
+        out = schemas.encode_driver(step, outcome.driver, est, outcome.request, outcome.error)
         rec.put_many(
             ((schemas.SCAN, schemas.encode_scan(scan, step)), (schemas.DRIVER, out)),
             scan.stamp,

@@ -27,7 +27,6 @@ from carctl.config import CarConfig
 from carctl.errors import UsageError
 from carctl.messages import DriveRequest
 from carctl.params import GROUPS, ParamError, ParamStore, resolve
-from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.step import ScanStepper
 from carctl.record.reader import ParamEvent, Recording, Step
 
@@ -196,8 +195,7 @@ class Replayer:
             return None
         if self._t0 is None:
             self._t0 = event.time
-        est = VehicleEstimate(speed=out.est_speed, steering=out.est_steering)
-        outcome = self.stepper.step(event.scan, self.store.current, est)
+        outcome = self.stepper.step(event.scan, self.store.current, out.estimate)
         self._compare(event, out.driver, out.request, outcome.driver, outcome.request)
         return outcome.request
 

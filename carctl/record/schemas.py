@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.pipeline.base import VehicleEstimate
 
 SCAN = "/scan"
 DRIVER = "/driver/output"
@@ -107,7 +108,14 @@ DRIVER_SCHEMA = _obj(
         "driver": {"type": "string"},
         "estimate": {
             "type": "object",
-            "properties": {"speed": _NUMBER_OR_TEXT, "steering": _NUMBER_OR_TEXT},
+            "properties": {
+                "speed": _NUMBER_OR_TEXT,
+                "steering": _NUMBER_OR_TEXT,
+                "measured_speed": {
+                    "type": ["number", "string", "null"],
+                    "description": "the VESC's wheel speed, m/s (null: no fresh reading)",
+                },
+            },
         },
         "request": _REQUEST,
         "error": {"type": "string", "description": "why there is no request; empty if none"},
@@ -303,13 +311,18 @@ def request_json(req: DriveRequest | None) -> dict[str, Any] | None:
 
 
 def encode_driver(
-    step: int, driver: str, speed: float, steering: float, req: DriveRequest | None, error: str
+    step: int, driver: str, est: VehicleEstimate, req: DriveRequest | None, error: str
 ) -> bytes:
+    measured = None if est.measured_speed is None else num(est.measured_speed)
     return dumps(
         {
             "step": step,
             "driver": driver,
-            "estimate": {"speed": num(speed), "steering": num(steering)},
+            "estimate": {
+                "speed": num(est.speed),
+                "steering": num(est.steering),
+                "measured_speed": measured,
+            },
             "request": request_json(req),
             "error": error,
         }
@@ -322,14 +335,14 @@ class RecordedOutput:
 
     step: int
     driver: str
-    est_speed: float
-    est_steering: float
+    estimate: VehicleEstimate
     request: DriveRequest | None
     error: str
 
 
 def decode_driver(data: dict[str, Any]) -> RecordedOutput:
     est = data["estimate"]
+    measured = est.get("measured_speed")  # recordings before the field: no wheel speed
     r = data["request"]
     req = None
     if r is not None:
@@ -343,8 +356,11 @@ def decode_driver(data: dict[str, Any]) -> RecordedOutput:
     return RecordedOutput(
         step=int(data["step"]),
         driver=str(data["driver"]),
-        est_speed=unnum(est["speed"]),
-        est_steering=unnum(est["steering"]),
+        estimate=VehicleEstimate(
+            speed=unnum(est["speed"]),
+            steering=unnum(est["steering"]),
+            measured_speed=None if measured is None else unnum(measured),
+        ),
         request=req,
         error=str(data["error"]),
     )
