@@ -20,7 +20,9 @@ from carctl.daemon.logs import LEVELS, configure_logging
 from carctl.errors import UsageError
 from carctl.learn.cli import add_parser as add_learn_parser
 from carctl.params import LiveParams, ParamStore, parse_value, read_params_file
+from carctl.pipeline.base import Driver
 from carctl.pipeline.registry import DRIVERS, make_driver
+from carctl.race.commands import add_parsers as add_map_parsers
 from carctl.recording import check_record_path, record_fast_mode
 from carctl.replay_cmd import add_parser as add_replay_parser
 from carctl.run import cmd_run
@@ -78,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="only the simulated car and its fake devices, for an outside controller",
     )
     sim.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
+    sim.add_argument("--map", default=None, help="race driver: a saved map (name or file)")
 
     run = sub.add_parser("run", help="drive the car: real LiDAR, VESC and gamepad")
     _add_common(run)
@@ -89,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--config", type=Path, help="configuration file (TOML)")
     info.add_argument("--mu", type=float, default=None, help="friction coefficient")
     info.add_argument("--json", action="store_true", help="JSON output (with the profile)")
+    info.add_argument("--raceline", action="store_true", help="also the raceline's lap time")
 
     report = sub.add_parser("report", help="HTML report of telemetry runs (offline, one file)")
     report.add_argument("runs", nargs="+", type=Path, help="telemetry CSV or seed .dat files")
@@ -107,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(sub)
     add_learn_parser(sub)
+    add_map_parsers(sub)
 
     bench = sub.add_parser("bench", help="latency and throughput benchmarks")
     bench.add_argument("--json", action="store_true", help="JSON output")
@@ -174,7 +179,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise UsageError("--laps", str(laps), "must be at least 1")
     world = World(track, config, obstacles, mu=mu, seed=args.seed)
     driver_name = store.current.general.driver
-    pilot = StackPilot(make_driver(driver_name, config.car), store, Controller(config.car))
+    driver: Driver
+    if args.map is not None:
+        from carctl.race.commands import loaded_driver
+
+        store.set("general.driver", "race", "--map")
+        driver_name = "race"
+        driver = loaded_driver(args.map, config)
+    else:
+        driver = make_driver(driver_name, config.car)
+    pilot = StackPilot(driver, store, Controller(config.car))
     if args.lidar_port and not 0 < args.lidar_port < 65536:
         raise UsageError("--lidar-port", str(args.lidar_port), "must be a TCP port (1-65535)")
     referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
@@ -272,12 +286,15 @@ def _summary(result: RunResult) -> str:
 
 
 def cmd_track_info(args: argparse.Namespace) -> int:
+    from carctl.race.commands import raceline_figures, track_for
     from carctl.sim.profile import track_figures
 
     config = load_config(args.config)
-    track = load_track(args.track)
+    track = track_for(args.track, config)
     mu = _mu(args, config)
     figures = track_figures(track, mu, config.car, config.sim)
+    if args.raceline:
+        figures.update(raceline_figures(track, mu, config))
     if args.json:
         print(json.dumps(figures))
         return 0
@@ -354,6 +371,10 @@ def main(argv: list[str] | None = None) -> int:
             from carctl.replay_cmd import cmd_replay
 
             return cmd_replay(args)
+        if args.command == "map":
+            from carctl.race.commands import cmd_map
+
+            return cmd_map(args)
         if args.command == "report":
             from carctl.report.cli import cmd_report
 

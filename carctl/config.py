@@ -168,6 +168,12 @@ class SimConfig(_Section):
     lidar_spurious: float = Field(
         0.0, ge=0.0, le=1.0, description="fraction of beams with a short spurious return"
     )
+    odometry_scale: float = Field(
+        1.0,
+        gt=0.5,
+        le=1.5,
+        description="wheel speed the simulated VESC reports per true m/s (1.05 = 5 % over)",
+    )
     tyres: TyreConfig = TyreConfig()
 
 

@@ -19,13 +19,14 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from carctl.errors import UsageError
 
-DriverName = Literal["wf5", "wf2", "disparity", "imitation", "ql"]
+DriverName = Literal["wf5", "wf2", "disparity", "imitation", "ql", "race"]
 DRIVER_LABELS = {
     "wf5": "WF5: wall following 5",
     "wf2": "WF2: wall following 2",
     "disparity": "disparity extender",
     "imitation": "imitation: MLP trained on WF5",
     "ql": "QL hybrid: WF5 + learned deltas",
+    "race": "race: map the track, then race the raceline",
 }
 
 
@@ -402,6 +403,72 @@ class WallDetectionParams(ParamGroup):
     )
 
 
+class RaceParams(ParamGroup):
+    """The race driver (docs/race.md): mapping lap, raceline, localisation and tracking."""
+
+    race_speed_scale: float = param(
+        0.93,
+        "Share of the raceline's friction-limited speed profile driven",
+        ge=0.1,
+        le=1.2,
+        step=0.01,
+    )
+    race_safety_margin: float = param(
+        0.1,
+        "Clearance between the car's side and the wall the raceline keeps (re-plans the line)",
+        ge=0.0,
+        le=1.0,
+        step=0.01,
+        unit="m",
+    )
+    mapping_speed: float = param(
+        3.5,
+        "Speed cap of the WF5 mapping lap and of WF5 while the raceline is computed",
+        ge=0.5,
+        le=10.0,
+        step=0.1,
+        unit="m/s",
+    )
+    fallback_speed: float = param(
+        4.0,
+        "Speed cap of WF5 when the race driver falls back to it (pose not trusted)",
+        ge=0.5,
+        le=10.0,
+        step=0.1,
+        unit="m/s",
+    )
+    lookahead_base: float = param(
+        0.4, "Pure pursuit look-ahead at standstill", ge=0.1, le=5.0, step=0.05, unit="m"
+    )
+    lookahead_gain: float = param(
+        0.18, "Look-ahead added per m/s of speed", ge=0.0, le=2.0, step=0.01, unit="s"
+    )
+    lookahead_max: float = param(3.0, "Longest look-ahead", ge=0.5, le=10.0, step=0.1, unit="m")
+    actuation_delay: float = param(
+        0.05,
+        "Time from the scan to the wheels acting; the pose is carried forward by it",
+        ge=0.0,
+        le=0.5,
+        step=0.005,
+        unit="s",
+    )
+    understeer: float = param(
+        0.003,
+        "Steering added per m/s² of the line's lateral acceleration",
+        ge=0.0,
+        le=0.05,
+        step=0.0005,
+        unit="rad/(m/s²)",
+    )
+    min_inliers: float = param(
+        0.6,
+        "Share of the scan's points on mapped walls below which the pose is not trusted",
+        ge=0.1,
+        le=1.0,
+        step=0.01,
+    )
+
+
 class LiveParams(ParamGroup):
     """The whole live parameter set, one field per group."""
 
@@ -412,6 +479,7 @@ class LiveParams(ParamGroup):
     boxing: BoxingParams = BoxingParams()
     clustering: ClusteringParams = ClusteringParams()
     wall_detection: WallDetectionParams = WallDetectionParams()
+    race: RaceParams = RaceParams()
 
 
 class ParamError(UsageError):

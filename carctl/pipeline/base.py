@@ -11,10 +11,16 @@ from carctl.params import LiveParams
 
 @dataclass(frozen=True)
 class VehicleEstimate:
-    """What the driver may know about the car besides the scan (no odometry on the car)."""
+    """What the driver may know about the car besides the scan.
+
+    ``speed`` and ``steering`` are the commands (after the acceleration ramp);
+    ``measured_speed`` is the VESC's wheel speed from its ERPM (m/s), when a VESC reading
+    is at hand: it over-reads when the wheels spin and under-reads when they lock.
+    """
 
     speed: float
     steering: float = 0.0
+    measured_speed: float | None = None
 
 
 class Driver(Protocol):

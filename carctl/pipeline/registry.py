@@ -8,6 +8,7 @@ from carctl.config import CarConfig
 from carctl.learn.drivers import ImitationDriver, QlDriver
 from carctl.pipeline.base import Driver
 from carctl.pipeline.disparity import DisparityDriver
+from carctl.pipeline.race.driver import RaceDriver
 from carctl.pipeline.wf2 import Wf2Driver
 from carctl.pipeline.wf5 import Wf5Driver
 
@@ -17,6 +18,7 @@ DRIVERS: dict[str, Callable[[CarConfig], Driver]] = {
     "disparity": DisparityDriver,
     "imitation": ImitationDriver,
     "ql": QlDriver,
+    "race": RaceDriver,
 }
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from carctl.config import CarConfig, SimConfig
 from carctl.messages import FloatArray
+from carctl.pipeline.speed_profile import CarLimits, corner_limit, friction_profile, lap_time
 from carctl.sim import geometry as geo
 from carctl.sim.track import SAMPLE_SPACING, Track
 
@@ -33,8 +34,7 @@ class SpeedProfile:
 
     @property
     def lap_time(self) -> float:
-        v_next = np.roll(self.v, -1)
-        return float(np.sum(2.0 * self.ds / np.maximum(self.v + v_next, 1e-6)))
+        return lap_time(self.v, self.ds)
 
     def speed_at(self, s: float) -> float:
         i = round((s % (self.ds * len(self.v))) / self.ds) % len(self.v)
@@ -53,30 +53,8 @@ def speed_profile(track: Track, mu: float, car: CarConfig, sim: SimConfig) -> Sp
     kappa = geo.curvature(path)
     # Curvature from second differences on a 5 cm grid is noisy; average over ~0.5 m.
     kappa = geo.smooth_loop(np.column_stack((kappa, kappa)), 0.25 / ds)[:, 0]
-    mg = mu * G
-    v_corner = np.minimum(car.top_speed, np.sqrt(mg / np.maximum(np.abs(kappa), 1e-9)))
-    brake_max = min(mg, car.max_brake_current * sim.brake_decel_per_amp)
-    n = len(path)
-    start = int(np.argmin(v_corner))
-    order = (np.arange(n) + start) % n
-    vc = v_corner[order]
-    kp = np.abs(kappa[order])
-    v = vc.copy()
-    for _ in range(2):  # the second round settles the wrap-around
-        for i in range(n):
-            j = (i + 1) % n
-            lat = v[i] * v[i] * kp[i]
-            a = min(sim.motor_accel_max, math.sqrt(max(0.0, mg * mg - lat * lat)))
-            a -= sim.rolling_resistance + sim.drag * v[i] * v[i]
-            v[j] = min(v[j], math.sqrt(max(0.0, v[i] * v[i] + 2.0 * ds * max(a, 0.0))))
-        for i in range(n - 1, -1, -1):
-            j = (i + 1) % n
-            lat = v[j] * v[j] * kp[j]
-            a = min(brake_max, math.sqrt(max(0.0, mg * mg - lat * lat)))
-            a += sim.rolling_resistance + sim.drag * v[j] * v[j]
-            v[i] = min(v[i], math.sqrt(v[j] * v[j] + 2.0 * ds * a))
-    out = np.empty(n)
-    out[order] = v
+    v_corner = corner_limit(kappa, mu, car.top_speed)
+    out = friction_profile(kappa, ds, mu, CarLimits.of(car, sim))
     return SpeedProfile(path, geo.arc_length(path), kappa, out, v_corner, mu, ds)
 
 

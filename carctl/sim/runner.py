@@ -36,7 +36,7 @@ class StackPilot:
     """The car's own pipeline and control step, fed by the simulated LiDAR."""
 
     def __init__(self, driver: Driver, store: ParamStore, controller: Controller) -> None:
-        self.driver = driver
+        self.driver = _lockstep(driver)
         self.store = store
         self.controller = controller
         self.request: DriveRequest | None = None
@@ -51,9 +51,11 @@ class StackPilot:
     def on_scan(self, world: World) -> None:
         params = self.store.current
         if params.general.driver != self.driver.name:
-            self.driver = make_driver(params.general.driver, self.controller.car)
-        # Only what the car knows: its own commands, never the simulator's truth.
-        est = VehicleEstimate(speed=self.output.speed, steering=self.output.steering)
+            self.driver = _lockstep(make_driver(params.general.driver, self.controller.car))
+        # Only what the car knows: its own commands and the VESC's wheel speed (its ERPM,
+        # read with the configured odometry scale error), never the simulator's truth.
+        wheel = world.state.vx * world.config.sim.odometry_scale
+        est = VehicleEstimate(self.output.speed, self.output.steering, measured_speed=wheel)
         scan = world.scan()
         self.request = self.driver.step(scan, params, est)
         if self.on_step is not None:
@@ -63,6 +65,13 @@ class StackPilot:
         mu = self.store.current.general.dynamic_friction
         self.output = self.controller.tick(self.request, mu, dt)
         return self.output.command
+
+
+def _lockstep(driver: Driver) -> Driver:
+    """Background work of a driver waits for the simulated clock (deterministic runs)."""
+    if hasattr(driver, "lockstep"):
+        driver.lockstep = True
+    return driver
 
 
 def format_lap_time(seconds: float) -> str:

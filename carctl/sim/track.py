@@ -232,14 +232,22 @@ def _from_centerline_csv(text: str, source: str, name: str) -> Track:
         raise TrackError(source, "", "widths must be positive and all values finite")
     raw = geo.close_loop(arr[:, :2])
     raw_w = arr[: len(raw), 2:]
+    return track_from_centerline(raw, raw_w[:, 1], raw_w[:, 0], name, source)
+
+
+def track_from_centerline(
+    raw: FloatArray, width_left: FloatArray, width_right: FloatArray, name: str, source: str
+) -> Track:
+    """A track from a closed centre line and the free width to each side of each of its
+    points (a centreline CSV's rows, or a race map's corridor)."""
     center = geo.resample_loop(raw, SAMPLE_SPACING)
     # Interpolate widths along arc length onto the dense samples.
     s_raw = geo.arc_length(raw)
     total = geo.loop_length(raw)
     s_new = geo.arc_length(center) * total / geo.loop_length(center)
     xs = np.concatenate((s_raw, [total]))
-    wr = np.interp(s_new, xs, np.concatenate((raw_w[:, 0], raw_w[:1, 0])))
-    wl = np.interp(s_new, xs, np.concatenate((raw_w[:, 1], raw_w[:1, 1])))
+    wr = np.interp(s_new, xs, np.concatenate((width_right, width_right[:1])))
+    wl = np.interp(s_new, xs, np.concatenate((width_left, width_left[:1])))
     # Walls from a smoothed, coarser centerline: the source's 0.4 m polygon would give
     # kinked walls, and the ray caster's cost grows with the number of wall segments.
     step = round(WALL_SPACING / SAMPLE_SPACING)

@@ -1,0 +1,171 @@
+"""Mapping lap: scan matching on top of odometry, nodes every 0.3 m, loop closure by matching.
+
+Between nodes the LiDAR's pose moves by odometry alone. At each node the scan is matched
+(point-to-line) against the points of the last few nodes, which corrects the odometry's
+scale and heading errors; the match is an edge of the pose graph. Once the car has gone a
+lap's worth and is near where it started, its scan is matched against the first nodes'
+points from the tracked pose (scan matching keeps the lap's drift to decimetres): a
+confident match with a plausible correction is the loop-closing edge.
+Nothing from the simulator's lap line is used. The nodes, their scans and the edges are
+what :func:`carctl.pipeline.race.build.build_map` turns into the map.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from carctl.messages import FloatArray
+from carctl.pipeline.race import se2
+from carctl.pipeline.race.posegraph import Edge
+from carctl.pipeline.race.scanmatch import CloudReference, Match, align, scan_normals
+
+LOOP_GATES = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1, 0.1, 0.1)
+"""m: pairing gates of the loop-closing match, whose prior has a lap's drift."""
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    node_spacing: float = 0.3  # m travelled between nodes
+    node_turn: float = 0.15  # rad turned between nodes
+    local_nodes: int = 6  # recent nodes the scan is matched against
+    start_nodes: int = 12  # first nodes the loop closure matches against
+    min_loop: float = 20.0  # m travelled before a loop closure is tried
+    near_start: float = 3.0  # m from the first node where it is tried
+    attempt_every: int = 4  # scans between two attempts
+    min_inliers: float = 0.5  # of a node match, else the odometry stands
+    loop_inliers: float = 0.8  # of the loop-closing match
+    loop_rms: float = 0.04  # m
+    max_drift_share: float = 0.03  # of the distance travelled: a larger loop error is a mismatch
+
+
+@dataclass
+class Node:
+    pose: FloatArray  # LiDAR pose in the mapping frame, as tracked (before correction)
+    points: FloatArray  # sensor frame
+    normals: FloatArray  # sensor frame
+    has_normal: np.ndarray
+    stamp: float
+
+
+@dataclass
+class Mapper:
+    """Incremental mapping in the frame of the first scan (the LiDAR at the origin)."""
+
+    config: MapperConfig = field(default_factory=MapperConfig)
+    pose: FloatArray = field(default_factory=lambda: se2.pose(0.0, 0.0, 0.0))
+    nodes: list[Node] = field(default_factory=list)
+    edges: list[Edge] = field(default_factory=list)
+    travelled: float = 0.0
+    closed_at: int = -1  # index of the node that closed the loop, -1 while open
+    last_match: Match | None = None
+    _local: CloudReference | None = None
+    _start: CloudReference | None = None
+    _since_node: float = 0.0
+    _turn_since_node: float = 0.0
+    _scans: int = 0
+    _cooldown: int = 0
+
+    @property
+    def closed(self) -> bool:
+        return self.closed_at >= 0
+
+    def step(self, points: FloatArray, motion: FloatArray, stamp: float) -> None:
+        """One scan (sensor-frame points) after the LiDAR moved by ``motion`` (odometry)."""
+        self._scans += 1
+        self.pose = se2.compose(self.pose, motion)
+        self.travelled += float(math.hypot(motion[0], motion[1]))
+        self._since_node += float(math.hypot(motion[0], motion[1]))
+        self._turn_since_node += abs(float(motion[2]))
+        cfg = self.config
+        if not self.nodes:
+            self._add_node(points, stamp, None)
+            return
+        near = (
+            not self.closed
+            and self._start is not None
+            and self.travelled >= cfg.min_loop
+            and math.hypot(*(self.pose[:2] - self.nodes[0].pose[:2])) <= cfg.near_start
+        )
+        due = self._since_node >= cfg.node_spacing or self._turn_since_node >= cfg.node_turn
+        if not due and not (near and self._cooldown <= 0):
+            self._cooldown -= 1
+            return
+        if self._local is not None:
+            m = align(points, self._local, self.pose, prior_weight=0.1, heading_weight=0.01)
+            self.last_match = m
+            if m.inliers >= cfg.min_inliers and math.hypot(*(m.pose[:2] - self.pose[:2])) < 0.5:
+                self.pose = m.pose
+        self._add_node(points, stamp, len(self.nodes) - 1)
+        if self._start is None and len(self.nodes) == cfg.start_nodes:
+            self._start = CloudReference(*self._cloud_with_normals(range(cfg.start_nodes)))
+        if near and self._cooldown <= 0:
+            self._try_loop(points)
+        self._cooldown -= 1
+
+    def _add_node(self, points: FloatArray, stamp: float, prev: int | None) -> None:
+        normals, ok = scan_normals(points)
+        self.nodes.append(Node(self.pose.copy(), points, normals, ok, stamp))
+        if prev is not None:
+            z = se2.between(self.nodes[prev].pose, self.pose)
+            good = (
+                self.last_match is not None and self.last_match.inliers >= self.config.min_inliers
+            )
+            self.edges.append(
+                Edge(prev, len(self.nodes) - 1, z, 0.02 if good else 0.1, 0.005 if good else 0.03)
+            )
+        self._since_node = self._turn_since_node = 0.0
+        recent = range(max(0, len(self.nodes) - self.config.local_nodes), len(self.nodes))
+        pts, nrm = self._cloud_with_normals(recent)
+        self._local = CloudReference(pts, nrm)
+
+    def _cloud(self, which: range) -> FloatArray:
+        return self._cloud_with_normals(which)[0]
+
+    def _cloud_with_normals(self, which: range) -> tuple[FloatArray, FloatArray]:
+        pts, nrm = [], []
+        for k in which:
+            n = self.nodes[k]
+            ok = n.has_normal
+            pts.append(se2.transform(n.pose, n.points[ok]))
+            c, s = math.cos(n.pose[2]), math.sin(n.pose[2])
+            rot = np.array([[c, s], [-s, c]])
+            nrm.append(n.normals[ok] @ rot)
+        return np.vstack(pts), np.vstack(nrm)
+
+    def _try_loop(self, points: FloatArray) -> None:
+        """Search the first nodes' map for this scan (whose node was just added)."""
+        cfg = self.config
+        self._cooldown = cfg.attempt_every
+        if self._start is None:
+            return
+        m = align(points, self._start, self.pose, gates=LOOP_GATES, prior_weight=0.01)
+        drift = math.hypot(*(m.pose[:2] - self.pose[:2]))
+        plausible = cfg.max_drift_share * self.travelled + 0.3
+        if m.inliers < cfg.loop_inliers or m.rms > cfg.loop_rms or drift > plausible:
+            return
+        last = len(self.nodes) - 1
+        z = se2.between(self.nodes[0].pose, m.pose)
+        self.edges.append(Edge(0, last, z, 0.02, 0.005))
+        self.closed_at = last
+
+    def snapshot(self) -> MapSnapshot:
+        """What the map is built from, copied so mapping may go on while it is built."""
+        k = self.closed_at if self.closed else len(self.nodes) - 1
+        nodes = self.nodes[: k + 1]
+        return MapSnapshot(
+            poses=np.array([n.pose for n in nodes]),
+            points=[n.points for n in nodes],
+            edges=[e for e in self.edges if e.i <= k and e.j <= k],
+        )
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """Nodes (tracked poses and their scans) and edges up to the loop closure."""
+
+    poses: FloatArray
+    points: list[FloatArray]
+    edges: list[Edge]
