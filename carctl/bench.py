@@ -16,6 +16,7 @@ import numpy as np
 from carctl.config import Config
 from carctl.control import Controller
 from carctl.params import LiveParams, ParamStore
+from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.profile import Chain, TimedDriver, interleaved_timings
 from carctl.pipeline.registry import DRIVERS, make_driver
 from carctl.sim.lidar import RayCaster
@@ -73,6 +74,34 @@ def obstacle_scan(config: Config) -> Any:
     p, t = track.point_at(s0 + 3.0)
     box = Box(float(p[0]), float(p[1]), 0.5, 0.3, float(np.arctan2(t[1], t[0])))
     return World(track, config, obstacles=[box], seed=0).scan()
+
+
+def race_chain(config: Config, params: LiveParams) -> Chain:
+    """The race driver localising and tracking on the seed track's map (its true walls),
+    standing on its raceline: the per-scan path of a race lap (scan matching in the map,
+    pure pursuit)."""
+    from carctl.pipeline.race.driver import Phase, RaceDriver
+    from carctl.pipeline.race.se2 import compose, inverse, transform
+    from carctl.race.commands import track_map
+
+    track = load_track("seed")
+    world = World(track, config, seed=0)
+    origin = np.array(world.lidar_pose())
+    driver = RaceDriver(config.car, track_map(track, origin), sim=config.sim)
+    driver.lockstep = True
+    driver.step(world.scan(), params, VehicleEstimate(0.0))  # plans on the map
+    line = driver.raceline
+    assert line is not None
+    k = len(line.path) // 3
+    p = transform(origin, line.path[k : k + 2])
+    yaw = float(np.arctan2(p[1, 1] - p[0, 1], p[1, 0] - p[0, 0]))
+    world.vehicle.reset(float(p[0, 0]), float(p[0, 1]), yaw)
+    driver.place(compose(inverse(origin), np.array(world.lidar_pose())))
+    scan = world.scan()
+    for _ in range(40):  # relocalise, confirm, rejoin the line
+        driver.step(scan, params, VehicleEstimate(0.0))
+    assert driver.phase is Phase.RACING, driver.phase
+    return driver, scan, params
 
 
 def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
@@ -179,6 +208,8 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
             obstacle_scan(config),
             avoid_params(params),
         )
+    if "race" in DRIVERS:
+        chains["race"] = race_chain(config, params)
     latency: dict[str, dict[str, object]] = interleaved_timings(chains, n, rounds)
     if "wf5" in DRIVERS:
         latency["wf5_avoid_lap"] = lap_latency(config, 1 if quick else LATENCY_LAPS)

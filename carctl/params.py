@@ -407,7 +407,7 @@ class RaceParams(ParamGroup):
     """The race driver (docs/race.md): mapping lap, raceline, localisation and tracking."""
 
     race_speed_scale: float = param(
-        0.93,
+        0.75,
         "Share of the raceline's friction-limited speed profile driven",
         ge=0.1,
         le=1.2,

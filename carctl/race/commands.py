@@ -187,6 +187,21 @@ def loaded_driver(spec: str, config: Config) -> RaceDriver:
     return RaceDriver(config.car, race_map, mount_x=config.lidar.mount_x, sim=config.sim)
 
 
+def track_map(track: Track, origin: np.ndarray) -> RaceMap:
+    """A race map of a simulator track's true walls, in the frame of the LiDAR pose
+    ``origin`` (as a mapping lap started there would make it): for tests and benchmarks."""
+    from carctl.pipeline.race import se2
+    from carctl.pipeline.race.gridmap import MIN_HITS, Occupancy
+
+    inv = se2.inverse(origin)
+    walls = np.vstack([geo.densify(track.left_wall, 0.02), geo.densify(track.right_wall, 0.02)])
+    pts = se2.transform(inv, walls)
+    occ = Occupancy.from_points(np.vstack([pts] * MIN_HITS))
+    center = se2.transform(inv, track.centerline)
+    corridor = Corridor(center, track.width_left, track.width_right)
+    return RaceMap(occ, corridor, center, se2.pose(0.0, 0.0, 0.0), {"track": track.name})
+
+
 def wall_rms(race_map: RaceMap, track: Track, origin: np.ndarray) -> float:
     """RMS distance (m) of the map's wall points, placed by ``origin`` (the LiDAR's pose at
     the start of mapping, in the track's frame), to the track's true walls."""

@@ -175,6 +175,11 @@ class RaceDriver:
     def raceline(self) -> Raceline | None:
         return self._plan.line if self._plan is not None else None
 
+    def place(self, lidar_pose: FloatArray) -> None:
+        """Seed the localisation with a known LiDAR pose in the map frame (a start from a
+        marked spot); it is still confirmed by matching before the car races."""
+        self._pose = np.asarray(lidar_pose, dtype=np.float64).copy()
+
     def car_pose(self) -> FloatArray:
         """The car's centre of mass in the map frame."""
         return se2.compose(self._pose, se2.inverse(self._mount))
