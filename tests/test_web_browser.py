@@ -71,7 +71,7 @@ async def test_hud_loads_updates_and_tunes(tmp_path: Path) -> None:
         assert await page.text_content("#speed") != first  # the value is live
         assert await page.text_content("#mode") == "AUTONOMOUS"
         assert await page.locator("#plot-speed canvas").count() >= 1
-        assert await page.locator("#param-groups details.group").count() == 7
+        assert await page.locator("#param-groups details.group").count() == len(GROUPS)
 
         await drag_slider(page, 0.2)
         await eventually(lambda: hud.store.current.wall_following.max_speed < 9.0)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from carctl.cli import learn, replay, report, run, sim, tools, track
+from carctl.cli import learn, map, replay, report, run, sim, tools, track
 from carctl.cli.common import Command
 from carctl.errors import UsageError
 
@@ -17,6 +17,7 @@ COMMANDS: tuple[Command, ...] = (
     sim.COMMAND,
     run.COMMAND,
     track.COMMAND,
+    map.COMMAND,
     report.COMMAND,
     tools.DOCTOR,
     tools.SERVICE,

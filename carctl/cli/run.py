@@ -9,6 +9,7 @@ from datetime import datetime
 from carctl.cli.common import Command, add_common, build_store
 from carctl.config import load_config
 from carctl.daemon.logs import configure_logging
+from carctl.maps.store import loaded_driver
 from carctl.record.recorder import check_record_path
 from carctl.stack.car import CarRun, run_car
 from carctl.telemetry.sink import TelemetrySink
@@ -16,6 +17,7 @@ from carctl.telemetry.sink import TelemetrySink
 
 def configure(p: argparse.ArgumentParser) -> None:
     add_common(p, log_default="[log] level")
+    p.add_argument("--map", default=None, help="race driver on a saved map (name or file)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -24,8 +26,13 @@ def run(args: argparse.Namespace) -> int:
     store = build_store(args, persist_to=config.paths.resolved_params_file())
     if args.record is not None:
         check_record_path(args.record)
+    driver = None
+    if args.map is not None:
+        store.set("general.driver", "race", "--map")
+        driver = loaded_driver(args.map, config)
     sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
-    return asyncio.run(run_car(config, store, CarRun(telemetry=sink, record=args.record)))
+    run = CarRun(telemetry=sink, record=args.record, driver=driver)
+    return asyncio.run(run_car(config, store, run))
 
 
 COMMAND = Command("run", "drive the car: real LiDAR, VESC and gamepad", configure, run)

@@ -51,6 +51,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="only the simulated car and its fake devices, for an outside controller",
     )
     p.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
+    p.add_argument("--map", default=None, help="race driver on a saved map (name or file)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,9 +82,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--lidar-port", str(args.lidar_port), "must be a TCP port (1-65535)")
     world = World(track, config, obstacles, mu=mu, seed=args.seed)
     out = sys.stderr if args.json else sys.stdout
+    driver = None
+    if args.map is not None:
+        from carctl.maps.store import loaded_driver
+
+        store.set("general.driver", "race", "--map")
+        driver = loaded_driver(args.map, config)
     if args.headless and not args.protocol:
         options = FastOptions(telemetry=args.telemetry, record=args.record)
-        stack = FastStack(world, config, store, options=options)
+        stack = FastStack(world, config, store, driver=driver, options=options)
         result = stack.run(
             laps, track_name=track.name, on_lap=lambda line: print(line, file=out, flush=True)
         )
@@ -120,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
         record=args.record,
         telemetry=sink,
         out=out,
+        driver=driver,
     )
     referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
     result = asyncio.run(run_protocol(world, config, store, referee, opts))

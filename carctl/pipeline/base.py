@@ -11,12 +11,16 @@ from carctl.params import LiveParams
 
 @dataclass(frozen=True)
 class VehicleEstimate:
-    """What the driver may know about the car besides the scan: its own commands and the
-    VESC's wheel speed (odometry a driver may use as a prior, never as truth)."""
+    """What the driver may know about the car besides the scan.
 
-    speed: float  # commanded (after the acceleration ramp)
-    steering: float = 0.0  # commanded
-    measured_speed: float | None = None  # the VESC's wheel speed from its ERPM, if fresh
+    ``speed`` and ``steering`` are the commands (after the acceleration ramp);
+    ``measured_speed`` is the VESC's wheel speed from its ERPM (m/s), when a VESC reading
+    is at hand: it over-reads when the wheels spin and under-reads when they lock.
+    """
+
+    speed: float
+    steering: float = 0.0
+    measured_speed: float | None = None
 
 
 class Driver(Protocol):

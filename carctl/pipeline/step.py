@@ -32,24 +32,42 @@ class StepOutcome:
 class ScanStepper:
     """Holds the current driver and runs one scan through it, faults included."""
 
-    def __init__(self, car: CarConfig, driver_name: str, driver: Driver | None = None) -> None:
+    def __init__(
+        self,
+        car: CarConfig,
+        driver_name: str,
+        driver: Driver | None = None,
+        *,
+        lockstep: bool = False,
+    ) -> None:
         """``driver``: an instance to start with (e.g. a timed or trained one); it is
-        swapped like any other when the ``driver`` parameter names another."""
+        swapped like any other when the ``driver`` parameter names another. ``lockstep``
+        (the fast simulator, whose clock runs only when the pipeline does): a driver's
+        background work is adopted at fixed scan times, not whenever its thread is done,
+        so a run is the same whatever the host's load."""
         self.car = car
-        self.driver: Driver = driver if driver is not None else make_driver(driver_name, car)
+        self.lockstep = lockstep
+        self.driver: Driver = self._prepare(
+            driver if driver is not None else make_driver(driver_name, car)
+        )
         self.steps_since_reset = 0  # 0: the driver has no controller state yet
+
+    def _prepare(self, driver: Driver) -> Driver:
+        if self.lockstep and hasattr(driver, "lockstep"):
+            driver.lockstep = True
+        return driver
 
     def use(self, driver: Driver) -> None:
         """Drive with ``driver`` from the next scan (its name should be the ``driver``
         parameter's, or the next step swaps it for the registry's)."""
-        self.driver = driver
+        self.driver = self._prepare(driver)
         self.steps_since_reset = 0
 
     def step(self, scan: Scan, params: LiveParams, est: VehicleEstimate) -> StepOutcome:
         """Never raises for a driver's fault: the outcome carries it and the driver is reset."""
         try:
             if params.general.driver != self.driver.name:
-                self.driver = make_driver(params.general.driver, self.car)
+                self.driver = self._prepare(make_driver(params.general.driver, self.car))
                 self.steps_since_reset = 0
             self.steps_since_reset += 1
             req = self.driver.step(scan, params, est)

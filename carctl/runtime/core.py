@@ -94,6 +94,7 @@ class CarCore:
         autodrive: bool = False,
         heartbeat: HeartbeatSource | None = None,
         driver: Driver | None = None,
+        lockstep: bool = False,
     ) -> None:
         self.config = config
         self.store = store
@@ -102,7 +103,9 @@ class CarCore:
             config, autodrive=autodrive, heartbeat=self.heartbeat
         )
         self.controller = Controller(config.car)
-        self.stepper = ScanStepper(config.car, store.current.general.driver, driver)
+        self.stepper = ScanStepper(
+            config.car, store.current.general.driver, driver, lockstep=lockstep
+        )
         self.observers: list[CoreObserver] = []
         self.events = SafetyLog()
         self.request: DriveRequest | None = None

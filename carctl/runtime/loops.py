@@ -61,6 +61,7 @@ class Runtime:
         vesc: VescClient | None = None,
         gamepad: Gamepad | None = None,
         recorder: RunRecorder | None = None,
+        driver: Driver | None = None,
     ) -> None:
         if autodrive and not is_loopback(config.lidar.host):
             # Safety rule 4: a dead-man nobody holds exists only against the simulator.
@@ -72,7 +73,7 @@ class Runtime:
         self.lidar = lidar or HokuyoClient.from_config(config.lidar, clock)
         self.vesc = vesc or VescClient.from_config(config, clock)
         self.gamepad = gamepad or Gamepad(config.gamepad, clock)
-        self.core = CarCore(config, store, autodrive=autodrive)
+        self.core = CarCore(config, store, autodrive=autodrive, driver=driver)
         # Always there, so the gamepad's record button and the HUD can start one any time.
         self.recorder = recorder or RunRecorder(config, store, clock.now)
         self.recorder.driver_fresh = lambda: self.core.stepper.steps_since_reset == 0

@@ -45,7 +45,8 @@ class VehiclePlant:
     def readings(self) -> PlantReadings:
         s = self.world.state
         cfg = self.world.config
-        erpm = s.vx * cfg.car.speed_to_erpm_gain
+        # The wheel speed the VESC reads, with the configured odometry scale error.
+        erpm = s.vx * cfg.car.speed_to_erpm_gain * cfg.sim.odometry_scale
         # Motor current from the force it delivers (same amperes-to-force as braking).
         current = s.ax / cfg.sim.brake_decel_per_amp if abs(s.vx) > 0.05 else 0.0
         return PlantReadings(erpm=erpm, motor_current=current)

@@ -20,6 +20,7 @@ from carctl.daemon.monitor import ServiceMonitor
 from carctl.daemon.notify import Notifier
 from carctl.hw.gamepad import Gamepad
 from carctl.params import ParamStore
+from carctl.pipeline.base import Driver
 from carctl.runtime.loops import Runtime
 from carctl.stack.live import LiveOptions, LiveStack
 from carctl.tasks import stop_on_signals
@@ -39,6 +40,7 @@ class CarRun:
     on_ready: asyncio.Future[Runtime] | None = None
     out: TextIO = field(default_factory=lambda: sys.stdout)
     notifier: Notifier | None = None
+    driver: Driver | None = None  # a driver instance to start with (e.g. on a saved map)
 
 
 async def run_car(config: Config, store: ParamStore, run: CarRun | None = None) -> int:
@@ -57,6 +59,7 @@ async def run_car(config: Config, store: ParamStore, run: CarRun | None = None) 
         telemetry=run.telemetry,
         gamepad=run.gamepad,
         out=run.out,
+        driver=run.driver,
     )
     stack = LiveStack(config, store, clock, options)
     runtime = stack.runtime

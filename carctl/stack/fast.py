@@ -95,7 +95,7 @@ class FastStack:
         self.world = world
         self.config = config
         self.store = store
-        self.core = CarCore(config, store, autodrive=True, driver=driver)
+        self.core = CarCore(config, store, autodrive=True, driver=driver, lockstep=True)
         self.pilot = StackPilot(self.core, world)
         self.recorder: RunRecorder | None = None
         self.telemetry: TelemetrySink | None = None

@@ -20,6 +20,7 @@ from carctl.clock import Clock
 from carctl.config import Config
 from carctl.hw.gamepad import Gamepad
 from carctl.params import ParamStore
+from carctl.pipeline.base import Driver
 from carctl.runtime.loops import Runtime
 from carctl.tasks import cancel_and_wait
 from carctl.telemetry import TelemetryFrame
@@ -40,6 +41,7 @@ class LiveOptions:
     record: Path | None = None
     telemetry: TelemetrySink | None = None
     gamepad: Gamepad | None = None
+    driver: Driver | None = None  # a driver instance to start with (e.g. on a saved map)
     # Adds to the runtime's own telemetry frame (the simulator's ground truth).
     frame: Callable[[Runtime], FrameSource] | None = None
     out: TextIO = field(default_factory=lambda: sys.stdout)
@@ -57,7 +59,12 @@ class LiveStack:
         self.clock = clock
         self.options = options
         self.runtime = Runtime(
-            config, store, clock, autodrive=options.autodrive, gamepad=options.gamepad
+            config,
+            store,
+            clock,
+            autodrive=options.autodrive,
+            gamepad=options.gamepad,
+            driver=options.driver,
         )
         self.hud: HudService | None = None
         self._services: list[asyncio.Task[None]] = []

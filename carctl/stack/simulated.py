@@ -19,6 +19,7 @@ from typing import TextIO
 from carctl.clock import Clock, MonotonicClock
 from carctl.config import Config
 from carctl.params import ParamStore
+from carctl.pipeline.base import Driver
 from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.laptimer import LapEvent
@@ -51,6 +52,7 @@ class RealTimeOptions:
     clock: Clock | None = None  # paces the world (default: monotonic)
     on_ready: ReadyHook | None = None
     stop: asyncio.Event | None = None  # set to end the run like the referee does
+    driver: Driver | None = None  # a driver instance to start with (e.g. on a saved map)
 
 
 def config_for_fakes(config: Config, car: SimulatedCar) -> Config:
@@ -68,6 +70,7 @@ def _live_options(opts: RealTimeOptions, world: World) -> LiveOptions:
         telemetry=opts.telemetry,
         frame=lambda rt: lambda: with_sim_truth(rt.telemetry_frame(), world),
         out=opts.out,
+        driver=opts.driver,
     )
 
 
