@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from carctl.params import GROUPS
 from carctl.web.api import flat_values
 from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing, open_page
 from tests.hud_fixtures import TOKEN, Hud, publish_forever, running_hud
