@@ -99,7 +99,7 @@ class DisparityParams(ParamGroup):
         unit="m",
     )
     car_half_width: float = param(
-        0.25,
+        0.35,
         "Half the car width plus margin, extended over each edge",
         ge=0.05,
         le=1.0,
