@@ -8,6 +8,7 @@ are in :mod:`carctl.params`, not here.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -308,6 +309,27 @@ class WebConfig(_Section):
     feed_interval: float = Field(
         0.04, gt=0.0, le=0.05, description="s between HUD rows (<= 0.05 for >= 20 Hz)"
     )
+    # What one client may cost the car's event loop (docs/hud.md).
+    spectator_token: str = Field(
+        "", description="read-only token for spectators (16-256 URL-safe chars); empty = none"
+    )
+    max_clients: int = Field(8, ge=1, le=64, description="websocket clients at once")
+    ws_rate: float = Field(
+        50.0, ge=5.0, le=500.0, description="messages/s per websocket (burst: 2 s worth)"
+    )
+    http_rate: float = Field(
+        20.0, ge=1.0, le=1000.0, description="requests/s per client address (burst: 2 s worth)"
+    )
+    auth_timeout: float = Field(
+        5.0, ge=0.5, le=60.0, description="s a new websocket has to send its token"
+    )
+    idle_timeout: float = Field(
+        10.0, ge=1.0, le=300.0, description="s for a request head, after connecting or a reply"
+    )
+    report_jobs: int = Field(1, ge=1, le=4, description="reports rendered at once (processes)")
+    record_debounce: float = Field(
+        1.0, ge=1.0, le=60.0, description="s between two record switches from the HUD"
+    )
 
     def resolved_presets_dir(self, paths: PathsConfig) -> Path:
         return paths.under(self.presets_dir)
@@ -316,6 +338,11 @@ class WebConfig(_Section):
     def _check(self) -> WebConfig:
         if bool(self.tls_cert) != bool(self.tls_key):
             raise ValueError("tls_cert and tls_key must be set together (or both left empty)")
+        if self.spectator_token:
+            if not re.fullmatch(r"[A-Za-z0-9_\-.~]{16,256}", self.spectator_token):
+                raise ValueError("spectator_token must be 16-256 URL-safe characters")
+            if self.spectator_token == self.token:
+                raise ValueError("spectator_token must differ from token")
         return self
 
     def resolved_token_file(self, paths: PathsConfig) -> Path:

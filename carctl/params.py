@@ -4,13 +4,18 @@ Each parameter is a pydantic field with default, range, step, unit, description 
 the schema the HUD renders is generated from these models. :class:`ParamStore` holds one
 immutable, validated snapshot; the pipeline reads ``store.current`` once per cycle, so a
 change applies atomically within one cycle and an invalid change applies nothing.
+
+Values are checked strictly against their JSON type: a float takes a JSON number (an
+integer too), never ``true`` or ``"5"``; a bool only ``true``/``false``; an integer or a
+numbered choice only an integer. Guessing what a client meant is how ``use_voxel: "no"``
+would switch the voxels on.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
-import os
-import tempfile
+import re
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
@@ -18,6 +23,7 @@ from typing import Annotated, Any, Literal, get_args
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
 from carctl.errors import UsageError
+from carctl.files import sweep_temp_files, write_atomically
 
 DriverName = Literal["wf5", "wf2", "disparity", "imitation", "ql"]
 DRIVER_LABELS = {
@@ -29,14 +35,36 @@ DRIVER_LABELS = {
 }
 
 
-def _not_bool(value: Any) -> Any:
-    """``true`` equals 1 in Python, but it is no target method: refuse it instead of guessing."""
+def _int_choice(value: Any) -> Any:
+    """``true`` equals 1 in Python and ``1.0`` equals 1, but neither is a numbered choice:
+    refuse them instead of guessing."""
     if isinstance(value, bool):
         raise ValueError("expected one of the choices, not true/false")
+    if not isinstance(value, int):
+        raise ValueError(f"expected one of the numbered choices, not {json_type(value)}")
     return value
 
 
-TargetMethod = Annotated[Literal[0, 1, 2], BeforeValidator(_not_bool)]
+def json_type(value: Any) -> str:
+    """What a refused value was, in JSON's words, for a one-line reason."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a number with a fraction"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list | tuple):
+        return "a list"
+    if isinstance(value, dict):
+        return "an object"
+    return type(value).__name__
+
+
+TargetMethod = Annotated[Literal[0, 1, 2], BeforeValidator(_int_choice)]
 TARGET_METHOD_LABELS = {
     0: "0: track centre",
     1: "1: tangents to the widened wall circles",
@@ -441,8 +469,21 @@ def _name_index() -> dict[str, list[str]]:
 _BY_NAME = _name_index()
 
 
+PARAM_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}(\.[a-z][a-z0-9_]{0,63})?")
+
+
+def shown(text: object, limit: int = 40) -> str:
+    """A client's text quoted for a one-line reason: repr (no raw newlines), cut short."""
+    quoted = repr(text)
+    return quoted if len(quoted) <= limit else quoted[: limit - 3] + "..."
+
+
 def resolve(name: str, source: str = "--set") -> tuple[str, str]:
     """Map ``name`` or ``group.name`` to (group, name), or explain why not."""
+    if not isinstance(name, str) or not PARAM_NAME.fullmatch(name):
+        raise ParamError(
+            source, shown(name), "not a parameter name (lower case, digits, '_'; group.name)"
+        )
     if "." in name:
         gname, _, pname = name.partition(".")
         if gname not in GROUPS:
@@ -504,11 +545,14 @@ def _apply(base: LiveParams, changes: Mapping[tuple[str, str], Any], source: str
     for (gname, pname), value in changes.items():
         data[gname][pname] = value
     try:
-        return LiveParams.model_validate(data)
+        return LiveParams.model_validate(data, strict=True)
     except ValidationError as exc:
         err = exc.errors()[0]
         key = ".".join(str(p) for p in err["loc"])
-        raise ParamError(source, key, err["msg"]) from None
+        msg = err["msg"]
+        if err["type"].endswith("_type"):  # the wrong JSON type: say which one it was
+            msg = f"{msg}, not {json_type(err['input'])}"
+        raise ParamError(source, key, msg) from None
 
 
 def diff_from_defaults(values: LiveParams) -> dict[str, dict[str, Any]]:
@@ -543,47 +587,28 @@ def read_params_file(path: Path, base: LiveParams | None = None) -> LiveParams:
     return _apply(base or LiveParams(), changes, source)
 
 
-def write_atomically(path: Path, data: str | bytes, mode: int | None = None) -> None:
-    """Write via a temporary file, fsync and rename: a kill mid-write never corrupts ``path``.
-
-    ``mode`` is set on the temporary file before the first byte (a private key is never
-    readable by others, not even for a moment); without it the file is 0600 (mkstemp's).
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        if mode is not None:
-            os.fchmod(fd, mode)
-        raw = data.encode("utf-8") if isinstance(data, str) else data
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(raw)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
 Listener = Callable[[LiveParams, dict[str, Any]], None]
 
 
 class ParamStore:
     """The one place live parameters change; readers take ``current`` once per cycle.
 
-    With ``persist_to`` set, every accepted change is written atomically, so a restart keeps
-    it. Listeners hear each accepted change (the HUD echoes it to every client).
+    With ``persist_to`` set, every accepted change is written atomically before it applies,
+    so a restart keeps it and a change that cannot be saved applies nothing. On the event
+    loop use :meth:`update_async` / :meth:`reset_async`: they write in a thread, so an SD
+    card's slow fsync never delays the control loop. Listeners hear each accepted change
+    (the HUD echoes it to every client).
     """
+
+    SAVE_TRIES = 10
 
     def __init__(self, values: LiveParams | None = None, persist_to: Path | None = None) -> None:
         self._current = values or LiveParams()
         self._persist_to = persist_to
         self._listeners: list[Listener] = []
+        self._saving: dict[asyncio.AbstractEventLoop, asyncio.Lock] = {}
+        if persist_to is not None:
+            sweep_temp_files(persist_to)  # a kill -9 during a save left its temporary file
 
     @property
     def current(self) -> LiveParams:
@@ -599,35 +624,88 @@ class ParamStore:
 
     def update(self, changes: Mapping[str, Any], source: str = "param") -> dict[str, Any]:
         """Apply several changes at once, all or nothing; returns the accepted values."""
-        resolved = {resolve(name, source): value for name, value in changes.items()}
+        resolved = _resolve_all(changes, source)
         new = _apply(self._current, resolved, source)
         self._commit(new)
-        return {f"{g}.{p}": getattr(getattr(new, g), p) for g, p in resolved}
+        return _accepted(new, resolved)
+
+    async def update_async(
+        self, changes: Mapping[str, Any], source: str = "param"
+    ) -> dict[str, Any]:
+        """:meth:`update` for the event loop: saved in a thread, applied once saved."""
+        resolved = _resolve_all(changes, source)
+        new = await self._commit_async(lambda base: _apply(base, resolved, source))
+        return _accepted(new, resolved)
 
     def set(self, name: str, value: Any, source: str = "param") -> Any:
         return next(iter(self.update({name: value}, source).values()))
 
     def reset(self, names: Iterable[str] | None = None) -> None:
         """Back to defaults: everything, or the named parameters or whole groups."""
-        if names is None:
-            self._commit(LiveParams())
-            return
-        defaults = LiveParams()
-        changes: dict[tuple[str, str], Any] = {}
-        for name in names:
-            if name in GROUPS:
-                for pname in GROUPS[name].model_fields:
-                    changes[(name, pname)] = getattr(getattr(defaults, name), pname)
-            else:
-                g, p = resolve(name, "reset")
-                changes[(g, p)] = getattr(getattr(defaults, g), p)
-        self._commit(_apply(self._current, changes, "reset"))
+        self._commit(_reset(self._current, names))
+
+    async def reset_async(self, names: Iterable[str] | None = None) -> None:
+        """:meth:`reset` for the event loop: saved in a thread, applied once saved."""
+        chosen = None if names is None else list(names)
+        await self._commit_async(lambda base: _reset(base, chosen))
+
+    def _payload(self, new: LiveParams) -> str:
+        return json.dumps(diff_from_defaults(new), indent=2, sort_keys=True) + "\n"
 
     def _commit(self, new: LiveParams) -> None:
         if self._persist_to is not None:
-            payload = json.dumps(diff_from_defaults(new), indent=2, sort_keys=True) + "\n"
-            write_atomically(self._persist_to, payload)
+            write_atomically(self._persist_to, self._payload(new))
+        self._publish(new)
+
+    def _lock(self) -> asyncio.Lock:
+        loop = asyncio.get_running_loop()
+        lock = self._saving.get(loop)
+        if lock is None:
+            self._saving = {loop: asyncio.Lock()}  # one loop at a time; a new one starts anew
+            lock = self._saving[loop]
+        return lock
+
+    async def _commit_async(self, make: Callable[[LiveParams], LiveParams]) -> LiveParams:
+        """Saves one at a time; a synchronous change that landed while the file was being
+        written is not lost: the change is made again on top of it and saved again."""
+        async with self._lock():
+            for _ in range(self.SAVE_TRIES):
+                base = self._current
+                new = make(base)
+                if self._persist_to is not None:
+                    payload = self._payload(new)
+                    await asyncio.to_thread(write_atomically, self._persist_to, payload)
+                if self._current is base:
+                    self._publish(new)
+                    return new
+        raise ParamError("param", "", "parameters kept changing while this change was saved")
+
+    def _publish(self, new: LiveParams) -> None:
         self._current = new
         flat = {f"{g}.{k}": v for g, group in new.model_dump().items() for k, v in group.items()}
         for listener in list(self._listeners):
             listener(new, flat)
+
+
+def _resolve_all(changes: Mapping[str, Any], source: str) -> dict[tuple[str, str], Any]:
+    return {resolve(name, source): value for name, value in changes.items()}
+
+
+def _accepted(new: LiveParams, resolved: Mapping[tuple[str, str], Any]) -> dict[str, Any]:
+    return {f"{g}.{p}": getattr(getattr(new, g), p) for g, p in resolved}
+
+
+def _reset(base: LiveParams, names: Iterable[str] | None) -> LiveParams:
+    """``base`` with the named parameters or whole groups (all, for None) at their defaults."""
+    if names is None:
+        return LiveParams()
+    defaults = LiveParams()
+    changes: dict[tuple[str, str], Any] = {}
+    for name in names:
+        if isinstance(name, str) and name in GROUPS:
+            for pname in GROUPS[name].model_fields:
+                changes[(name, pname)] = getattr(getattr(defaults, name), pname)
+        else:
+            g, p = resolve(name, "reset")
+            changes[(g, p)] = getattr(getattr(defaults, g), p)
+    return _apply(base, changes, "reset")

@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -91,22 +92,17 @@ async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
     from carctl.web.feed import hud_row
     from carctl.web.hub import HudHub
     from carctl.web.hudtoken import hud_token
-    from carctl.web.serve import bound_port, hud_url, start_site
+    from carctl.web.service import hud_settings
+    from carctl.web.site import bound_port, hud_url, start_site
     from carctl.web.tls import server_context
 
     w = config.web
     token, _ = hud_token(config)  # the car's HUD token and TLS, as `carctl run` serves them
     tls = server_context(config)
     hub = HudHub(scan_points=w.scan_points)
-    app = create_app(
-        hub,
-        store=rp.store,
-        token=token,
-        allowed_origins=w.allowed_origins or None,
-        presets_dir=w.resolved_presets_dir(config.paths),
-        on_heartbeat=lambda client, now: False,  # a replay never drives
-    )
-    runner = await start_site(app, w.host, w.port, tls)
+    settings = hud_settings(config, token, time.monotonic)
+    app = create_app(hub, store=rp.store, settings=settings)  # no drive: a replay never drives
+    runner = await start_site(app, w.host, w.port, tls, idle_timeout=w.idle_timeout)
     url = hud_url(w.host, bound_port(runner), token, tls=tls is not None)
     print(f"HUD: {url}", file=sys.stderr, flush=True)
     stats = TelemetryStats.for_config(config)

@@ -14,6 +14,7 @@ import contextlib
 import ipaddress
 import logging
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from carctl.clock import Clock
@@ -23,12 +24,13 @@ from carctl.errors import UsageError
 from carctl.hw.gamepad import Gamepad
 from carctl.hw.hokuyo import HokuyoClient
 from carctl.hw.vesc import VescClient
-from carctl.messages import DriveRequest, MotorCommand
+from carctl.messages import DriveRequest, MotorCommand, Scan
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.step import ScanStepper
 from carctl.recording import RunRecorder
 from carctl.safety import Decision, HeartbeatSource, SafetyInputs, Supervisor
+from carctl.safety.events import SafetyEvent, SafetyWatch
 from carctl.telemetry import TelemetryFrame
 
 log = logging.getLogger(__name__)
@@ -99,6 +101,7 @@ class Runtime:
         self.supervisor = Supervisor.from_config(
             config, autodrive=autodrive, heartbeat=self.heartbeat
         )
+        self.safety_watch = SafetyWatch()
         self.controller = Controller(config.car)
         self.stepper = ScanStepper(config.car, store.current.general.driver)
         self.recorder = RunRecorder(config, store, clock.now)
@@ -167,6 +170,29 @@ class Runtime:
     def driver(self) -> Driver:
         return self.stepper.driver
 
+    # --- what the HUD reads (carctl.web.car_view.CarView) ----------------------------------
+
+    def safety_filters(self) -> Mapping[str, str]:
+        return self.status.filters
+
+    def latest_scan(self) -> Scan | None:
+        return self.lidar.latest
+
+    def latest_request(self) -> DriveRequest | None:
+        return self.request
+
+    def hold_deadman(self, client: str, now: float) -> bool:
+        return self.heartbeat.beat(client, now)
+
+    def release_deadman(self, client: str) -> None:
+        self.heartbeat.release(client)
+
+    def record_switch(self) -> RunRecorder:
+        return self.recorder
+
+    def safety_events(self) -> Sequence[SafetyEvent]:
+        return self.safety_watch.log
+
     async def _pipeline(self) -> None:
         while True:
             scan = await self.lidar.next_scan()
@@ -200,6 +226,7 @@ class Runtime:
 
     def _tick(self) -> None:
         decision: Decision = self.supervisor.step(self._inputs())
+        self.safety_watch.observe(self.clock.now(), self.supervisor, decision)
         req = decision.request
         mu = self.store.current.general.dynamic_friction
         out: ControlOutput = (

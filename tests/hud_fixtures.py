@@ -16,8 +16,11 @@ from aiohttp.test_utils import TestClient, TestServer
 from carctl.messages import DriveRequest, Scan
 from carctl.params import ParamStore
 from carctl.web import HudHub, create_app
+from carctl.web.auth import OriginRule, Tokens
+from carctl.web.keys import HudLimits, HudSettings
 
 TOKEN = "test-token-0123456789"
+SPECTATOR = "spectator-token-0123456789"
 
 
 @dataclass
@@ -33,35 +36,68 @@ class Hud:
         return str(self.client.make_url("/"))
 
 
+@dataclass
+class RecordingSink:
+    """The dead-man sink of the tests: keeps every beat and let-go."""
+
+    beat_result: bool = True
+    beats: list[tuple[str, float]] = field(default_factory=list)
+    releases: list[str] = field(default_factory=list)
+
+    def hold_deadman(self, client: str, now: float) -> bool:
+        self.beats.append((client, now))
+        return self.beat_result
+
+    def release_deadman(self, client: str) -> None:
+        self.releases.append(client)
+
+
+def settings_for(
+    tmp_path: Path,
+    *,
+    allowed_origins: list[str] | None = None,
+    spectator: str = SPECTATOR,
+    **limits: Any,
+) -> HudSettings:
+    return HudSettings(
+        tokens=Tokens(TOKEN, spectator),
+        presets_dir=tmp_path / "presets",
+        origins=OriginRule.of(allowed_origins, frozenset()),
+        limits=HudLimits(**limits),
+    )
+
+
 @contextlib.asynccontextmanager
 async def running_hud(
-    tmp_path: Path, *, beat_result: bool = True, persist_to: Path | None = None, **kwargs: Any
+    tmp_path: Path,
+    *,
+    beat_result: bool = True,
+    persist_to: Path | None = None,
+    settings: HudSettings | None = None,
+    **kwargs: Any,
 ) -> AsyncIterator[Hud]:
-    """``beat_result`` is what the heartbeat sink answers (False: another client holds)."""
+    """``beat_result`` is what the heartbeat sink answers (False: another client holds);
+    ``kwargs`` go to :func:`settings_for`."""
     hub = HudHub()
     store = ParamStore(persist_to=persist_to or tmp_path / "params.json")
-    beats: list[tuple[str, float]] = []
-    releases: list[str] = []
-
-    def on_heartbeat(client: str, now: float) -> bool:
-        beats.append((client, now))
-        return beat_result
-
+    sink = RecordingSink(beat_result)
     app = create_app(
-        hub,
-        store=store,
-        token=TOKEN,
-        presets_dir=tmp_path / "presets",
-        on_heartbeat=on_heartbeat,
-        on_release=releases.append,
-        **kwargs,
+        hub, store=store, settings=settings or settings_for(tmp_path, **kwargs), drive=sink
     )
     client: TestClient[Any, Any] = TestClient(TestServer(app, host="127.0.0.1"))
     await client.start_server()
     try:
-        yield Hud(hub, store, client, beats, releases)
+        yield Hud(hub, store, client, sink.beats, sink.releases)
     finally:
         await client.close()
+
+
+async def authed(ws: Any, token: str = TOKEN) -> dict[str, Any]:
+    """Send the token as the first message; returns the server's hello."""
+    await ws.send_json({"type": "auth", "token": token})
+    hello: dict[str, Any] = await ws.receive_json(timeout=5.0)
+    assert hello["type"] == "hello", hello
+    return hello
 
 
 def telemetry_row(i: int) -> dict[str, Any]:

@@ -13,7 +13,14 @@ import pytest
 from carctl.params import DriverName
 from carctl.web import HudHub
 from carctl.web.scanview import scan_frame
-from tests.hud_fixtures import TOKEN, fake_scan, publish_forever, running_hud, telemetry_row
+from tests.hud_fixtures import (
+    TOKEN,
+    authed,
+    fake_scan,
+    publish_forever,
+    running_hud,
+    telemetry_row,
+)
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -28,13 +35,13 @@ async def _next(ws: aiohttp.ClientWebSocketResponse, kind: str) -> Any:
 
 async def test_schema_and_values(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud:
-        schema = await (await hud.client.get("/api/params/schema")).json()
+        schema = await (await hud.client.get("/api/params/schema", headers=AUTH)).json()
         by_name = {f"{p['group']}.{p['name']}": p for p in schema}
         ms = by_name["wall_following.max_speed"]
         assert (ms["type"], ms["min"], ms["max"], ms["unit"]) == ("float", 0.0, 20.0, "m/s")
         assert by_name["general.driver"]["choices"] == list(get_args(DriverName))
         assert by_name["general.driver"]["choices"][:3] == ["wf5", "wf2", "disparity"]
-        values = await (await hud.client.get("/api/params")).json()
+        values = await (await hud.client.get("/api/params", headers=AUTH)).json()
         assert values["wall_following.max_speed"] == hud.store.current.wall_following.max_speed
         page = await hud.client.get("/")
         assert page.status == 200 and "hud.js" in await page.text()
@@ -76,7 +83,8 @@ async def test_unsaved_change_applies_nothing(tmp_path: Path) -> None:
         r = await hud.client.post("/api/params", json={"max_speed": 3.0}, headers=AUTH)
         assert r.status == 500 and "nothing applied" in (await r.json())["reason"]
         async with hud.client.ws_connect("/ws") as ws:
-            await ws.send_json({"type": "param", "token": TOKEN, "changes": {"max_speed": 3.0}})
+            await authed(ws)
+            await ws.send_json({"type": "param", "changes": {"max_speed": 3.0}})
             assert "nothing applied" in (await _next(ws, "refused"))["reason"]
         assert hud.store.current == before
 
@@ -92,12 +100,15 @@ async def test_token_refused(tmp_path: Path) -> None:
         assert (await hud.client.post("/api/presets/a", headers=bad)).status == 403
         assert (await hud.client.post("/api/params/reset", json={}, headers=bad)).status == 403
         assert hud.store.current == before
-        async with hud.client.ws_connect("/ws") as ws:
-            await ws.send_json({"type": "param", "token": "wrong", "changes": {"max_speed": 3.0}})
-            refused = await _next(ws, "refused")
-            assert "token" in refused["reason"]
-            await ws.send_json({"type": "deadman", "held": True})
-            await _next(ws, "refused")
+        for first in (
+            {"type": "param", "token": "wrong", "changes": {"max_speed": 3.0}},
+            {"type": "deadman", "held": True},
+        ):
+            async with hud.client.ws_connect("/ws") as ws:
+                await ws.send_json(first)
+                msg = await ws.receive(timeout=3.0)  # nothing but the close
+                assert msg.type is aiohttp.WSMsgType.CLOSE and msg.data == 4001
+                assert "token" in msg.extra
         assert hud.store.current == before
         assert hud.beats == []
 
@@ -109,7 +120,7 @@ async def test_origin_refused(tmp_path: Path) -> None:
         assert err.value.status == 403
         same = str(hud.client.make_url("")).rstrip("/")
         async with hud.client.ws_connect("/ws", origin=same) as ws:
-            assert (await ws.receive_json())["type"] == "hello"
+            await authed(ws)
         r = await hud.client.post(
             "/api/params",
             json={"max_speed": 3.0},
@@ -121,7 +132,7 @@ async def test_origin_refused(tmp_path: Path) -> None:
 async def test_allowed_origins_list(tmp_path: Path) -> None:
     async with running_hud(tmp_path, allowed_origins=["https://car.local:8443"]) as hud:
         async with hud.client.ws_connect("/ws", origin="https://car.local:8443") as ws:
-            assert (await ws.receive_json())["type"] == "hello"
+            await authed(ws)
         with pytest.raises(aiohttp.WSServerHandshakeError):
             await hud.client.ws_connect("/ws", origin=str(hud.client.make_url("")).rstrip("/"))
 
@@ -134,19 +145,23 @@ async def test_malformed_messages_dropped_and_counted(tmp_path: Path) -> None:
             '{"no": "type"}',
             '{"type": 5}',
             '{"type": "launch_missiles"}',
-            json.dumps({"type": "deadman", "token": TOKEN, "held": "yes"}),
-            json.dumps({"type": "param", "token": TOKEN, "changes": []}),
-            json.dumps({"type": "reset", "token": TOKEN, "names": [1]}),
+            json.dumps({"type": "deadman", "held": "yes"}),
+            json.dumps({"type": "param", "changes": []}),
+            json.dumps({"type": "reset", "names": [1]}),
             "[" * 5000,
+            '{"type": "ping", "id": ' + "9" * 5000 + "}",
+            '{"type": "ping", "id": NaN}',
+            '{"type": "param", "changes": {"max_speed": 1e999}}',
             b"\x00\x01binary",
         ]
         async with hud.client.ws_connect("/ws") as ws:
+            await authed(ws)
             for msg in bad:
                 await (ws.send_bytes(msg) if isinstance(msg, bytes) else ws.send_str(msg))
             await ws.send_json({"type": "ping", "id": 7})
             assert (await _next(ws, "pong"))["id"] == 7  # the socket survived all of it
         assert hud.hub.counters.dropped_messages == len(bad)
-        stats = await (await hud.client.get("/api/stats")).json()
+        stats = await (await hud.client.get("/api/stats", headers=AUTH)).json()
         assert stats["dropped_messages"] == len(bad)
         assert hud.store.current == type(hud.store.current)()
 
@@ -157,9 +172,11 @@ async def test_ws_param_change_is_echoed_to_every_client(tmp_path: Path) -> None
         hud.client.ws_connect("/ws") as a,
         hud.client.ws_connect("/ws") as b,
     ):
+        await authed(a)
+        await authed(b)
         await _next(a, "params")
         await _next(b, "params")
-        change = {"type": "param", "id": 1, "token": TOKEN, "changes": {"max_speed": 4.25}}
+        change = {"type": "param", "id": 1, "changes": {"max_speed": 4.25}}
         await a.send_json(change)
         assert (await _next(a, "accepted"))["values"] == {"wall_following.max_speed": 4.25}
         for ws in (a, b):
@@ -169,11 +186,11 @@ async def test_ws_param_change_is_echoed_to_every_client(tmp_path: Path) -> None
         # A change made elsewhere (the command line, a preset) reaches the clients too.
         hud.store.set("pid_p", 2.0)
         assert (await _next(b, "params"))["changed"] == {"wall_following.pid_p": 2.0}
-        await a.send_json({"type": "param", "id": 2, "token": TOKEN, "changes": {"pid_p": -1}})
+        await a.send_json({"type": "param", "id": 2, "changes": {"pid_p": -1}})
         refused = await _next(a, "refused")
         assert refused["id"] == 2 and "pid_p" in refused["reason"]
         assert hud.store.current.wall_following.pid_p == 2.0
-        await a.send_json({"type": "reset", "token": TOKEN, "names": ["wall_following"]})
+        await a.send_json({"type": "reset", "names": ["wall_following"]})
         echo = await _next(b, "params")
         assert echo["values"]["wall_following.max_speed"] == 9.0
 
@@ -181,6 +198,8 @@ async def test_ws_param_change_is_echoed_to_every_client(tmp_path: Path) -> None
 async def test_telemetry_at_20hz_to_three_clients(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud:
         sockets = [await hud.client.ws_connect("/ws") for _ in range(3)]
+        for ws in sockets:
+            await authed(ws)
         publisher = asyncio.create_task(publish_forever(hud.hub, hz=50.0))
         try:
             await asyncio.sleep(0.2)
@@ -212,13 +231,14 @@ async def test_telemetry_at_20hz_to_three_clients(tmp_path: Path) -> None:
 
 async def test_telemetry_message_content(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud, hud.client.ws_connect("/ws") as ws:
+        await authed(ws)
         for i in range(0, 420, 10):
             hud.hub.publish_telemetry(telemetry_row(i))
         msg = await _next(ws, "telemetry")
         assert msg["row"]["Datapoint"] == 410  # only the newest, no backlog
         assert msg["row"]["Extra"] is None  # NaN is not JSON
         assert msg["laps"] == {"count": 2, "last": 4.0, "best": 4.0, "avg": 4.0}
-        assert msg["events"][0]["mode"] == "AUTONOMOUS"
+        assert "events" not in msg  # events come in messages of their own
         hud.hub.publish_scan(*fake_scan(1.0))
         scan = await _next(ws, "scan")
         assert 0 < len(scan["points"]) <= hud.hub.scan_points
@@ -240,17 +260,19 @@ def test_scan_thinning() -> None:
 async def test_heartbeats_forwarded_and_released(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud:
         async with hud.client.ws_connect("/ws") as ws:
-            client = (await ws.receive_json())["client"]
+            client = (await authed(ws))["client"]
             for _ in range(3):
-                await ws.send_json({"type": "deadman", "token": TOKEN, "held": True})
-            await ws.send_json({"type": "deadman", "token": TOKEN, "held": False})
+                await ws.send_json({"type": "deadman", "held": True})
+            await ws.send_json({"type": "deadman", "held": False})
             await ws.send_json({"type": "ping"})
             await _next(ws, "pong")
             assert [c for c, _ in hud.beats] == [client] * 3
             assert hud.beats[0][1] <= hud.beats[2][1]
             assert hud.releases == [client]
-        await asyncio.sleep(0.05)
-        assert hud.releases == [client, client]  # closing the socket releases too
+        async with asyncio.timeout(3.0):  # closing the socket releases too
+            while len(hud.releases) < 2:  # noqa: ASYNC110 - the sink has no event to wait on
+                await asyncio.sleep(0.01)
+        assert hud.releases == [client, client]
 
 
 async def test_refused_heartbeat_is_reported(tmp_path: Path) -> None:
@@ -258,7 +280,8 @@ async def test_refused_heartbeat_is_reported(tmp_path: Path) -> None:
         running_hud(tmp_path, beat_result=False) as hud,
         hud.client.ws_connect("/ws") as ws,
     ):
-        await ws.send_json({"type": "deadman", "token": TOKEN, "held": True})
+        await authed(ws)
+        await ws.send_json({"type": "deadman", "held": True})
         assert "another client" in (await _next(ws, "refused"))["reason"]
 
 
@@ -267,7 +290,7 @@ async def test_presets_round_trip(tmp_path: Path) -> None:
         c = hud.client
         await c.post("/api/params", json={"max_speed": 5.5, "driver": "wf2"}, headers=AUTH)
         assert (await c.post("/api/presets/hall-1", headers=AUTH)).status == 200
-        assert await (await c.get("/api/presets")).json() == ["hall-1"]
+        assert await (await c.get("/api/presets", headers=AUTH)).json() == ["hall-1"]
         saved = json.loads((tmp_path / "presets" / "hall-1.json").read_text())
         assert saved == {"general": {"driver": "wf2"}, "wall_following": {"max_speed": 5.5}}
         await c.post("/api/params/reset", json={}, headers=AUTH)
@@ -285,7 +308,7 @@ async def test_presets_round_trip(tmp_path: Path) -> None:
 async def test_shutdown_closes_clients(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud:
         ws = await hud.client.ws_connect("/ws")
-        await ws.receive_json()
+        await authed(ws)
     msg = await ws.receive(timeout=3.0)
     assert msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED)
     assert hud.hub.counters.clients == 0
@@ -298,4 +321,4 @@ def test_hub_keeps_only_the_newest() -> None:
         hub.publish_telemetry(telemetry_row(i))
     msg = hub.telemetry_message()
     assert msg is not None and msg["row"]["Datapoint"] == 999 and msg["seq"] == 1000
-    assert len(hub.events) == 1  # one mode, one event
+    assert len(hub.events) == 0  # rows are not events

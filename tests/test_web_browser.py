@@ -138,17 +138,46 @@ async def test_hold_to_drive_beats_and_release_stops(tmp_path: Path) -> None:
         assert len(hud.beats) == stopped
 
 
-async def test_wrong_token_refused(tmp_path: Path) -> None:
-    async with hud_page(tmp_path, "wrong-token") as (hud, page):
+async def test_wrong_token_gets_nothing(tmp_path: Path) -> None:
+    """A wrong token: the page is told so, nothing is streamed, nothing drives or changes."""
+    async with running_hud(tmp_path) as hud:
         before = hud.store.current
-        await drag_slider(page, 0.2)
-        await page.wait_for_selector("#toast.bad:not([hidden])")
-        assert "token" in (await page.text_content("#toast") or "")
-        await hud_hold(page, 0.3)
+        publisher = asyncio.create_task(publish_forever(hud.hub, hz=25.0))
+        try:
+            async with open_page(f"{hud.base}#token=wrong-token") as page:
+                await page.wait_for_selector("body[data-auth='refused']")
+                await page.wait_for_selector("#toast.bad:not([hidden])")
+                assert "token" in (await page.text_content("#toast") or "")
+                assert await page.text_content("#conn") == "no access"
+                await hud_hold(page, 0.3)
+                # Nothing reached the page: no live value, no parameter panel, no events.
+                assert await page.text_content("#speed") == "0.00"
+                assert await page.locator("#param-groups details.group").count() == 0
+                assert hud.hub.counters.frames_sent == 0
+                assert hud.hub.counters.auth_refused >= 1
+        finally:
+            publisher.cancel()
         assert hud.beats == []
         assert hud.store.current == before
-        # The page shows the server's value again, not the refused one.
-        await box_shows(page, before.wall_following.max_speed)
+
+
+async def test_spectator_watches_and_cannot_drive(tmp_path: Path) -> None:
+    from tests.hud_fixtures import SPECTATOR
+
+    async with hud_page(tmp_path, SPECTATOR) as (hud, page):
+        await page.wait_for_selector("body.spectator")
+        assert await page.text_content("#conn") == "live · spectator"
+        first = await page.text_content("#speed")
+        for _ in range(100):  # the values are live: a new row changes the speed
+            if await page.text_content("#speed") != first:
+                break
+            await asyncio.sleep(0.05)
+        assert await page.text_content("#speed") != first
+        assert await page.locator("#hold").is_disabled()
+        await page.keyboard.down("Space")  # the key is no way around the button
+        await asyncio.sleep(0.2)
+        await page.keyboard.up("Space")
+        assert hud.beats == []
 
 
 async def hud_hold(page: Any, seconds: float) -> None:

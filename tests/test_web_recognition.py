@@ -22,7 +22,7 @@ from carctl.web import HudHub
 from carctl.web.scanview import MAX_VOXELS, ROLE_NAMES, recognition, scan_frame
 from tests import scangen as g
 from tests.browser import missing
-from tests.hud_fixtures import TOKEN, running_hud, telemetry_row
+from tests.hud_fixtures import TOKEN, authed, running_hud, telemetry_row
 
 
 def _params(use_voxel: bool) -> LiveParams:
@@ -105,6 +105,7 @@ async def test_websocket_scan_feed_contains_the_recognition(tmp_path: Path) -> N
         feeder = asyncio.create_task(_recognition_feed(hud.hub))
         try:
             async with hud.client.ws_connect("/ws") as ws:
+                await authed(ws)
                 msg: dict[str, Any] = {}
                 async with asyncio.timeout(3.0):
                     while msg.get("type") != "scan":

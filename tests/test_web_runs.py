@@ -17,8 +17,8 @@ from carctl.record import read_recording
 from carctl.recording import RunRecorder
 from carctl.web import HudHub, create_app
 from carctl.web.runs import add_runs_routes, runs_settings
+from tests.hud_fixtures import SPECTATOR, TOKEN, RecordingSink, settings_for
 
-TOKEN = "runs-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 CSV = (
     "Time;Speed;Maxspeed;Acceleration;Steering;Distance\n"
@@ -27,16 +27,14 @@ CSV = (
 
 
 @contextlib.asynccontextmanager
-async def runs_hud(tmp_path: Path) -> AsyncIterator[tuple[TestClient[Any, Any], RunRecorder]]:
+async def runs_hud(
+    tmp_path: Path, **limits: Any
+) -> AsyncIterator[tuple[TestClient[Any, Any], RunRecorder]]:
     config = Config.model_validate({"paths": {"data_dir": str(tmp_path)}})
     store = ParamStore()
     recorder = RunRecorder(config, store, lambda: 1.0)
     app = create_app(
-        HudHub(),
-        store=store,
-        token=TOKEN,
-        presets_dir=tmp_path / "presets",
-        on_heartbeat=lambda client, now: True,
+        HudHub(), store=store, settings=settings_for(tmp_path, **limits), drive=RecordingSink()
     )
     add_runs_routes(app, runs_settings(config, recorder))
     client: TestClient[Any, Any] = TestClient(TestServer(app, host="127.0.0.1"))
@@ -72,6 +70,8 @@ async def test_list_and_download_need_the_token(tmp_path: Path) -> None:
             assert (await client.get(path)).status == 401
             bad = await client.get(path, headers={"Authorization": "Bearer wrong"})
             assert bad.status == 403
+            watcher = await client.get(path, headers={"Authorization": f"Bearer {SPECTATOR}"})
+            assert watcher.status == 403  # runs are the driver's: files, places, tunings
         r = await client.get("/api/runs", headers=AUTH)
         assert r.status == 200
         data = await r.json()
@@ -113,7 +113,7 @@ async def test_report_of_a_telemetry_run(tmp_path: Path) -> None:
 
 
 async def test_record_switch(tmp_path: Path) -> None:
-    async with runs_hud(tmp_path) as (client, recorder):
+    async with runs_hud(tmp_path, record_debounce=0.0) as (client, recorder):
         assert (await client.post("/api/record", json={"action": "start"})).status == 401
         foreign = {**AUTH, "Origin": "http://evil.example"}
         r = await client.post("/api/record", json={"action": "start"}, headers=foreign)
@@ -141,7 +141,7 @@ async def test_runs_panel_in_the_browser(tmp_path: Path) -> None:
         pytest.skip(missing() or "")
     _, mcap = _files(tmp_path)
     async with (
-        runs_hud(tmp_path) as (client, recorder),
+        runs_hud(tmp_path, record_debounce=0.0) as (client, recorder),
         open_page(f"{client.make_url('/')}#token={TOKEN}") as page,
     ):
         await page.wait_for_selector(f"#runs-table td:text('{mcap.name}')")
@@ -159,3 +159,19 @@ async def test_runs_panel_in_the_browser(tmp_path: Path) -> None:
         await page.click("#rec-btn")
         await page.wait_for_selector("#rec-btn[aria-pressed='false']")
         assert not recorder.recording
+
+
+async def test_record_switches_are_debounced(tmp_path: Path) -> None:
+    """Each start makes a file: a switch within the debounce is refused, nothing changes."""
+    async with runs_hud(tmp_path, record_debounce=1.0) as (client, recorder):
+        r = await client.post("/api/record", json={"action": "start"}, headers=AUTH)
+        assert r.status == 200 and recorder.recording
+        for action in ("stop", "toggle", "start"):
+            r = await client.post("/api/record", json={"action": action}, headers=AUTH)
+            assert r.status == 429, action
+            assert "switched" in (await r.json())["reason"]
+            assert recorder.recording
+        r = await client.post("/api/record", json={"action": "sideways"}, headers=AUTH)
+        assert r.status == 400  # a bad action is told so, debounce or not
+        recorder.close()
+        assert len(list((tmp_path / "recordings").glob("run-*.mcap"))) == 1

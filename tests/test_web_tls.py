@@ -119,8 +119,9 @@ async def test_hud_serves_https_and_wss_with_the_generated_certificate(tmp_path:
             async with http.get(base + "/", ssl=trust) as page:
                 assert page.status == 200 and "hud.js" in await page.text()
             async with http.ws_connect(base + "/ws", ssl=trust, headers={"Origin": base}) as ws:
+                await ws.send_json({"type": "auth", "token": token})
                 hello = await ws.receive_json(timeout=5.0)
-                assert hello["type"] == "hello"
+                assert hello["type"] == "hello" and hello["role"] == "driver"
             with pytest.raises(aiohttp.ClientConnectorError):  # not trusted without the CA
                 await http.get(base + "/", ssl=ssl.create_default_context())
             with pytest.raises(aiohttp.ClientError):  # and no plain http on that port

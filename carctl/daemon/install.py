@@ -23,7 +23,7 @@ from pathlib import Path
 
 from carctl.config import parse_config
 from carctl.errors import UsageError
-from carctl.params import write_atomically
+from carctl.files import write_atomically
 
 UNIT = "carctl.service"
 RULES = "99-carctl.rules"

@@ -5,7 +5,9 @@ synchronous calls on the event loop, O(1)); the hub keeps only the newest value 
 kind with a version number and wakes the senders. Each client's sender sends the newest
 version it has not sent yet, so a slow client skips frames instead of queueing them, and
 memory never grows with the number or slowness of clients. Heavy work (thinning a scan)
-happens lazily, at most once per version, and not at all when nobody watches.
+happens lazily, at most once per version, and not at all when nobody watches. Safety
+events are the exception to "newest only": the last ``max_events`` are kept and sent as a
+list, so a client that connects late still sees why the car stopped.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from carctl.messages import DriveRequest, Scan
+from carctl.safety.events import SafetyEvent
 from carctl.web.scanview import scan_frame
 
 
@@ -46,8 +49,24 @@ class HubCounters:
     refused_messages: int = 0
     telemetry_published: int = 0
     scans_published: int = 0
+    events_published: int = 0
     frames_sent: int = 0
     frames_skipped: int = 0
+    # What the limits did (issue 20): each refusal is counted, never logged one by one.
+    auth_refused: int = 0  # websockets closed: a message before a valid token, or too slow
+    clients_refused: int = 0  # websockets refused at the handshake: the client cap
+    origin_refused: int = 0
+    ws_throttled: int = 0  # messages made to wait for their turn
+    ws_disconnected: int = 0  # websockets closed for staying over their rate
+    http_unauthorized: int = 0
+    http_throttled: int = 0
+    http_disconnected: int = 0
+    http_busy: int = 0  # refused: too many requests in flight
+    bad_input: int = 0  # refused with 400: odd JSON, names, types
+    internal_errors: int = 0
+    reports_rendered: int = 0
+    reports_cached: int = 0
+    reports_refused: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -89,7 +108,7 @@ class HudHub:
         self,
         *,
         scan_points: int = 360,
-        max_events: int = 10,
+        max_events: int = 20,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.scan_points = scan_points
@@ -107,7 +126,7 @@ class HudHub:
         self.params_version = 0
         self.laps = LapBook()
         self.events: deque[dict[str, Any]] = deque(maxlen=max_events)
-        self._last_state: tuple[Any, Any] | None = None
+        self.events_version = 0
 
     @property
     def version(self) -> int:
@@ -129,10 +148,6 @@ class HudHub:
         """The newest telemetry row (``TelemetryRow.as_dict()`` plus any extra keys)."""
         clean = {str(k): json_safe(v) for k, v in row.items()}
         self.laps.update(clean)
-        state = (clean.get("DriveMode"), clean.get("Safety"))
-        if state != self._last_state and (state[0] or state[1]):
-            self.events.append({"time": clean.get("Time"), "mode": state[0], "reason": state[1]})
-        self._last_state = state
         self._telemetry = clean
         self.telemetry_version += 1
         self.counters.telemetry_published += 1
@@ -145,9 +160,18 @@ class HudHub:
         self.counters.scans_published += 1
         self._notify()
 
-    def publish_event(self, text: str) -> None:
-        """A safety event that is not a mode change (a fault, an emergency stop)."""
-        self.events.append({"time": None, "mode": None, "reason": text})
+    def publish_event(self, event: SafetyEvent, time: float | None = None) -> None:
+        """A safety event (a fault, an emergency stop, ...); ``time`` is where it falls on
+        the telemetry's own time axis (its ``Time`` column), else the event's own time."""
+        self.events.append(
+            {
+                "time": json_safe(round(event.time if time is None else time, 3)),
+                "kind": event.kind.value,
+                "reason": event.reason,
+            }
+        )
+        self.events_version += 1
+        self.counters.events_published += 1
         self._notify()
 
     def publish_params(self, values: dict[str, Any], changed: dict[str, Any], source: str) -> None:
@@ -180,7 +204,6 @@ class HudHub:
             "server_time": round(self._clock(), 4),
             "row": row,
             "laps": self.laps.summary(),
-            "events": list(self.events),
         }
 
     def telemetry_text(self) -> str | None:
@@ -198,6 +221,12 @@ class HudHub:
     def scan_text(self) -> str | None:
         """The thinned scan as JSON; thinned only when a client wants it, once per scan."""
         return self._cached("scan", self.scan_version, self.scan_message)
+
+    def events_message(self) -> dict[str, Any]:
+        return {"type": "events", "seq": self.events_version, "events": list(self.events)}
+
+    def events_text(self) -> str:
+        return self._cached("events", self.events_version, self.events_message) or "{}"
 
     def params_message(self) -> dict[str, Any]:
         return {"type": "params", "values": self.params, **self.params_change}

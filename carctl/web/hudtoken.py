@@ -11,46 +11,17 @@ overwritten, so nothing is lost.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import re
 import stat
-import tempfile
 from pathlib import Path
 
 from carctl.config import Config
 from carctl.errors import ConfigError
+from carctl.files import create_atomically, sweep_temp_files
 from carctl.web.auth import generate_token
 
 TOKEN_TEXT = re.compile(r"[A-Za-z0-9_\-.~]{16,256}")
-
-
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _publish_private(path: Path, text: str) -> bool:
-    """Create ``path`` with ``text``, mode 0600, atomically; False if it already exists."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o600)  # mkstemp's default too, said explicitly since it matters
-        with os.fdopen(fd, "w", encoding="ascii") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        try:
-            os.link(tmp, path)  # unlike rename, never replaces a token another start wrote
-        except FileExistsError:
-            return False
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-    _fsync_dir(path.parent)
-    return True
+RACE_SPARE_S = 60.0
 
 
 def _read_token(path: Path) -> str | None:
@@ -83,8 +54,11 @@ def stored_token(path: Path) -> tuple[str, bool]:
         return token, False
     try:
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        # A start killed while creating the token left its temporary file; one racing us
+        # right now has a fresh one, which stays.
+        sweep_temp_files(path, min_age=RACE_SPARE_S)
         fresh = generate_token()
-        if _publish_private(path, fresh + "\n"):
+        if create_atomically(path, fresh + "\n", 0o600):
             return fresh, True
     except OSError as exc:
         raise ConfigError(

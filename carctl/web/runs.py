@@ -2,18 +2,24 @@
 
 What the seed did over SSH (``toad.sh telemetry move/report``) from the phone: the
 telemetry CSVs and MCAP recordings under ``paths.data_dir`` with size and date, each
-downloadable, and a CSV's HTML report (rendered in a worker thread: a 30-minute run takes
-a few hundred ms, which the control loop must not wait for). Everything here needs the
-HUD token, downloads included — a run shows where the car drove and how it was tuned.
-Names are checked against one plain-file pattern and looked up inside their folder only,
-so no request reaches a file outside the two run folders.
+downloadable, and a CSV's HTML report. Everything here needs the driver's token, downloads
+included — a run shows where the car drove and how it was tuned. Names are checked
+against one plain-file pattern and looked up inside their folder only, so no request
+reaches a file outside the two run folders.
+
+None of it may cost the control loop: the folder listing runs in a thread and is kept for
+a second, downloads are sent by the kernel (sendfile), reports are rendered in worker
+processes (:mod:`carctl.web.reports`), and the record switch is debounced, since each
+start makes a file.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import re
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -21,12 +27,16 @@ from typing import Any
 from aiohttp import web
 
 from carctl.config import Config
-from carctl.recording import RunRecorder
-from carctl.web.auth import origin_ok, require_token
+from carctl.web.api import json_body
+from carctl.web.car_view import RecordSwitch
 from carctl.web.keys import SETTINGS
+from carctl.web.refusal import refusal
+from carctl.web.reports import ReportBusy, ReportJobs
+from carctl.web.strict_json import one_line
 
-NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,200}$")
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,200}")
 KINDS = {"telemetry": (".csv",), "recordings": (".mcap",)}
+LISTING_TTL = 1.0  # s a folder listing is reused
 
 
 @dataclass(frozen=True)
@@ -34,17 +44,21 @@ class RunsSettings:
     """Where the runs are, and the recorder the HUD's button switches."""
 
     folders: dict[str, Path]
-    recorder: RunRecorder | None = None
+    recorder: RecordSwitch | None = None
 
 
-RUNS = web.AppKey("runs", RunsSettings)
+@dataclass
+class RunsState:
+    """What the runs routes keep between requests."""
+
+    settings: RunsSettings
+    reports: ReportJobs
+    listing: tuple[float, list[dict[str, Any]]] | None = None
+    last_switch: float = float("-inf")
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
 
 
-def _auth(request: web.Request, mutating: bool = False) -> None:
-    settings = request.app[SETTINGS]
-    if mutating and not origin_ok(request, settings.allowed_origins):
-        raise web.HTTPForbidden(text="origin not allowed")
-    require_token(request, settings.token)
+RUNS = web.AppKey("runs", RunsState)
 
 
 def list_runs(folders: dict[str, Path]) -> list[dict[str, Any]]:
@@ -54,7 +68,7 @@ def list_runs(folders: dict[str, Path]) -> list[dict[str, Any]]:
         if not folder.is_dir():
             continue
         for path in folder.iterdir():
-            if path.suffix not in KINDS[kind] or not NAME.match(path.name):
+            if path.suffix not in KINDS[kind] or not NAME.fullmatch(path.name):
                 continue
             try:
                 st = path.stat()
@@ -79,28 +93,44 @@ def list_runs(folders: dict[str, Path]) -> list[dict[str, Any]]:
 def _run_path(request: web.Request) -> Path:
     kind = request.match_info["kind"]
     name = request.match_info["name"]
-    folders = request.app[RUNS].folders
+    folders = request.app[RUNS].settings.folders
     if kind not in folders:
-        raise web.HTTPNotFound(text=f"no run kind {kind!r}")
-    if not NAME.match(name) or Path(name).suffix not in KINDS[kind]:
-        raise web.HTTPBadRequest(text="not a run file name")
-    path = folders[kind] / name
-    if not path.is_file():
-        raise web.HTTPNotFound(text=f"no run {name!r}")
+        raise refusal(web.HTTPNotFound, f"no run kind {one_line(kind, 40)!r}")
+    if not NAME.fullmatch(name) or Path(name).suffix not in KINDS[kind]:
+        raise refusal(web.HTTPBadRequest, "not a run file name")
+    return folders[kind] / name
+
+
+async def _existing(path: Path) -> Path:
+    if not await asyncio.to_thread(path.is_file):
+        raise refusal(web.HTTPNotFound, f"no run {path.name!r}")
     return path
 
 
+async def _listing(state: RunsState) -> list[dict[str, Any]]:
+    """The folders' listing, at most once a second however many ask."""
+    async with state.lock:
+        now = time.monotonic()
+        if state.listing is None or now - state.listing[0] > LISTING_TTL:
+            rows = await asyncio.to_thread(list_runs, state.settings.folders)
+            state.listing = (time.monotonic(), rows)
+        return state.listing[1]
+
+
+def _record_status(recorder: RecordSwitch | None) -> dict[str, Any]:
+    if recorder is None:
+        return {"recording": False, "available": False}
+    return dict(recorder.status())
+
+
 async def get_runs(request: web.Request) -> web.Response:
-    _auth(request)
-    runs = request.app[RUNS]
-    rows = await asyncio.to_thread(list_runs, runs.folders)
-    status = runs.recorder.status() if runs.recorder else {"recording": False, "available": False}
-    return web.json_response({"runs": rows, "record": status})
+    state = request.app[RUNS]
+    rows = await _listing(state)
+    return web.json_response({"runs": rows, "record": _record_status(state.settings.recorder)})
 
 
 async def download(request: web.Request) -> web.FileResponse:
-    _auth(request)
-    path = _run_path(request)
+    path = await _existing(_run_path(request))
     return web.FileResponse(
         path,
         headers={
@@ -110,57 +140,69 @@ async def download(request: web.Request) -> web.FileResponse:
     )
 
 
-def _render(path: Path) -> str:
-    from carctl.report.html import render_report
-    from carctl.report.runs import read_run
-
-    return render_report([read_run(path)])
-
-
 async def report(request: web.Request) -> web.Response:
-    _auth(request)
     path = _run_path(request)
     if request.match_info["kind"] != "telemetry":
-        raise web.HTTPBadRequest(text="reports are made from telemetry CSVs")
+        raise refusal(web.HTTPBadRequest, "reports are made from telemetry CSVs")
+    await _existing(path)
     try:
-        html = await asyncio.to_thread(_render, path)
+        html = await request.app[RUNS].reports.render(path, request.remote or "")
+    except ReportBusy as exc:
+        kind = web.HTTPTooManyRequests if exc.per_client else web.HTTPServiceUnavailable
+        raise refusal(kind, str(exc), {"Retry-After": "2"}) from None
     except (OSError, ValueError) as exc:
-        raise web.HTTPUnprocessableEntity(text=f"no report: {exc}") from None
+        raise refusal(web.HTTPUnprocessableEntity, f"no report: {exc}") from None
     return web.Response(text=html, content_type="text/html", headers={"Cache-Control": "no-store"})
+
+
+ACTIONS = ("start", "stop", "toggle")
+
+
+def _switch(recorder: RecordSwitch, action: str) -> None:
+    if action == "start" or (action == "toggle" and not recorder.recording):
+        recorder.start()
+    else:
+        recorder.stop()
 
 
 async def post_record(request: web.Request) -> web.Response:
     """Body ``{"action": "start" | "stop" | "toggle"}``; answers the recorder's status."""
-    _auth(request, mutating=True)
-    recorder = request.app[RUNS].recorder
+    state = request.app[RUNS]
+    recorder = state.settings.recorder
     if recorder is None:
-        raise web.HTTPConflict(text="this HUD has no recorder")
-    try:
-        body = await request.json()
-    except ValueError:
-        raise web.HTTPBadRequest(text="expected a JSON object") from None
-    action = body.get("action") if isinstance(body, dict) else None
-    if action == "start":
-        recorder.start()
-    elif action == "stop":
-        recorder.stop()
-    elif action == "toggle":
-        recorder.toggle()
-    else:
-        raise web.HTTPBadRequest(text='action must be "start", "stop" or "toggle"')
-    return web.json_response({"ok": True, "record": recorder.status()})
+        raise refusal(web.HTTPConflict, "this HUD has no recorder")
+    action = (await json_body(request)).get("action")
+    if not isinstance(action, str) or action not in ACTIONS:
+        raise refusal(web.HTTPBadRequest, 'action must be "start", "stop" or "toggle"')
+    debounce = request.app[SETTINGS].limits.record_debounce
+    since = time.monotonic() - state.last_switch
+    if since < debounce:
+        wait = debounce - since
+        raise refusal(
+            web.HTTPTooManyRequests,
+            f"the recorder was switched {since:.1f} s ago; wait {wait:.1f} s",
+            {"Retry-After": str(max(1, math.ceil(wait)))},
+        )
+    _switch(recorder, action)
+    state.last_switch = time.monotonic()
+    return web.json_response({"ok": True, "record": _record_status(recorder)})
+
+
+async def _close_reports(app: web.Application) -> None:
+    await app[RUNS].reports.close()
 
 
 def add_runs_routes(app: web.Application, settings: RunsSettings) -> None:
     """Register the routes on ``app`` (before it starts)."""
-    app[RUNS] = settings
+    app[RUNS] = RunsState(settings, ReportJobs(app[SETTINGS].limits.report_jobs))
+    app.on_cleanup.append(_close_reports)
     app.router.add_get("/api/runs", get_runs)
     app.router.add_get("/api/runs/{kind}/{name}", download)
     app.router.add_get("/api/runs/{kind}/{name}/report", report)
     app.router.add_post("/api/record", post_record)
 
 
-def runs_settings(config: Config, recorder: RunRecorder | None) -> RunsSettings:
+def runs_settings(config: Config, recorder: RecordSwitch | None) -> RunsSettings:
     """The two run folders from the configuration."""
     return RunsSettings(
         folders={

@@ -24,7 +24,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from carctl.config import Config, load_config
 from carctl.errors import ConfigError, UsageError
-from carctl.params import write_atomically
+from carctl.files import write_atomically
 
 CERT_NAME = "hud-cert.pem"
 KEY_NAME = "hud-key.pem"

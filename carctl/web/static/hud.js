@@ -5,6 +5,11 @@
  * (at most every PARAM_SEND_MS), and the server's echo updates a control only while nobody is
  * touching it, so the echo never fights the user's finger. Hold-to-drive beats every 50 ms
  * while held and stops on release, blur, a hidden tab and a lost connection.
+ *
+ * The server streams nothing before the token: the first websocket message is
+ * {type: "auth", token}, and every /api call carries it as a Bearer header. A wrong token
+ * closes the socket with code 4001; the page then waits for a new token instead of
+ * knocking again. A spectator's token gets the live view with the controls disabled.
  */
 (function () {
   "use strict";
@@ -13,10 +18,12 @@
   const PARAM_SEND_MS = 80;
   const DEBUG_MS = 200;
   const MAX_SAMPLES = 4000;
+  const MAX_EVENTS = 20;
+  const CLOSE_UNAUTHORIZED = 4001;
 
   const $ = (id) => document.getElementById(id);
   const state = {
-    ws: null, client: "", connected: false, reconnectMs: 500,
+    ws: null, client: "", role: "", connected: false, reconnectMs: 500, refused: false,
     token: "", schema: [], byName: new Map(), values: {},
     row: null, laps: null, events: [], scan: null,
     paused: false, windowS: 30, dirtyPlots: false, dirtyScan: false, lastDebug: 0,
@@ -43,6 +50,7 @@
       state.token = t.trim();
       try { localStorage.setItem("carctl.token", state.token); } catch (e) { /* ignore */ }
       toast("token set");
+      reconnect();
     }
   });
 
@@ -57,14 +65,26 @@
   }
 
   // ---- websocket ----------------------------------------------------------------------
+  let reconnectTimer = 0;
   function connect() {
+    clearTimeout(reconnectTimer);
+    reconnectTimer = 0;
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
     const ws = new WebSocket(proto + "//" + location.host + "/ws");
     state.ws = ws;
-    ws.onopen = () => { state.connected = true; state.reconnectMs = 500; setConn(); };
-    ws.onclose = () => {
-      state.connected = false; setConn(); stopHold();
-      setTimeout(connect, state.reconnectMs);
+    // Nothing arrives before the token: it goes first, then the server says hello.
+    ws.onopen = () => { ws.send(JSON.stringify({ type: "auth", token: state.token })); };
+    ws.onclose = (ev) => {
+      if (state.ws !== ws) return; // replaced by a new connection (a new token)
+      state.connected = false; state.refused = ev.code === CLOSE_UNAUTHORIZED;
+      setConn(); stopHold();
+      if (state.refused) {
+        // Knocking again with the same token cannot help: wait for a new one.
+        document.body.dataset.auth = "refused";
+        toast("wrong or missing token: tap 'token' to enter the one carctl printed", true);
+        return;
+      }
+      reconnectTimer = setTimeout(connect, state.reconnectMs);
       state.reconnectMs = Math.min(5000, state.reconnectMs * 2);
     };
     ws.onmessage = (ev) => {
@@ -74,6 +94,15 @@
       if (h) h(msg);
     };
   }
+  function reconnect() {
+    state.refused = false;
+    const old = state.ws;
+    state.ws = null;
+    if (old) old.close();
+    connect();
+    if (!state.schema.length) loadSchema();
+    refreshPresets().catch(() => {});
+  }
   function send(msg) {
     if (!state.ws || state.ws.readyState !== WebSocket.OPEN) return false;
     state.ws.send(JSON.stringify(msg));
@@ -81,12 +110,22 @@
   }
   function setConn() {
     const el = $("conn");
-    el.textContent = state.connected ? "live" : "offline";
+    const watching = state.connected && state.role === "spectator";
+    el.textContent = !state.connected ? (state.refused ? "no access" : "offline")
+      : watching ? "live · spectator" : "live";
     el.className = "pill " + (state.connected ? "ok" : "bad");
   }
 
   const handlers = {
-    hello(m) { state.client = m.client; pendingIds.clear(); },
+    hello(m) {
+      state.client = m.client; state.role = m.role || "driver"; pendingIds.clear();
+      state.connected = true; state.reconnectMs = 500;
+      document.body.dataset.auth = state.role;
+      document.body.classList.toggle("spectator", state.role === "spectator");
+      hold.disabled = state.role === "spectator";
+      setConn();
+    },
+    events(m) { state.events = (m.events || []).slice(-MAX_EVENTS); renderEvents(); },
     telemetry(m) { onTelemetry(m); },
     scan(m) { state.scan = m; state.dirtyScan = true; schedule(); },
     params(m) { onParams(m); },
@@ -124,7 +163,7 @@
 
   function onTelemetry(m) {
     const r = m.row;
-    state.row = r; state.laps = m.laps; state.events = m.events || [];
+    state.row = r; state.laps = m.laps;
     setText("speed", fmt(r.Speed, 2));
     setText("maxspeed", fmt(r.Maxspeed, 2));
     setText("accel", fmt(r.Acceleration, 2));
@@ -151,22 +190,20 @@
     setText("lap-last", clock(laps.last));
     setText("lap-best", clock(laps.best));
     setText("lap-avg", clock(laps.avg));
-    renderEvents();
     addSample(r);
     const now = performance.now();
     if (now - state.lastDebug > DEBUG_MS) { state.lastDebug = now; renderDebug(r); }
   }
 
-  let eventsKey = "";
+  const EVENT_NAMES = { fault: "fault", estop: "emergency stop", battery: "battery", deadman_lost: "dead-man lost" };
   function renderEvents() {
-    const key = JSON.stringify(state.events);
-    if (key === eventsKey) return;
-    eventsKey = key;
+    // Newest first; at most MAX_EVENTS (the server keeps as many).
     const ol = $("event-list");
     ol.replaceChildren(...state.events.slice().reverse().map((e) => {
       const li = document.createElement("li");
+      li.className = "ev-" + String(e.kind || "").replace(/[^a-z_]/g, "");
       li.textContent = (typeof e.time === "number" ? clock(e.time) + " " : "") +
-        [e.mode, e.reason].filter(Boolean).join(": ");
+        [EVENT_NAMES[e.kind] || e.kind, e.reason].filter(Boolean).join(": ");
       return li;
     }));
   }
@@ -186,7 +223,7 @@
       const v = r[k];
       td.textContent = typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toFixed(4)) : String(v);
     }
-    fetch("/api/stats").then((x) => x.json()).then((s) => {
+    fetch("/api/stats", { headers: authHeader() }).then((x) => x.json()).then((s) => {
       $("stats").textContent = "server: " + Object.entries(s).map(([k, v]) => k + " " + v).join(" · ");
     }).catch(() => {});
   }
@@ -506,21 +543,26 @@
       const id = ++state.msgId;
       pendingIds.set(id, name);
       if (pendingIds.size > 100) pendingIds.delete(pendingIds.keys().next().value);
-      send({ type: "param", id, token: state.token, changes: { [name]: value } });
+      send({ type: "param", id, changes: { [name]: value } });
       const w = state.byName.get(name);
       if (w) w.row.classList.remove("error");
     }
     state.pending.clear();
   }
   function sendReset(names) {
-    send({ type: "reset", id: ++state.msgId, token: state.token, names });
+    send({ type: "reset", id: ++state.msgId, names });
   }
 
   // ---- presets ------------------------------------------------------------------------
+  function authHeader() { return { Authorization: "Bearer " + state.token }; }
   async function api(method, path) {
-    const r = await fetch(path, { method, headers: { Authorization: "Bearer " + state.token } });
+    const r = await fetch(path, { method, headers: authHeader() });
     const text = await r.text();
-    if (!r.ok) throw new Error(r.status + " " + text);
+    if (!r.ok) {
+      let reason = text;
+      try { reason = JSON.parse(text).reason || text; } catch (e) { /* plain text */ }
+      throw new Error(r.status + " " + reason);
+    }
     return JSON.parse(text);
   }
   async function refreshPresets() {
@@ -541,9 +583,9 @@
 
   // ---- hold to drive ------------------------------------------------------------------
   const hold = $("hold");
-  function beat() { send({ type: "deadman", token: state.token, held: true }); }
+  function beat() { send({ type: "deadman", held: true }); }
   function startHold() {
-    if (state.holding || !state.connected) return;
+    if (state.holding || !state.connected || state.role === "spectator") return;
     state.holding = true;
     hold.classList.add("held"); hold.classList.remove("refused");
     hold.setAttribute("aria-pressed", "true");
@@ -557,7 +599,7 @@
     state.beatTimer = 0;
     hold.classList.remove("held");
     hold.setAttribute("aria-pressed", "false");
-    send({ type: "deadman", token: state.token, held: false });
+    send({ type: "deadman", held: false });
   }
   hold.addEventListener("pointerdown", (e) => {
     e.preventDefault();
@@ -586,12 +628,15 @@
   makePlot("plot-accel", "acceleration (m/s²)", [["raw", "#3ec46d", "accel"], ["smooth", "#9ee6b4", "accelSmooth"]]);
   makePlot("plot-steer", "steering (°)", [["angle", "#c678dd", "steer"]]);
   new ResizeObserver(() => { state.dirtyScan = true; schedule(); }).observe(canvas);
-  fetch("/api/params/schema").then((r) => r.json()).then((schema) => {
-    state.schema = schema;
-    buildPanel(schema);
-    for (const name of state.byName.keys()) applyServer(name);
-    document.body.dataset.ready = "1";
-  });
+  function loadSchema() {
+    api("GET", "/api/params/schema").then((schema) => {
+      state.schema = schema;
+      buildPanel(schema);
+      for (const name of state.byName.keys()) applyServer(name);
+      document.body.dataset.ready = "1";
+    }).catch((e) => toast("parameters: " + e.message, true));
+  }
+  loadSchema();
   refreshPresets().catch(() => {});
   connect();
   drawScan();

@@ -1,4 +1,11 @@
-"""Run the HUD on the running event loop (the car's process), and the URL to open."""
+"""Serving the HUD on the running event loop (the car's process), and the URL to open.
+
+Connections are cheap to open and the car's loop serves them, so none may linger: one
+that has not sent a complete request head within ``idle_timeout`` of connecting or of its
+last response is closed (aiohttp's keep-alive timer starts at the connection, so this
+covers slow headers and idle sockets alike). The access log is off: a flood of requests
+must not become a flood of log lines.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +14,29 @@ from urllib.parse import quote
 
 from aiohttp import web
 
+DEFAULT_IDLE_TIMEOUT = 10.0
+
 
 async def start_site(
-    app: web.Application, host: str, port: int, ssl_context: ssl.SSLContext | None = None
+    app: web.Application,
+    host: str,
+    port: int,
+    ssl_context: ssl.SSLContext | None = None,
+    *,
+    idle_timeout: float = DEFAULT_IDLE_TIMEOUT,
 ) -> web.AppRunner:
     """Start serving ``app`` on host:port (https with ``ssl_context``); stop it with
     ``await runner.cleanup()``."""
-    runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
+    runner = web.AppRunner(
+        app,
+        handle_signals=False,
+        shutdown_timeout=2.0,
+        access_log=None,
+        keepalive_timeout=idle_timeout,
+        max_line_size=4096,
+        max_field_size=4096,
+        max_headers=64,
+    )
     await runner.setup()
     site = web.TCPSite(runner, host, port, ssl_context=ssl_context)
     await site.start()

@@ -1,0 +1,126 @@
+"""Safety events: the moments the safety layer stepped in, as an append-only log.
+
+Telemetry says what the car does every 50 ms; an event says once that something happened
+(a fault latched, the emergency stop braked, the battery ran low, a held dead-man went
+silent), so the HUD can list it and the operator can see after the fact why the car
+stopped. :class:`SafetyWatch` derives them from the supervisor's state after each control
+tick, edge-triggered: a fault that stays for a second is one event, not a hundred.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import overload
+
+from carctl.safety.supervisor import Decision, Supervisor
+
+
+class SafetyEventKind(Enum):
+    FAULT = "fault"  # a fault latched the car (stale LiDAR, lost VESC, pipeline error, ...)
+    ESTOP = "estop"  # the emergency stop braked for an object in the car's path
+    BATTERY = "battery"  # the battery reached its warning level or its cut-off
+    DEADMAN_LOST = "deadman_lost"  # a held dead-man went silent without being let go
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyEvent:
+    time: float  # the runtime clock's reading (s)
+    kind: SafetyEventKind
+    reason: str
+
+
+class SafetyEventLog(Sequence[SafetyEvent]):
+    """Append-only: readers remember how many they have seen and read only what is newer.
+
+    At most ``limit`` events are kept; older ones are forgotten, but indices keep counting
+    (``log[i]`` is the i-th event ever), so a reader never sees one twice or skips one it
+    could still read. :attr:`first` is the index of the oldest event kept.
+    """
+
+    def __init__(self, limit: int = 1000) -> None:
+        self.limit = limit
+        self._events: list[SafetyEvent] = []
+        self.first = 0
+
+    def append(self, event: SafetyEvent) -> None:
+        self._events.append(event)
+        if len(self._events) > 2 * self.limit:  # trim in batches: O(1) per append on average
+            drop = len(self._events) - self.limit
+            del self._events[:drop]
+            self.first += drop
+
+    def __len__(self) -> int:
+        return self.first + len(self._events)
+
+    @overload
+    def __getitem__(self, index: int) -> SafetyEvent: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[SafetyEvent]: ...
+
+    def __getitem__(self, index: int | slice) -> SafetyEvent | Sequence[SafetyEvent]:
+        if isinstance(index, slice):
+            start, stop, step = index.indices(len(self))
+            return [self[i] for i in range(max(start, self.first), stop, step)]
+        if index < 0:
+            index += len(self)
+        if not self.first <= index < len(self):
+            raise IndexError(f"event {index} is not kept (kept: {self.first}..{len(self) - 1})")
+        return self._events[index - self.first]
+
+    def __iter__(self) -> Iterator[SafetyEvent]:
+        return iter(list(self._events))
+
+    def since(self, seen: int) -> list[SafetyEvent]:
+        """The events after the first ``seen`` (those already forgotten are skipped)."""
+        return self._events[max(0, seen - self.first) :]
+
+
+class SafetyWatch:
+    """Turns the supervisor's state after each tick into events on the rising edge."""
+
+    def __init__(self, log: SafetyEventLog | None = None) -> None:
+        self.log = log if log is not None else SafetyEventLog()
+        self._fault = ""
+        self._estop = False
+        self._battery = ""
+        self._hud_held = False
+
+    def observe(self, now: float, supervisor: Supervisor, decision: Decision) -> None:
+        """Call once per control tick, after ``supervisor.step`` returned ``decision``."""
+        self._faults(now, supervisor, decision)
+        estop = supervisor.estop.active
+        if estop and not self._estop:
+            self._add(now, SafetyEventKind.ESTOP, supervisor.estop.state)
+        self._estop = estop
+        battery = supervisor.battery
+        level = "cut-off" if battery.cutoff else "low" if battery.warning else ""
+        if level and level != self._battery:
+            self._add(now, SafetyEventKind.BATTERY, battery.state)
+        self._battery = level
+        self._heartbeat(now, supervisor)
+
+    def _faults(self, now: float, supervisor: Supervisor, decision: Decision) -> None:
+        fault = decision.filters.get("watchdog", "ok")
+        fault = "" if fault == "ok" else fault
+        if fault and fault != self._fault:
+            lost = supervisor.deadman.gamepad_lost
+            kind = SafetyEventKind.DEADMAN_LOST if lost else SafetyEventKind.FAULT
+            self._add(now, kind, fault)
+        self._fault = fault
+
+    def _heartbeat(self, now: float, supervisor: Supervisor) -> None:
+        """The HUD's hold-to-drive expired: the browser or the Wi-Fi went silent while
+        held (a let-go clears the owner; an expiry leaves it)."""
+        dm = supervisor.deadman
+        hud_held = dm.held and dm.source == "hud"
+        beats = supervisor.heartbeat
+        if self._hud_held and not hud_held and beats.owner is not None and not beats.held(now):
+            reason = f"HUD hold-to-drive of {beats.owner} silent for {beats.age(now):.2f} s"
+            self._add(now, SafetyEventKind.DEADMAN_LOST, reason)
+        self._hud_held = hud_held
+
+    def _add(self, now: float, kind: SafetyEventKind, reason: str) -> None:
+        self.log.append(SafetyEvent(now, kind, reason))
