@@ -314,6 +314,7 @@ class WebConfig(_Section):
         "", description="read-only token for spectators (16-256 URL-safe chars); empty = none"
     )
     max_clients: int = Field(8, ge=1, le=64, description="websocket clients at once")
+    max_connections: int = Field(512, ge=8, le=768, description="TCP connections at once")
     ws_rate: float = Field(
         50.0, ge=5.0, le=500.0, description="messages/s per websocket (burst: 2 s worth)"
     )

@@ -102,7 +102,7 @@ async def _with_hud(rp: Replayer, config: Config) -> ReplayReport:
     hub = HudHub(scan_points=w.scan_points)
     settings = hud_settings(config, token, time.monotonic)
     app = create_app(hub, store=rp.store, settings=settings)  # no drive: a replay never drives
-    runner = await start_site(app, w.host, w.port, tls, idle_timeout=w.idle_timeout)
+    runner = await start_site(app, w.host, w.port, tls)
     url = hud_url(w.host, bound_port(runner), token, tls=tls is not None)
     print(f"HUD: {url}", file=sys.stderr, flush=True)
     stats = TelemetryStats.for_config(config)

@@ -20,8 +20,8 @@ from aiohttp import web
 
 from carctl import params as P
 from carctl.files import write_atomically
+from carctl.web.answers import refusal
 from carctl.web.keys import GUARDS, HUB, SETTINGS, STORE
-from carctl.web.refusal import refusal
 from carctl.web.strict_json import BadInput, loads_object
 
 STATIC_DIR = Path(__file__).with_name("static")

@@ -25,6 +25,7 @@ from aiohttp import WSCloseCode, web
 
 from carctl.params import LiveParams, ParamStore
 from carctl.web import api
+from carctl.web.answers import refusal, refusal_response, secure
 from carctl.web.auth import Role, require_role
 from carctl.web.car_view import DeadmanSink
 from carctl.web.hub import HudHub
@@ -42,17 +43,13 @@ from carctl.web.keys import (
     log,
 )
 from carctl.web.limits import AddressLimiter, ClientLog, Verdict
-from carctl.web.refusal import refusal, refusal_response
 from carctl.web.strict_json import BadInput, one_line
 from carctl.web.ws import websocket
 
-CSP = (
-    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
-    "img-src 'self' data:; connect-src 'self'; frame-ancestors 'none'"
-)
 # aiohttp's own loggers: a malformed request line or header logs a traceback there.
 AIOHTTP_LOGGERS = ("aiohttp.server", "aiohttp.web", "aiohttp.websocket")
 DRIVER_READS = ("/api/runs",)  # reads that need the driver's token: files, reports
+DISCONNECT_DELAY = 1.0  # s a client over its rate past the grace waits for its 429
 
 Handler = Callable[[web.Request], Awaitable[web.StreamResponse]]
 
@@ -63,6 +60,33 @@ def _public(request: web.Request) -> bool:
     return path == "/" or path.startswith("/static/")
 
 
+async def _over_rate(request: web.Request, verdict: Verdict, wait: float) -> web.Response | None:
+    """A client over its rate waits for its turn (a flood that waits for its answers cannot
+    flood); one over it for longer than the grace is answered 429 after a second and
+    disconnected. None: its turn has come, handle the request."""
+    guards, hub = request.app[GUARDS], request.app[HUB]
+    limits = request.app[SETTINGS].limits
+    full = guards.waiting >= limits.max_waiting  # then no waiting: closed at once
+    disconnect = verdict is Verdict.DISCONNECT or full
+    if not full:
+        guards.waiting += 1
+        try:
+            await asyncio.sleep(DISCONNECT_DELAY if disconnect else wait)
+        finally:
+            guards.waiting -= 1
+    if not disconnect:
+        hub.counters.http_throttled += 1
+        return None
+    hub.counters.http_disconnected += 1
+    response = refusal_response(
+        429,
+        f"too many requests (at most {limits.http_rate:g}/s)",
+        {"Retry-After": str(max(1, math.ceil(wait))), "Connection": "close"},
+    )
+    response.force_close()
+    return response
+
+
 @web.middleware
 async def _guard(request: web.Request, handler: Handler) -> web.StreamResponse:
     """Rate, load and failures: cheap checks first, a one-line 500 for any bug."""
@@ -70,18 +94,9 @@ async def _guard(request: web.Request, handler: Handler) -> web.StreamResponse:
     guards, hub, limits = app[GUARDS], app[HUB], app[SETTINGS].limits
     verdict, wait = guards.http.take(request.remote or "")
     if verdict is not Verdict.OK:
-        headers = {"Retry-After": str(max(1, math.ceil(wait)))}
-        if verdict is Verdict.DISCONNECT:
-            hub.counters.http_disconnected += 1
-            headers["Connection"] = "close"
-        else:
-            hub.counters.http_throttled += 1
-        response = refusal_response(
-            429, f"too many requests (at most {limits.http_rate:g}/s)", headers
-        )
-        if verdict is Verdict.DISCONNECT:
-            response.force_close()
-        return response
+        refused = await _over_rate(request, verdict, wait)
+        if refused is not None:
+            return refused
     if request.path == "/ws":  # websockets are capped and rated on their own
         return await handler(request)
     if guards.in_flight >= limits.max_in_flight:
@@ -133,9 +148,7 @@ async def _access(request: web.Request, handler: Handler) -> web.StreamResponse:
 async def _security_headers(request: web.Request, handler: Handler) -> web.StreamResponse:
     response = await handler(request)
     if not response.prepared:
-        response.headers.setdefault("Content-Security-Policy", CSP)
-        response.headers.setdefault("X-Content-Type-Options", "nosniff")
-        response.headers.setdefault("Referrer-Policy", "no-referrer")
+        secure(response)
     return response
 
 
@@ -185,8 +198,11 @@ async def _one_line_aiohttp_logs(app: web.Application) -> AsyncIterator[None]:
 
 
 async def _close_clients(app: web.Application) -> None:
-    for ws in list(app[CLIENTS].sockets):
-        await ws.close(code=WSCloseCode.GOING_AWAY, message=b"server shutdown")
+    sockets = list(app[CLIENTS].sockets)
+    await asyncio.gather(
+        *(ws.close(code=WSCloseCode.GOING_AWAY, message=b"server shutdown") for ws in sockets),
+        return_exceptions=True,
+    )
 
 
 def create_app(

@@ -55,6 +55,7 @@ class HubCounters:
     # What the limits did (issue 20): each refusal is counted, never logged one by one.
     auth_refused: int = 0  # websockets closed: a message before a valid token, or too slow
     clients_refused: int = 0  # websockets refused at the handshake: the client cap
+    connections_refused: int = 0  # TCP connections closed at once: caps, or over its rate
     origin_refused: int = 0
     ws_throttled: int = 0  # messages made to wait for their turn
     ws_disconnected: int = 0  # websockets closed for staying over their rate

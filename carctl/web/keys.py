@@ -24,7 +24,9 @@ class HudLimits:
     """What one client may cost the car's loop (the ``[web]`` keys of the same names)."""
 
     max_clients: int = 8  # websockets at once
+    max_connections: int = 512  # TCP connections at once
     max_in_flight: int = 32  # HTTP requests being handled at once
+    max_waiting: int = 64  # HTTP requests over their rate held back at once; more: closed
     ws_rate: float = 50.0  # messages/s per websocket; the burst is 2 s worth
     http_rate: float = 20.0  # requests/s per client address; the burst is 2 s worth
     throttle_grace: float = 2.0  # s over the rate before a client is disconnected
@@ -64,6 +66,7 @@ class Guards:
     http: AddressLimiter
     client_log: ClientLog
     in_flight: int = 0
+    waiting: int = 0  # requests held back for their turn
 
 
 @dataclass(frozen=True)

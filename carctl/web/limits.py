@@ -70,6 +70,16 @@ class AddressLimiter:
         self.clock = clock
         self._buckets: dict[str, TokenBucket] = {}
 
+    def banned(self, address: str) -> bool:
+        """Over its rate for longer than the grace, and still in debt: new connections
+        from it are refused at once, before a byte of HTTP is parsed."""
+        bucket = self._buckets.get(address)
+        if bucket is None or bucket.over_since is None:
+            return False
+        now = self.clock()
+        tokens = bucket.tokens + (now - bucket.stamp) * bucket.rate
+        return tokens < 0.0 and now - bucket.over_since >= bucket.grace
+
     def take(self, address: str) -> tuple[Verdict, float]:
         now = self.clock()
         bucket = self._buckets.get(address)

@@ -27,16 +27,17 @@ from typing import Any
 from aiohttp import web
 
 from carctl.config import Config
+from carctl.web.answers import refusal, secure
 from carctl.web.api import json_body
 from carctl.web.car_view import RecordSwitch
-from carctl.web.keys import SETTINGS
-from carctl.web.refusal import refusal
+from carctl.web.keys import HUB, SETTINGS
 from carctl.web.reports import ReportBusy, ReportJobs
 from carctl.web.strict_json import one_line
 
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,200}")
 KINDS = {"telemetry": (".csv",), "recordings": (".mcap",)}
 LISTING_TTL = 1.0  # s a folder listing is reused
+SEND_CHUNK = 256 * 1024  # bytes of a report written per turn of the loop
 
 
 @dataclass(frozen=True)
@@ -140,19 +141,38 @@ async def download(request: web.Request) -> web.FileResponse:
     )
 
 
-async def report(request: web.Request) -> web.Response:
+async def report(request: web.Request) -> web.StreamResponse:
     path = _run_path(request)
     if request.match_info["kind"] != "telemetry":
         raise refusal(web.HTTPBadRequest, "reports are made from telemetry CSVs")
     await _existing(path)
+    jobs, counters = request.app[RUNS].reports, request.app[HUB].counters
     try:
-        html = await request.app[RUNS].reports.render(path, request.remote or "")
+        with jobs.slot(request.remote or ""):
+            body = await jobs.render(path)
+            counters.reports_rendered, counters.reports_cached = jobs.rendered, jobs.cache_hits
+            return await _send_chunked(request, body)
     except ReportBusy as exc:
+        counters.reports_refused += 1
         kind = web.HTTPTooManyRequests if exc.per_client else web.HTTPServiceUnavailable
         raise refusal(kind, str(exc), {"Retry-After": "2"}) from None
     except (OSError, ValueError) as exc:
         raise refusal(web.HTTPUnprocessableEntity, f"no report: {exc}") from None
-    return web.Response(text=html, content_type="text/html", headers={"Cache-Control": "no-store"})
+
+
+async def _send_chunked(request: web.Request, body: bytes) -> web.StreamResponse:
+    """A large body in pieces, each awaited: bounded work per turn of the loop."""
+    response = web.StreamResponse(headers={"Cache-Control": "no-store"})
+    response.content_type = "text/html"
+    response.charset = "utf-8"
+    response.content_length = len(body)
+    secure(response)
+    await response.prepare(request)
+    view = memoryview(body)
+    for start in range(0, len(body), SEND_CHUNK):
+        await response.write(view[start : start + SEND_CHUNK])
+    await response.write_eof()
+    return response
 
 
 ACTIONS = ("start", "stop", "toggle")

@@ -52,6 +52,7 @@ def hud_limits(w: WebConfig) -> HudLimits:
     """The ``[web]`` keys that bound what a client may cost the loop."""
     return HudLimits(
         max_clients=w.max_clients,
+        max_connections=w.max_connections,
         ws_rate=w.ws_rate,
         http_rate=w.http_rate,
         auth_timeout=w.auth_timeout,
@@ -97,7 +98,7 @@ async def start_hud(
     hub = HudHub(scan_points=w.scan_points, clock=clock.now)
     app = create_app(hub, store=store, settings=hud_settings(config, token, clock.now), drive=car)
     add_runs_routes(app, runs_settings(config, car.record_switch()))
-    runner = await start_site(app, w.host, w.port, tls, idle_timeout=w.idle_timeout)
+    runner = await start_site(app, w.host, w.port, tls)
     port = bound_port(runner)
     feeder = asyncio.create_task(
         feed(hub, car, TelemetryStats.for_config(config), w.feed_interval, frame),

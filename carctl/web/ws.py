@@ -23,17 +23,20 @@ from aiohttp import WSMsgType, web
 
 from carctl import params as P
 from carctl.tasks import cancel_and_wait
+from carctl.web.answers import refusal
 from carctl.web.auth import Role
 from carctl.web.hub import HudHub, dumps
 from carctl.web.keys import CLIENTS, DRIVE, GUARDS, HUB, SETTINGS, STORE, HudSettings
 from carctl.web.limits import TokenBucket, Verdict
-from carctl.web.refusal import refusal
 from carctl.web.strict_json import BadInput, loads_object, one_line
 
 MAX_MESSAGE = 16 * 1024
 MAX_CHANGES = 64
 CLOSE_UNAUTHORIZED = 4001  # application close code: no valid token
 CLOSE_POLICY = 1008  # over the message rate
+# After our close frame the connection is cut at once, without waiting for the client's
+# answer: a flood client that never reads must not keep the server parsing its frames.
+CLOSE_TIMEOUT = 0.0
 _client_ids = itertools.count(1)
 
 
@@ -302,7 +305,11 @@ async def websocket(request: web.Request) -> web.WebSocketResponse:
             web.HTTPServiceUnavailable,
             f"the HUD has {settings.limits.max_clients} clients already; close one",
         )
-    ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=MAX_MESSAGE)
+    # No permessage-deflate: compressing every frame for every client is loop time that
+    # grows with the clients, and inflating theirs is work a client chooses for us.
+    ws = web.WebSocketResponse(
+        heartbeat=5.0, max_msg_size=MAX_MESSAGE, timeout=CLOSE_TIMEOUT, compress=False
+    )
     clients.opening += 1
     try:
         await ws.prepare(request)
