@@ -4,7 +4,9 @@ Telemetry says what the car does every 50 ms; an event says once that something 
 (a fault latched, the emergency stop braked, the battery ran low, a held dead-man went
 silent), so the HUD can list it and the operator can see after the fact why the car
 stopped. :class:`SafetyWatch` derives them from the supervisor's state after each control
-tick, edge-triggered: a fault that stays for a second is one event, not a hundred.
+tick, edge-triggered: a fault that stays for a second is one event, not a hundred (its
+text changes as it ages — "scan 100 ms old", "110 ms" — so the edge is "no fault" to
+"a fault", not a change of text).
 """
 
 from __future__ import annotations
@@ -83,33 +85,37 @@ class SafetyWatch:
 
     def __init__(self, log: SafetyEventLog | None = None) -> None:
         self.log = log if log is not None else SafetyEventLog()
-        self._fault = ""
+        self._faulted = False
         self._estop = False
         self._battery = ""
         self._hud_held = False
 
     def observe(self, now: float, supervisor: Supervisor, decision: Decision) -> None:
         """Call once per control tick, after ``supervisor.step`` returned ``decision``."""
-        self._faults(now, supervisor, decision)
+        battery = supervisor.battery
+        level = "cut-off" if battery.cutoff else "low" if battery.warning else ""
+        cut_off_now = level == "cut-off" and self._battery != "cut-off"
+        if level and level != self._battery:
+            self._add(now, SafetyEventKind.BATTERY, battery.state)
+        self._battery = level
+        # The cut-off also latches as a fault this tick; the battery event says it already.
+        self._faults(now, supervisor, decision, quiet=cut_off_now)
         estop = supervisor.estop.active
         if estop and not self._estop:
             self._add(now, SafetyEventKind.ESTOP, supervisor.estop.state)
         self._estop = estop
-        battery = supervisor.battery
-        level = "cut-off" if battery.cutoff else "low" if battery.warning else ""
-        if level and level != self._battery:
-            self._add(now, SafetyEventKind.BATTERY, battery.state)
-        self._battery = level
         self._heartbeat(now, supervisor)
 
-    def _faults(self, now: float, supervisor: Supervisor, decision: Decision) -> None:
+    def _faults(
+        self, now: float, supervisor: Supervisor, decision: Decision, *, quiet: bool
+    ) -> None:
         fault = decision.filters.get("watchdog", "ok")
-        fault = "" if fault == "ok" else fault
-        if fault and fault != self._fault:
+        faulted = fault != "ok"
+        if faulted and not self._faulted and not quiet:
             lost = supervisor.deadman.gamepad_lost
             kind = SafetyEventKind.DEADMAN_LOST if lost else SafetyEventKind.FAULT
             self._add(now, kind, fault)
-        self._fault = fault
+        self._faulted = faulted
 
     def _heartbeat(self, now: float, supervisor: Supervisor) -> None:
         """The HUD's hold-to-drive expired: the browser or the Wi-Fi went silent while

@@ -177,11 +177,12 @@ class _OneLineFilter(logging.Filter):
         self.client_log = client_log
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if record.levelno < logging.WARNING:
-            return True
+        if record.levelno < logging.WARNING and not record.exc_info:
+            return True  # aiohttp's own debug lines, when asked for
         exc = record.exc_info[1] if record.exc_info else None
         detail = f": {type(exc).__name__}: {exc}" if exc is not None else ""
-        self.client_log.warning("HUD client: %s", one_line(record.getMessage() + detail))
+        text = one_line(record.getMessage() + detail)
+        self.client_log.log(record.levelno, "HUD client: %s", text)
         return False
 
 

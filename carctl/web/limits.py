@@ -118,6 +118,9 @@ class ClientLog:
         self.total_suppressed = 0
 
     def warning(self, msg: str, *args: object) -> None:
+        self.log(logging.WARNING, msg, *args)
+
+    def log(self, level: int, msg: str, *args: object) -> None:
         now = self.clock()
         if now - self._window >= self.per:
             if self.suppressed:
@@ -132,4 +135,4 @@ class ClientLog:
             self.total_suppressed += 1
             return
         self._used += 1
-        self.logger.warning(msg, *args)
+        self.logger.log(level, msg, *args)
