@@ -9,7 +9,12 @@ Three processes plus the floods, so nothing measured shares a loop with what loa
 * ``carctl run`` on those fakes at 100 Hz control, HUD on 127.0.0.1, as on the car;
 * this process: a legitimate HUD client (token; counts telemetry, holds the dead-man for
   1 s every 2 s and times each release until the first brake command);
-* the floods, each in a process of its own (``tests/hud_flood_clients.py``).
+* the floods, each in a process of its own (``tests/hud_flood_clients.py``);
+* a bare ticker: a process doing nothing but the same 100 Hz schedule, at the same
+  priority as ``carctl run``. It shares the CPU with everything but no loop with anyone,
+  so its gaps in a phase are what the machine (2 cores shared with the floods and with
+  whatever else runs) costs any process; ``carctl run``'s gaps beyond those are the HUD's.
+  The CPU time ``carctl run`` spends in each phase (``/proc``) says the same in seconds.
 
 Phases of ``--seconds`` each, a 2 s pause between them: quiet; (a) 2 websocket ping floods
 and 2 schema GET floods, no token; (b) a token holder asking for 20 reports at once of a
@@ -83,6 +88,26 @@ class CommandLog:
 
     def readings(self) -> PlantReadings:
         return self.inner.readings()
+
+
+async def ticker(seconds: float) -> list[float]:
+    """Wake-up times of a bare 100 Hz schedule (CLOCK_MONOTONIC), until SIGTERM."""
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    times: list[float] = []
+    due = time.monotonic()
+    end = due + seconds
+    while due < end and not stop.is_set():
+        due += 0.01
+        await asyncio.sleep(max(0.0, due - time.monotonic()))
+        times.append(time.monotonic())
+    return times
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process, from /proc (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 async def devices() -> dict[str, Any]:
@@ -198,19 +223,22 @@ def phases(base: str, seconds: float, report_path: str) -> list[tuple[str, list[
 
 
 async def run_phase(
-    starters: list[Any], seconds: float
-) -> tuple[float, float, list[dict[str, Any]]]:
+    starters: list[Any], seconds: float, car_pid: int
+) -> tuple[float, float, float, list[dict[str, Any]]]:
+    """(window start, end, carctl run's CPU seconds in it, what each flood did)."""
     procs = [p for start in starters for p in start()]
     for proc in procs:
         await asyncio.to_thread(_line, proc, "flooding")
-    t0 = time.monotonic()
-    await asyncio.sleep(seconds)
-    t1 = time.monotonic()
+    t0 = time.monotonic() + 0.5  # the edges, where floods start and stop, left out
+    await asyncio.sleep(0.5)
+    cpu0 = cpu_seconds(car_pid)
+    await asyncio.sleep(seconds - 0.7)
+    cpu1, t1 = cpu_seconds(car_pid), time.monotonic()
     outputs = []
     for proc in procs:
         out, _ = await asyncio.to_thread(proc.communicate, timeout=120)
         outputs.append(json.loads(out.strip().splitlines()[-1]))
-    return t0 + 0.5, t1 - 0.2, outputs  # the edges, where floods start and stop, left out
+    return t0, t1, cpu1 - cpu0, outputs
 
 
 def _config(tmp: Path, lidar: str, vesc: str) -> Path:
@@ -225,7 +253,7 @@ def _config(tmp: Path, lidar: str, vesc: str) -> Path:
 
 
 async def measure(
-    base: str, seconds: float, report: str
+    base: str, seconds: float, report: str, car_pid: int
 ) -> tuple[Legit, list[Any], dict[str, Any]]:
     """The legitimate client throughout, the phases one after another, the HUD's counts."""
     legit, stop, ready = Legit(base), asyncio.Event(), asyncio.Event()
@@ -234,8 +262,8 @@ async def measure(
     await asyncio.sleep(SETTLE_S)
     windows = []
     for name, starters in phases(base, seconds, report):
-        w0, w1, outputs = await run_phase(starters, seconds)
-        windows.append((name, w0, w1, outputs))
+        w0, w1, cpu, outputs = await run_phase(starters, seconds, car_pid)
+        windows.append((name, w0, w1, cpu, outputs))
         await asyncio.sleep(SETTLE_S)
     stop.set()
     await client
@@ -250,12 +278,17 @@ async def measure(
 def bench(seconds: float) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="hud-flood-"))
     csv = write_run(tmp / "data" / "telemetry", 30.0, 0)
-    log_path = tmp / "commands.json"
+    log_path, ticks_path = tmp / "commands.json", tmp / "ticker.json"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     dev = subprocess.Popen(
         [sys.executable, __file__, "--devices", str(log_path)],
         stdout=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
+    # Long enough for the whole run: start-up, the phases and their pauses.
+    span = 60.0 + len(phases("", seconds, "")) * (seconds + SETTLE_S + 5.0)
+    bare = subprocess.Popen(
+        [sys.executable, __file__, "--ticker", str(ticks_path), "--seconds", str(span)], env=env
+    )
     run: subprocess.Popen[str] | None = None
     stderr = (tmp / "carctl-run.log").open("w")
     try:
@@ -266,14 +299,15 @@ def bench(seconds: float) -> dict[str, Any]:
         )  # fmt: skip
         base = _line(run, "HUD: ").split("#")[0].rstrip("/")
         report = f"/api/runs/telemetry/{csv.name}/report"
-        legit, windows, stats = asyncio.run(measure(base, seconds, report))
+        legit, windows, stats = asyncio.run(measure(base, seconds, report, run.pid))
     finally:
-        for proc in (run, dev):
+        for proc in (run, dev, bare):
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 proc.wait(timeout=20)
         stderr.close()
     log = json.loads(log_path.read_text())
+    log["ticker"] = json.loads(ticks_path.read_text())
     log_lines = len((tmp / "carctl-run.log").read_text().splitlines())
     return summarize(log, legit, windows, stats, log_lines)
 
@@ -288,9 +322,10 @@ def summarize(
     t = np.asarray(log["t"])
     modes = np.asarray(log["mode"])
     tel = np.asarray([x for x, _ in legit.telemetry])
+    bare = np.asarray(log["ticker"])
     out: dict[str, Any] = {"phases": [], "hud_stats": stats, "vesc_timeouts": log["timeouts"]}
     quiet_rate = quiet_p99 = None
-    for name, w0, w1, outputs in windows:
+    for name, w0, w1, cpu, outputs in windows:
         inside = _window(t, w0, w1)
         times = t[inside]
         gaps = np.diff(times) * 1000.0
@@ -299,6 +334,7 @@ def summarize(
         if quiet_rate is None:
             quiet_rate, quiet_p99 = rate, p99
         holds = [(a, b) for a, b in legit.holds if a >= w0 and b <= w1]
+        bare_gaps = np.diff(bare[_window(bare, w0, w1)]) * 1000.0
         phase = {
             "phase": name,
             "seconds": round(w1 - w0, 2),
@@ -309,6 +345,9 @@ def summarize(
             "gap_p99_minus_quiet_ms": round(p99 - (quiet_p99 or 0.0), 2),
             "gap_max_ms": round(float(gaps.max()), 2) if gaps.size else None,
             "telemetry_hz": round(int(_window(tel, w0, w1).sum()) / (w1 - w0), 1),
+            "carctl_run_cpu_percent": round(100.0 * cpu / (w1 - w0), 1),
+            "bare_gap_p99_ms": round(float(np.percentile(bare_gaps, 99)), 2),
+            "bare_gap_max_ms": round(float(bare_gaps.max()), 2),
             **_holds(t, modes, legit, holds),
             "floods": outputs,
         }
@@ -350,7 +389,8 @@ def _holds(
 def print_table(result: dict[str, Any]) -> None:
     cols = (
         "commands_per_s", "rate_vs_quiet", "gap_p99_ms", "gap_p99_minus_quiet_ms",
-        "gap_max_ms", "telemetry_hz", "holds", "holds_drove", "release_to_brake_ms_max",
+        "gap_max_ms", "bare_gap_p99_ms", "bare_gap_max_ms", "carctl_run_cpu_percent",
+        "telemetry_hz", "holds", "holds_drove", "release_to_brake_ms_max",
         "driving_commands_after_release_max",
     )  # fmt: skip
     for phase in result["phases"]:
@@ -367,7 +407,11 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="per phase")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--devices", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--ticker", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.ticker is not None:
+        args.ticker.write_text(json.dumps(asyncio.run(ticker(args.seconds))))
+        return 0
     if args.devices is not None:
         args.devices.write_text(json.dumps(asyncio.run(devices())))
         return 0

@@ -23,12 +23,13 @@ import aiohttp
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from tests.hud_fixtures import publish_forever, running_hud  # noqa: E402
+from tests.hud_fixtures import TOKEN, publish_forever, running_hud  # noqa: E402
 
 
-async def _client(url: str, seconds: float) -> tuple[int, int]:
+async def _client(url: str, seconds: float, token: str) -> tuple[int, int]:
     telemetry = scans = 0
     async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
+        await ws.send_json({"type": "auth", "token": token})  # nothing flows before it
         loop = asyncio.get_running_loop()
         end = loop.time() + seconds
         while (left := end - loop.time()) > 0:
@@ -60,8 +61,8 @@ def _pct(values: list[float], q: float) -> float:
     return round(ordered[min(len(ordered) - 1, int(len(ordered) * q))], 2)
 
 
-async def _clients_only(url: str, clients: int, seconds: float) -> None:
-    results = await asyncio.gather(*(_client(url, seconds) for _ in range(clients)))
+async def _clients_only(url: str, clients: int, seconds: float, token: str) -> None:
+    results = await asyncio.gather(*(_client(url, seconds, token) for _ in range(clients)))
     print(json.dumps(results))
 
 
@@ -70,9 +71,10 @@ async def main() -> None:
     ap.add_argument("--clients", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--clients-only", metavar="URL", help=argparse.SUPPRESS)
+    ap.add_argument("--token", default=TOKEN, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.clients_only:
-        await _clients_only(args.clients_only, args.clients, args.seconds)
+        await _clients_only(args.clients_only, args.clients, args.seconds, args.token)
         return
     idle = await _ticks(args.seconds)
     with tempfile.TemporaryDirectory() as tmp:

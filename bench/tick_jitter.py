@@ -99,7 +99,7 @@ def stats(late: list[float], seconds: float) -> dict[str, float]:
 async def clients_for(url: str, clients: int, seconds: float) -> asyncio.subprocess.Process:
     return await asyncio.create_subprocess_exec(
         sys.executable, str(ROOT / "bench" / "hud_rate.py"), "--clients-only", url,
-        "--clients", str(clients), "--seconds", str(seconds),
+        "--clients", str(clients), "--seconds", str(seconds), "--token", TOKEN,
         stdout=asyncio.subprocess.PIPE,
     )  # fmt: skip
 

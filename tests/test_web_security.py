@@ -378,3 +378,12 @@ async def test_connections_over_the_cap_are_closed_on_arrival(tmp_path: Path) ->
         assert (await asyncio.wait_for(r.readline(), 5.0)).startswith(b"HTTP/1.1 200")
         for _, w in held:
             w.close()
+
+
+async def test_an_oversized_message_closes_the_socket(tmp_path: Path) -> None:
+    async with running_hud(tmp_path) as hud, hud.client.ws_connect("/ws") as ws:
+        await authed(ws)
+        await ws.send_str('{"type": "ping", "pad": "' + "x" * 20000 + '"}')
+        while (msg := await ws.receive(timeout=5.0)).type is aiohttp.WSMsgType.TEXT:
+            assert json.loads(msg.data)["type"] != "pong"
+        assert msg.type is aiohttp.WSMsgType.CLOSE and msg.data == 1009
