@@ -90,20 +90,6 @@ class CommandLog:
         return self.inner.readings()
 
 
-async def ticker(seconds: float) -> list[float]:
-    """Wake-up times of a bare 100 Hz schedule (CLOCK_MONOTONIC), until SIGTERM."""
-    stop = asyncio.Event()
-    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
-    times: list[float] = []
-    due = time.monotonic()
-    end = due + seconds
-    while due < end and not stop.is_set():
-        due += 0.01
-        await asyncio.sleep(max(0.0, due - time.monotonic()))
-        times.append(time.monotonic())
-    return times
-
-
 def cpu_seconds(pid: int) -> float:
     """utime + stime of a process, from /proc (Linux)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -286,9 +272,7 @@ def bench(seconds: float) -> dict[str, Any]:
     )  # fmt: skip
     # Long enough for the whole run: start-up, the phases and their pauses.
     span = 60.0 + len(phases("", seconds, "")) * (seconds + SETTLE_S + 5.0)
-    bare = subprocess.Popen(
-        [sys.executable, __file__, "--ticker", str(ticks_path), "--seconds", str(span)], env=env
-    )
+    bare = _flood("ticker", "-", span)
     run: subprocess.Popen[str] | None = None
     stderr = (tmp / "carctl-run.log").open("w")
     try:
@@ -301,13 +285,16 @@ def bench(seconds: float) -> dict[str, Any]:
         report = f"/api/runs/telemetry/{csv.name}/report"
         legit, windows, stats = asyncio.run(measure(base, seconds, report, run.pid))
     finally:
-        for proc in (run, dev, bare):
+        for proc in (run, dev):
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 proc.wait(timeout=20)
         stderr.close()
+        bare.send_signal(signal.SIGTERM)
+        ticks, _ = bare.communicate(timeout=20)  # a long line: read while it is written
+    ticks_path.write_text(ticks.strip().splitlines()[-1])
     log = json.loads(log_path.read_text())
-    log["ticker"] = json.loads(ticks_path.read_text())
+    log["ticker"] = json.loads(ticks_path.read_text())["times"]
     log_lines = len((tmp / "carctl-run.log").read_text().splitlines())
     return summarize(log, legit, windows, stats, log_lines)
 
@@ -407,11 +394,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="per phase")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--devices", type=Path, help=argparse.SUPPRESS)
-    parser.add_argument("--ticker", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.ticker is not None:
-        args.ticker.write_text(json.dumps(asyncio.run(ticker(args.seconds))))
-        return 0
     if args.devices is not None:
         args.devices.write_text(json.dumps(asyncio.run(devices())))
         return 0

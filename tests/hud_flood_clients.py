@@ -8,7 +8,9 @@ Kinds: ``ws-ping`` (websocket ping messages as fast as the socket takes them, re
 when closed), ``get`` (one path as fast as possible), ``reports`` (bursts of ``--count``
 report requests at once), ``idle`` (``--count`` connections that never send), and
 ``slow-header`` (``--count`` connections sending one header byte every ``--interval``).
-Both of the last two reconnect whenever the server closes them.
+Both of the last two reconnect whenever the server closes them. ``ticker`` floods nothing:
+it keeps a bare 100 Hz schedule until ``--seconds`` or SIGTERM and prints its wake-up
+times (CLOCK_MONOTONIC) — what the machine alone costs a process, as a reference.
 """
 
 from __future__ import annotations
@@ -16,7 +18,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import signal
 import sys
+import time
 from collections import Counter
 from typing import Any
 from urllib.parse import urlsplit
@@ -133,9 +137,25 @@ async def hold_many(
     await asyncio.gather(*(_hold_open(host, port, end, slow, out) for _ in range(count)))
 
 
+async def ticker(seconds: float) -> list[float]:
+    """Wake-up times of a bare 100 Hz schedule, until ``seconds`` or SIGTERM."""
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    times: list[float] = []
+    due = time.monotonic()
+    end = due + seconds
+    while due < end and not stop.is_set():
+        due += 0.01
+        await asyncio.sleep(max(0.0, due - time.monotonic()))
+        times.append(time.monotonic())
+    return times
+
+
 async def run(args: argparse.Namespace) -> dict[str, Any]:
     out: Counter[str] = Counter()
     print("flooding", flush=True)
+    if args.kind == "ticker":
+        return {"times": await ticker(args.seconds)}
     if args.kind == "ws-ping":
         await ws_ping(args.base, args.seconds, args.token, out)
     elif args.kind == "get":
@@ -151,7 +171,9 @@ async def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("kind", choices=["ws-ping", "get", "reports", "idle", "slow-header"])
+    parser.add_argument(
+        "kind", choices=["ws-ping", "get", "reports", "idle", "slow-header", "ticker"]
+    )
     parser.add_argument("base", help="http://host:port")
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--path", default="/api/params/schema")
