@@ -14,7 +14,10 @@ Three processes plus the floods, so nothing measured shares a loop with what loa
   priority as ``carctl run``. It shares the CPU with everything but no loop with anyone,
   so its gaps in a phase are what the machine (2 cores shared with the floods and with
   whatever else runs) costs any process; ``carctl run``'s gaps beyond those are the HUD's.
-  The CPU time ``carctl run`` spends in each phase (``/proc``) says the same in seconds.
+  The CPU time ``carctl run`` spends in each phase (``/proc``) says the same in seconds,
+  and its event loop thread's ``schedstat`` splits the time into running (the loop's
+  work, the HUD's included) and waiting in the kernel's run queue for a CPU (the
+  machine's share, which no code in the process can change).
 
 Phases of ``--seconds`` each, a 2 s pause between them: quiet; (a) 2 websocket ping floods
 and 2 schema GET floods, no token; (b) a token holder asking for 20 reports at once of a
@@ -94,6 +97,12 @@ def cpu_seconds(pid: int) -> float:
     """utime + stime of a process, from /proc (Linux)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def loop_thread_times(pid: int) -> tuple[float, float]:
+    """(s on a CPU, s waiting for one) of the process's main thread: its event loop."""
+    run_ns, wait_ns, _ = Path(f"/proc/{pid}/schedstat").read_text().split()
+    return int(run_ns) / 1e9, int(wait_ns) / 1e9
 
 
 async def devices() -> dict[str, Any]:
@@ -208,23 +217,43 @@ def phases(base: str, seconds: float, report_path: str) -> list[tuple[str, list[
     ]
 
 
+@dataclass(frozen=True)
+class Usage:
+    """What ``carctl run`` used of the machine in a window (seconds)."""
+
+    cpu: float  # all its threads
+    loop_run: float  # the event loop thread on a CPU
+    loop_wait: float  # the event loop thread runnable but waiting for a CPU
+
+    @classmethod
+    def of(cls, pid: int) -> Usage:
+        return cls(cpu_seconds(pid), *loop_thread_times(pid))
+
+    def __sub__(self, other: Usage) -> Usage:
+        return Usage(
+            self.cpu - other.cpu,
+            self.loop_run - other.loop_run,
+            self.loop_wait - other.loop_wait,
+        )
+
+
 async def run_phase(
     starters: list[Any], seconds: float, car_pid: int
-) -> tuple[float, float, float, list[dict[str, Any]]]:
-    """(window start, end, carctl run's CPU seconds in it, what each flood did)."""
+) -> tuple[float, float, Usage, list[dict[str, Any]]]:
+    """(window start, end, what carctl run used in it, what each flood did)."""
     procs = [p for start in starters for p in start()]
     for proc in procs:
         await asyncio.to_thread(_line, proc, "flooding")
     t0 = time.monotonic() + 0.5  # the edges, where floods start and stop, left out
     await asyncio.sleep(0.5)
-    cpu0 = cpu_seconds(car_pid)
+    used0 = Usage.of(car_pid)
     await asyncio.sleep(seconds - 0.7)
-    cpu1, t1 = cpu_seconds(car_pid), time.monotonic()
+    used, t1 = Usage.of(car_pid) - used0, time.monotonic()
     outputs = []
     for proc in procs:
         out, _ = await asyncio.to_thread(proc.communicate, timeout=120)
         outputs.append(json.loads(out.strip().splitlines()[-1]))
-    return t0, t1, cpu1 - cpu0, outputs
+    return t0, t1, used, outputs
 
 
 def _config(tmp: Path, lidar: str, vesc: str) -> Path:
@@ -332,7 +361,9 @@ def summarize(
             "gap_p99_minus_quiet_ms": round(p99 - (quiet_p99 or 0.0), 2),
             "gap_max_ms": round(float(gaps.max()), 2) if gaps.size else None,
             "telemetry_hz": round(int(_window(tel, w0, w1).sum()) / (w1 - w0), 1),
-            "carctl_run_cpu_percent": round(100.0 * cpu / (w1 - w0), 1),
+            "carctl_run_cpu_percent": round(100.0 * cpu.cpu / (w1 - w0), 1),
+            "loop_running_ms_per_s": round(1000.0 * cpu.loop_run / (w1 - w0), 1),
+            "loop_waiting_for_cpu_ms_per_s": round(1000.0 * cpu.loop_wait / (w1 - w0), 1),
             "bare_gap_p99_ms": round(float(np.percentile(bare_gaps, 99)), 2),
             "bare_gap_max_ms": round(float(bare_gaps.max()), 2),
             **_holds(t, modes, legit, holds),
@@ -377,6 +408,7 @@ def print_table(result: dict[str, Any]) -> None:
     cols = (
         "commands_per_s", "rate_vs_quiet", "gap_p99_ms", "gap_p99_minus_quiet_ms",
         "gap_max_ms", "bare_gap_p99_ms", "bare_gap_max_ms", "carctl_run_cpu_percent",
+        "loop_running_ms_per_s", "loop_waiting_for_cpu_ms_per_s",
         "telemetry_hz", "holds", "holds_drove", "release_to_brake_ms_max",
         "driving_commands_after_release_max",
     )  # fmt: skip
