@@ -40,7 +40,6 @@ from carctl.web.keys import (
     Drive,
     Guards,
     HudSettings,
-    log,
 )
 from carctl.web.limits import AddressLimiter, ClientLog, Verdict
 from carctl.web.strict_json import BadInput, one_line
@@ -48,6 +47,7 @@ from carctl.web.ws import websocket
 
 # aiohttp's own loggers: a malformed request line or header logs a traceback there.
 AIOHTTP_LOGGERS = ("aiohttp.server", "aiohttp.web", "aiohttp.websocket")
+log = logging.getLogger("carctl.web")
 DRIVER_READS = ("/api/runs",)  # reads that need the driver's token: files, reports
 DISCONNECT_DELAY = 1.0  # s a client over its rate past the grace waits for its 429
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,8 +14,6 @@ from carctl.web.auth import OriginRule, Tokens
 from carctl.web.car_view import DeadmanSink
 from carctl.web.hub import HudHub
 from carctl.web.limits import AddressLimiter, ClientLog
-
-log = logging.getLogger("carctl.web")
 
 
 @dataclass(frozen=True)
