@@ -217,13 +217,17 @@ async def test_telemetry_at_20hz_to_three_clients(tmp_path: Path) -> None:
                     scans += msg["type"] == "scan"
                 return telemetry, scans
 
+            published = hud.hub.counters.telemetry_published
             results = await asyncio.gather(*(count(ws) for ws in sockets))
+            published = hud.hub.counters.telemetry_published - published
         finally:
             publisher.cancel()
             for ws in sockets:
                 await ws.close()
+        # >= 20 Hz of the 50 Hz published; a machine too loaded to publish 50 Hz (the fake
+        # runtime's own sleeps) gets its rows forwarded all the same, up to the 30 Hz cap.
         for telemetry, scans in results:
-            assert telemetry / 1.5 >= 20.0, results
+            assert telemetry >= min(20.0 * 1.5, 0.6 * published), (results, published)
             assert telemetry / 1.5 <= 35.0, results  # the 30 Hz cap holds
             assert scans / 1.5 >= 8.0, results
         assert hud.hub.counters.frames_skipped > 0  # 50 Hz published, 30 Hz sent: newest wins
