@@ -396,9 +396,9 @@ class Trainer:
         session.referee.laps = 10_000  # the episode ends after its sectors, not by laps
         session.referee.cap = world.time + 8.0 * n_sectors + 10.0
         done_sectors = 0
-        trips = pilot.core.events  # a trip of the car's supervisor fails the episode too
-        trips_before = trips.total
-        while not session.done and done_sectors < n_sectors and trips.total == trips_before:
+        trips = pilot.trips  # a trip of the car's supervisor fails the episode too
+        trips_before = trips.count
+        while not session.done and done_sectors < n_sectors and trips.count == trips_before:
             session.step()
             k = len(clock.times) - 1  # the sector that ends if a gate is crossed now
             if clock.update(world) and k >= first and k >= 0 and len(clock.times) >= 2:

@@ -23,8 +23,8 @@ from carctl.params import ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.step import ScanStepper, StepOutcome
 from carctl.runtime.control import CONTROL_DT, Controller, ControlOutput
-from carctl.safety import Decision, HeartbeatSource, SafetyInputs, Supervisor
-from carctl.safety.events import SafetyEvent, SafetyEventKind, SafetyLog
+from carctl.safety import HeartbeatSource, SafetyInputs, Supervisor
+from carctl.safety.events import SafetyEventLog, SafetyWatch
 from carctl.safety.status import ControlStatus, DriveMode
 from carctl.telemetry import TelemetryFrame
 from carctl.telemetry.frame import driver_limit
@@ -107,15 +107,17 @@ class CarCore:
             config.car, store.current.general.driver, driver, lockstep=lockstep
         )
         self.observers: list[CoreObserver] = []
-        self.events = SafetyLog()
+        self.watch = SafetyWatch()  # each trip once, as it happens (the HUD, safety_trips)
         self.request: DriveRequest | None = None
         self.stage_errors = 0
         self.stage_error = ""
         self.scan_steps = 0
         self.ticks = 0
         self.status = ControlStatus(DriveMode.LOCKED, "starting", 0.0, 0.0, False)
-        self._faulted = False
-        self._estop = False
+
+    @property
+    def events(self) -> SafetyEventLog:
+        return self.watch.log
 
     @property
     def driver(self) -> Driver:
@@ -176,7 +178,7 @@ class CarCore:
     def _decide(self, r: Readings) -> tuple[ControlOutput, DriveMode, str, dict[str, str]]:
         mu = self.store.current.general.dynamic_friction
         decision = self.supervisor.step(self._inputs(r, mu))
-        self._note_trips(decision, r.now)
+        self.watch.observe(r.now, self.supervisor, decision)
         req = decision.request
         out = self.controller.tick(req, mu, CONTROL_DT) if req else self.controller.brake()
         mode, reason = decision.mode, decision.reason
@@ -200,18 +202,6 @@ class CarCore:
             steering=self.status.steering,
             mu=mu,
         )
-
-    def _note_trips(self, decision: Decision, now: float) -> None:
-        """A trip is the moment a fault appears or the e-stop engages, not every tick it
-        lasts: a stale LiDAR for a second is one trip, not a hundred."""
-        if decision.faults and not self._faulted:
-            reason = decision.faults[0]
-            kind = SafetyEventKind.BATTERY if "battery" in reason else SafetyEventKind.FAULT
-            self.events.append(SafetyEvent(now, kind, reason))
-        if decision.estop and not self._estop:
-            self.events.append(SafetyEvent(now, SafetyEventKind.ESTOP, decision.reason))
-        self._faulted = bool(decision.faults)
-        self._estop = decision.estop
 
     def brake(self, reason: str, now: float, send: MotorSink) -> MotorCommand:
         """Brake with the wheels straight, now, outside the tick (shutdown, a failed tick)."""
