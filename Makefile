@@ -6,14 +6,19 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 SIM_ARGS ?=
 
-.PHONY: sim test lint typecheck unit bench clean
+.PHONY: sim test lint typecheck unit bench clean venv
 
-$(STAMP): pyproject.toml
-	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "carctl needs Python >= 3.11")'
-	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+# Needs only python3 >= 3.11 and make: without ensurepip (Debian's python3-venv) the venv is
+# made --without-pip and pip comes from its wheel on PyPI; evdev is prebuilt on x86_64. What
+# cannot be avoided (a C compiler off x86_64, a newer Python) stops here with the apt line.
+$(STAMP): pyproject.toml tools/bootstrap_venv.py
+	@command -v $(PYTHON) >/dev/null || { echo "error: no $(PYTHON): sudo apt-get install python3" >&2; exit 1; }
+	@$(PYTHON) tools/bootstrap_venv.py $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@touch $(STAMP)
+
+venv: $(STAMP)
 
 sim: $(STAMP)
 	$(BIN)/carctl sim $(SIM_ARGS)
