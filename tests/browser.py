@@ -1,7 +1,8 @@
 """Debian's chromium driven by Python playwright, for the HUD's end-to-end tests.
 
 Playwright never downloads a browser here: it launches /usr/bin/chromium by path. Both are
-optional; the tests skip with the reason when either is missing.
+optional; the tests skip with the reason when either is missing, and fail with it under
+``CARCTL_STRICT=1`` (tests/strict.py; .ci/run installs chromium).
 """
 
 from __future__ import annotations

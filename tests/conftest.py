@@ -1,4 +1,5 @@
-"""Shared fixtures: the f1tenth tracks from ../shared, skipped with a reason when absent."""
+"""Shared fixtures: a private home, the f1tenth tracks (from ../shared or $CARCTL_TRACKS;
+GPL-3.0, so never copied into the repo), and the strict mode of .ci/run (tests/strict.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
-from carctl.bench import shared_tracks_dir
+from carctl.bench import SHARED_TRACKS, shared_tracks_dir
+
+pytest_plugins = ["pytester", "tests.strict"]
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -33,7 +36,11 @@ def _private_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
 def f1tenth_tracks() -> Path:
     path = shared_tracks_dir()
     if path is None:
-        pytest.skip("../shared/tracks/f1tenth_racetracks is not beside this checkout")
+        where = os.environ.get("CARCTL_TRACKS") or SHARED_TRACKS
+        pytest.skip(
+            f"the f1tenth tracks are not at {where}: set CARCTL_TRACKS to the folder of "
+            "github.com/f1tenth/f1tenth_racetracks (GPL-3.0, not shipped with carctl)"
+        )
     return path
 
 

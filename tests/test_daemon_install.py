@@ -3,6 +3,7 @@ install that never loses what the user changed."""
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -60,7 +61,10 @@ def test_the_unit_has_what_the_car_needs() -> None:
     assert unit["Install"]["WantedBy"] == ["multi-user.target"]
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze missing")
+@pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None,
+    reason="systemd-analyze missing (apt-get install systemd)",
+)
 def test_systemd_analyze_verifies_the_rendered_unit(tmp_path: Path) -> None:
     command = str(Path(sys.executable).parent / "carctl")
     unit = tmp_path / UNIT
@@ -114,17 +118,64 @@ def test_udev_rules_parse_and_name_the_vesc_and_the_gamepad() -> None:
     assert ("GROUP", None, "=", "input") in pad and ("MODE", None, "=", "0660") in pad
 
 
-def test_udevadm_verify_where_it_exists() -> None:
+# Every folder udev reads rules from; the parser check hides them all but one.
+UDEV_RULE_DIRS = (
+    "/etc/udev/rules.d",
+    "/run/udev/rules.d",
+    "/usr/local/lib/udev/rules.d",
+    "/usr/lib/udev/rules.d",
+    "/lib/udev/rules.d",
+)
+
+
+def udev_complaints(rules: Path) -> list[str]:
+    """What udev's own parser says about ``rules``, one line per complaint.
+
+    ``udevadm verify`` where udev has it (systemd >= 253); older udev (Debian 12: 252) parses
+    rules only as part of ``udevadm test``, which reads the system's folders, so it runs in
+    a private mount namespace where the only rules file is this one (root only)."""
     udevadm = shutil.which("udevadm")
     if udevadm is None:
-        pytest.skip("udevadm missing")
-    probe = subprocess.run([udevadm, "verify", "--help"], capture_output=True, timeout=30)
-    if probe.returncode != 0:
-        pytest.skip("this udevadm has no verify (systemd < 254); the parser test checks syntax")
+        pytest.skip("udevadm missing (apt-get install udev)")
+    if subprocess.run([udevadm, "verify", "--help"], capture_output=True).returncode == 0:
+        done = subprocess.run([udevadm, "verify", str(rules)], capture_output=True, text=True)
+        lines = (done.stdout + done.stderr).splitlines()
+        ours = [line for line in lines if line.startswith(str(rules))]
+        return ours if ours or done.returncode == 0 else lines
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        pytest.skip("udevadm < 253 has no verify; its test verb needs root and unshare here")
+    return _udevadm_test_alone(udevadm, rules)
+
+
+def _udevadm_test_alone(udevadm: str, rules: Path) -> list[str]:
+    empty = rules.parent.parent / "empty"
+    empty.mkdir(exist_ok=True)
+    hide = [d for d in UDEV_RULE_DIRS if Path(d).is_dir()]
+    script = "".join(f'mount --bind "$1" {d} && ' for d in hide)
+    script += f'mount --bind "$2" {UDEV_RULE_DIRS[0]} && exec "$3" test /sys/class/tty/tty'
     done = subprocess.run(
-        [udevadm, "verify", str(SYSTEMD / RULES)], capture_output=True, text=True, timeout=30
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
+        ["unshare", "--mount", "--propagation", "private", "sh", "-c", script, "sh",
+         str(empty), str(rules.parent), udevadm],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    out = done.stdout + done.stderr
+    installed = f"{UDEV_RULE_DIRS[0]}/{rules.name}"
+    read = [line.split(": ", 1)[1] for line in out.splitlines() if "Reading rules file" in line]
+    assert read == [installed], out  # the namespace worked: ours and nothing else
+    return [line for line in out.splitlines() if line.startswith(f"{installed}:")]
+
+
+def test_udevs_own_parser_accepts_the_rules(tmp_path: Path) -> None:
+    (tmp_path / "rules").mkdir()
+    ours = tmp_path / "rules" / RULES
+    shutil.copy(SYSTEMD / RULES, ours)
+    assert udev_complaints(ours) == []
+    # The same check on a broken copy complains, naming the line: it does read the file.
+    broken = ours.read_text().replace('ATTRS{idVendor}=="0483"', 'ATTRZ{idVendor}=="0483"')
+    ours.write_text(broken)
+    complaints = udev_complaints(ours)
+    line = 1 + next(i for i, text in enumerate(broken.splitlines()) if "ATTRZ" in text)
+    assert any(f":{line} " in c for c in complaints), complaints
 
 
 def test_the_network_examples_are_for_the_lidar_subnet_only() -> None:

@@ -5,23 +5,23 @@ from __future__ import annotations
 
 import asyncio
 import threading
-import time
 from collections.abc import Iterator
 
+import hokuyolx
 import numpy as np
 import pytest
 
 from carctl.clock import MonotonicClock
 from carctl.sim.fake_hokuyo import FakeHokuyo
 
-hokuyolx = pytest.importorskip("hokuyolx", reason="hokuyolx (dev extra) is not installed")
+pytestmark = pytest.mark.realtime  # the fake streams at the sensor's 40 Hz
 
 
 @pytest.fixture
 def fake_port() -> Iterator[int]:
     """A fake sensor on 127.0.0.1 in a thread of its own (hokuyolx is a blocking client)."""
     ports: list[int] = []
-    stop = threading.Event()
+    started, stop = threading.Event(), threading.Event()
     ranges = np.full(1081, 2.5)
     ranges[540] = 1.234
 
@@ -30,6 +30,7 @@ def fake_port() -> Iterator[int]:
             server = FakeHokuyo(lambda: ranges, MonotonicClock())
             await server.start()
             ports.append(server.port)
+            started.set()
             await asyncio.to_thread(stop.wait)
             await server.stop()
 
@@ -37,10 +38,7 @@ def fake_port() -> Iterator[int]:
 
     thread = threading.Thread(target=serve, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 5.0
-    while not ports and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert ports, "fake sensor did not start"
+    assert started.wait(5.0), "fake sensor did not start"
     yield ports[0]
     stop.set()
     thread.join(timeout=5.0)

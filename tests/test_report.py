@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import carctl
 from carctl.cli.report import cmd_report
 from carctl.report import generate_report, read_run, summarize
 from carctl.report.svg import downsample, nice_ticks
 from carctl.telemetry import CsvLog, TelemetryFrame, TelemetryStats
 
-SAMPLES = Path(carctl.__file__).resolve().parents[2] / "shared" / "telemetry-samples"
+# The seed's real-car logs, shipped with their licence (tests/data/telemetry/README.md).
+SAMPLES = Path(__file__).parent / "data" / "telemetry"
 RUN_PLOTS = ("speed-t", "speed-d", "limit-t", "limit-d", "accel-t", "accel-d", "steering-t")
 COMPARISON_PLOTS = ("cmp-speed-t", "cmp-speed-d", "cmp-accel-t", "cmp-accel-d")
 
@@ -72,10 +72,8 @@ def parse(path: Path) -> Page:
 
 @pytest.fixture
 def samples() -> list[Path]:
-    paths = sorted(SAMPLES.glob("*.dat"))
-    if not paths:
-        pytest.skip(f"{SAMPLES} (the seed's telemetry samples) is not beside this checkout")
-    return paths
+    names = ("latex-data-WF2-500-real.dat", "latex-data-WF5-500-real.dat")
+    return [SAMPLES / name for name in names]
 
 
 def synthetic_run(directory: Path, prefix: str = "sim", *, rotate_bytes: int = 10**9) -> Path:

@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-import carctl
 from carctl.telemetry import COLUMNS, SEED_COLUMNS, TelemetryFrame, TelemetryRow, TelemetryStats
 from carctl.telemetry.windows import WindowExtreme, WindowMean
 
 DT = 0.05
-SAMPLES = Path(carctl.__file__).resolve().parents[2] / "shared" / "telemetry-samples"
+# The seed's real-car logs, shipped with their licence (tests/data/telemetry/README.md).
+SAMPLES = Path(__file__).parent / "data" / "telemetry"
 
 
 def frame(
@@ -172,8 +172,6 @@ def test_window_helpers_match_brute_force(values: list[float], size: int) -> Non
 def test_per_sample_columns_reproduce_the_seeds_logs() -> None:
     """Fed the seed's logged inputs, the per-sample columns come out as the seed logged them."""
     path = SAMPLES / "latex-data-WF5-500-real.dat"
-    if not path.exists():
-        pytest.skip(f"{SAMPLES} (the seed's telemetry samples) is not beside this checkout")
     data = np.genfromtxt(path, names=True)
     # The seed's swap that carctl fixes: its "MinTime" column holds the window's maximum.
     assert (data["accelerationmintime"] >= data["accelerationmaxtime"]).all()

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import pwd
+import shutil
 import stat
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -58,17 +63,46 @@ def test_a_file_without_a_token_is_refused_and_kept(tmp_path: Path) -> None:
     assert path.read_text() == "not a token!\n"  # nothing lost
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root reads and writes any file")
-def test_unreadable_or_unwritable_places_are_reported(tmp_path: Path) -> None:
-    path = tmp_path / "hud-token"
-    path.write_text("a" * 22)
-    path.chmod(0)
-    with pytest.raises(ConfigError, match="cannot read the HUD token"):
-        stored_token(path)
-    locked = tmp_path / "locked"
-    locked.mkdir(mode=0o500)
-    with pytest.raises(ConfigError, match="cannot store the HUD token"):
-        stored_token(locked / "hud-token")
+@contextlib.contextmanager
+def unprivileged_folder() -> Iterator[Path]:
+    """A fresh folder, and the block run by its owner without root's powers.
+
+    Root reads and writes any file, and CI runs as root: there the block runs with the
+    effective user and group ``nobody`` (the folder is theirs), restored afterwards."""
+    folder = Path(tempfile.mkdtemp(prefix="carctl-token-"))
+    try:
+        if os.geteuid() != 0:
+            yield folder
+            return
+        nobody = pwd.getpwnam("nobody")
+        os.chown(folder, nobody.pw_uid, nobody.pw_gid)
+        groups, gid = os.getgroups(), os.getegid()
+        os.setgroups([])
+        os.setegid(nobody.pw_gid)
+        os.seteuid(nobody.pw_uid)
+        try:
+            yield folder
+        finally:
+            os.seteuid(0)
+            os.setegid(gid)
+            os.setgroups(groups)
+    finally:
+        shutil.rmtree(folder)
+
+
+def test_unreadable_or_unwritable_places_are_reported() -> None:
+    with unprivileged_folder() as folder:
+        assert os.geteuid() != 0  # root would read the file anyway
+        path = folder / "hud-token"
+        path.write_text("a" * 22)
+        path.chmod(0)
+        with pytest.raises(ConfigError, match="cannot read the HUD token"):
+            stored_token(path)
+        locked = folder / "locked"
+        locked.mkdir(mode=0o500)
+        with pytest.raises(ConfigError, match="cannot store the HUD token"):
+            stored_token(locked / "hud-token")
+        assert list(locked.iterdir()) == []  # nothing half-written left behind
 
 
 def test_a_folder_in_the_way_is_reported(tmp_path: Path) -> None:
