@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 
@@ -34,7 +35,16 @@ def test_stepped_clock_never_runs_backwards() -> None:
         clock.advance(-1.0)
 
 
-def test_monotonic_clock_moves_forward() -> None:
+async def test_monotonic_clock_is_the_process_clock_and_sleeps_on_it() -> None:
     clock = MonotonicClock()
-    a = clock.now()
-    assert clock.now() >= a
+    before = time.monotonic()
+    start = clock.now()
+    assert before <= start <= time.monotonic()  # time.monotonic, not the settable wall clock
+    await clock.sleep(0.02)
+    assert clock.now() - start >= 0.02
+
+    ran: list[bool] = []
+    other = asyncio.get_running_loop().call_soon(ran.append, True)
+    await clock.sleep(-1.0)  # a deadline already past: no error, and it still yields
+    assert ran == [True]
+    other.cancel()

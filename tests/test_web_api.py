@@ -282,14 +282,19 @@ async def test_presets_round_trip(tmp_path: Path) -> None:
         assert not list((tmp_path / "presets").glob(".*.tmp"))
 
 
-async def test_shutdown_closes_clients(tmp_path: Path) -> None:
+async def test_shutdown_closes_clients_and_lets_go_of_a_held_dead_man(tmp_path: Path) -> None:
     async with running_hud(tmp_path) as hud:
         ws = await hud.client.ws_connect("/ws")
-        await ws.receive_json()
+        client = (await ws.receive_json())["client"]
+        await ws.send_json({"type": "deadman", "token": TOKEN, "held": True})
+        await ws.send_json({"type": "ping"})
+        await _next(ws, "pong")  # handled in order: the hold arrived before the pong
+        assert [c for c, _ in hud.beats] == [client]
+        assert hud.releases == []  # held while the server runs
     msg = await ws.receive(timeout=3.0)
     assert msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED)
     assert hud.hub.counters.clients == 0
-    assert hud.releases  # a held dead-man is let go when the server stops
+    assert hud.releases == [client]  # the server's stop let go of the held dead-man
 
 
 def test_hub_keeps_only_the_newest() -> None:

@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from carctl.messages import DriveRequest
 from carctl.web.api import flat_values
 from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing, open_page
 from tests.hud_fixtures import TOKEN, Hud, publish_forever, running_hud
@@ -158,6 +159,15 @@ async def hud_hold(page: Any, seconds: float) -> None:
     await page.mouse.up()
 
 
+def asks_for(request: DriveRequest | None, max_speed: float) -> bool:
+    """The driver's request is ``max_speed``, limited by that parameter (WF5's term)."""
+    return (
+        request is not None
+        and request.limited_by.split("+")[0] == "max_speed"
+        and abs(request.speed - max_speed) < 1e-9
+    )
+
+
 async def test_hold_to_drive_moves_the_simulated_car() -> None:
     """The whole stack as `carctl sim` runs it: simulator, runtime, safety supervisor, the
     HUD it serves, Chromium."""
@@ -221,13 +231,19 @@ async def test_hold_to_drive_moves_the_simulated_car() -> None:
                 await eventually(lambda: runtime.status.mode == "LOCKED")
                 assert world.state.speed < 0.05  # nobody holds the dead-man: the car stands
 
-                await drag_slider(page, 0.3)  # max_speed, read by the running driver
-                await eventually(lambda: runtime.store.current.wall_following.max_speed < 9.0)
+                await drag_slider(page, 0.1)  # max_speed: about 2 m/s, below every curve's
+                shown = float(await page.input_value(SLIDER))
+                await eventually(lambda: runtime.store.current.wall_following.max_speed == shown)
+                assert 0.5 < shown < 9.0
 
                 await page.locator("#hold").hover()
                 await page.mouse.down()
                 await eventually(lambda: world.state.speed > 0.5)
                 assert runtime.status.mode == "AUTONOMOUS"
+                # The running driver read the slider: it asks for the slider's speed, and
+                # says that is what limits it.
+                await eventually(lambda: asks_for(runtime.request, shown))
+                assert world.state.speed < shown + 0.3
                 await page.mouse.up()
                 await eventually(lambda: runtime.status.mode == "LOCKED")
                 await eventually(lambda: world.state.speed < 0.1)  # releasing brakes
