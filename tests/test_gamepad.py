@@ -96,9 +96,19 @@ def test_dead_zone_and_idle_centre() -> None:
 
 
 def test_syn_dropped_releases_buttons() -> None:
-    events = [(EV_KEY, 304, 1), (EV_SYN, SYN_REPORT, 0), (EV_SYN, SYN_DROPPED, 0)]
-    events += [(EV_KEY, 305, 1), (EV_SYN, SYN_REPORT, 0)]
-    assert run("xpadneo", events).buttons == frozenset()
+    info = xbox_info("xpadneo")
+    mapper = GamepadMapper(info, gp.choose_profile(info), 0.1)
+
+    def report(*events: gp.InputEvent) -> frozenset[str]:
+        for ev in events:
+            mapper.handle(ev)
+        return mapper.state(1.0).buttons
+
+    assert report((EV_KEY, 304, 1), (EV_SYN, SYN_REPORT, 0)) == {"a"}  # A held
+    # The kernel lost events: A counts as released, and the rest of the broken packet
+    # (B pressed) is dropped until the next report.
+    assert report((EV_SYN, SYN_DROPPED, 0), (EV_KEY, 305, 1), (EV_SYN, SYN_REPORT, 0)) == set()
+    assert report((EV_KEY, 305, 1), (EV_SYN, SYN_REPORT, 0)) == {"b"}  # in sync again
 
 
 def test_matching_by_capabilities_name_and_uniq() -> None:

@@ -42,8 +42,16 @@ def test_headless_json_contract_and_lap_lines(capsys: pytest.CaptureFixture[str]
     assert set(result) >= KEYS
     assert result["completed"] == 1 and result["crashes"] == 0
     assert result["track"] == "seed-racetrack" and result["driver"] == "disparity"
-    assert out.err.startswith("Lap 1: 0:")
-    assert ", average: 0:" in out.err
+    # The figures agree with each other and with the track, not only exist: one lap of
+    # about the track's length, inside the simulated time, at a mean speed that is the
+    # distance over that time and below the top speed.
+    (lap,) = result["laps"]
+    assert 0.0 < lap <= result["sim_time_s"]
+    length = load_track("seed").length
+    assert 0.9 * length < result["distance_m"] < 1.1 * length
+    assert result["v_avg"] == pytest.approx(result["distance_m"] / result["sim_time_s"], abs=2e-3)
+    assert 0.0 < result["v_avg"] < result["v_max"]
+    assert out.err.startswith(f"Lap 1: 0:{lap:05.2f}, average: 0:{lap:05.2f}\n")
 
 
 def test_fast_mode_is_deterministic_for_a_seed(capsys: pytest.CaptureFixture[str]) -> None:

@@ -68,8 +68,12 @@ def test_steering_within_hardware_limit_and_no_walls_stop() -> None:
     assert stop.speed == 0.0 and math.isfinite(stop.steering)
 
 
-def test_registered() -> None:
-    assert make_driver("wf2", CarConfig()).name == "wf2"
+def test_registered_under_its_name_drives_as_wf2() -> None:
+    driver = make_driver("wf2", CarConfig())
+    assert driver.name == "wf2"
+    scan = g.cast(g.curve(4.0))
+    got, want = _run(scan, n=3, driver=driver), _run(scan, n=3)  # type: ignore[arg-type]
+    assert (got.speed, got.steering, got.limited_by) == (want.speed, want.steering, want.limited_by)
 
 
 def test_barrier_is_the_farthest_return_ahead_not_the_nearest() -> None:
