@@ -23,14 +23,31 @@ from carctl.sim.track import Track, load_track
 from carctl.sim.world import World
 from carctl.stack.fast import FastStack
 
-SHARED_TRACKS = Path(__file__).resolve().parents[2] / "shared" / "tracks" / "f1tenth_racetracks"
+CHECKOUT = Path(__file__).resolve().parents[1]
+TRACKS_IN_SHARED = Path("shared") / "tracks" / "f1tenth_racetracks"
+SHARED_TRACKS = CHECKOUT.parent / TRACKS_IN_SHARED
+
+
+def shared_tracks_candidates(checkout: Path = CHECKOUT) -> list[Path]:
+    """Where the f1tenth tracks (GPL-3.0, never shipped) are looked for: ``$CARCTL_TRACKS``
+    alone when set; else ``../shared`` beside the checkout and, when it is a git worktree,
+    beside its main checkout (whose ``.git`` the worktree's ``.git`` file points into)."""
+    env = os.environ.get("CARCTL_TRACKS")
+    if env:
+        return [Path(env)]
+    found = [checkout.parent / TRACKS_IN_SHARED]
+    git = checkout / ".git"
+    if git.is_file():  # "gitdir: <main checkout>/.git/worktrees/<name>"
+        text = git.read_text(encoding="utf-8", errors="replace").strip()
+        if text.startswith("gitdir:"):
+            main = Path(text.removeprefix("gitdir:").strip()).parents[2]
+            found.append(main.parent / TRACKS_IN_SHARED)
+    return found
 
 
 def shared_tracks_dir() -> Path | None:
-    """The f1tenth tracks beside the checkout (``../shared``), or ``$CARCTL_TRACKS``."""
-    env = os.environ.get("CARCTL_TRACKS")
-    path = Path(env) if env else SHARED_TRACKS
-    return path if path.is_dir() else None
+    """The f1tenth tracks folder, or None (see :func:`shared_tracks_candidates`)."""
+    return next((path for path in shared_tracks_candidates() if path.is_dir()), None)
 
 
 def _bench_tracks() -> list[Track]:

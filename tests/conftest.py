@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
-from carctl.bench import SHARED_TRACKS, shared_tracks_dir
+from carctl.bench import shared_tracks_candidates, shared_tracks_dir
 
 pytest_plugins = ["pytester", "tests.strict"]
 
@@ -36,7 +36,7 @@ def _private_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
 def f1tenth_tracks() -> Path:
     path = shared_tracks_dir()
     if path is None:
-        where = os.environ.get("CARCTL_TRACKS") or SHARED_TRACKS
+        where = " or ".join(str(p) for p in shared_tracks_candidates())
         pytest.skip(
             f"the f1tenth tracks are not at {where}: set CARCTL_TRACKS to the folder of "
             "github.com/f1tenth/f1tenth_racetracks (GPL-3.0, not shipped with carctl)"

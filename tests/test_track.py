@@ -74,6 +74,26 @@ def test_shared_f1tenth_tracks_load(f1tenth_tracks: Path) -> None:
         assert track.width.min() > 2.1
 
 
+def test_tracks_are_looked_for_beside_the_checkout_and_its_main_worktree(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from carctl.bench import shared_tracks_candidates
+
+    monkeypatch.delenv("CARCTL_TRACKS", raising=False)
+    main, worktree = tmp_path / "repo" / "main", tmp_path / "wt" / "feature"
+    (main / ".git" / "worktrees" / "feature").mkdir(parents=True)
+    worktree.mkdir(parents=True)
+    (worktree / ".git").write_text(f"gitdir: {main / '.git' / 'worktrees' / 'feature'}\n")
+    tracks = Path("shared") / "tracks" / "f1tenth_racetracks"
+    assert shared_tracks_candidates(main) == [tmp_path / "repo" / tracks]
+    assert shared_tracks_candidates(worktree) == [
+        tmp_path / "wt" / tracks,
+        tmp_path / "repo" / tracks,
+    ]
+    monkeypatch.setenv("CARCTL_TRACKS", str(tmp_path / "mine"))
+    assert shared_tracks_candidates(worktree) == [tmp_path / "mine"]  # the variable alone
+
+
 def test_start_pose_gates_and_progress() -> None:
     track = load_track("seed")
     pose = track.start_pose()
