@@ -3,9 +3,9 @@ fault injection: it records every motor command with its clock time and tick num
 
 from __future__ import annotations
 
-import asyncio
 import os
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,12 +26,12 @@ from carctl.hw.gamepad import (
 )
 from carctl.messages import MotorCommand
 from carctl.params import ParamStore
-from carctl.runtime.control import CONTROL_DT
 from carctl.runtime.loops import Runtime
 from carctl.sim.devices import SimulatedCar
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 from carctl.stack.simulated import config_for_fakes
+from tests.ticks import ControlTicks
 
 BUTTON_CODES = {"lb": 310, "rb": 311}
 RESUME_TRIES = 3
@@ -47,6 +47,7 @@ class Sent:
     scan_age: float  # of the newest LiDAR scan at this tick
     vesc_age: float  # of the newest VESC state at this tick
     speed: float  # m/s the command asks for (0 when braking)
+    mono: float  # the process's time.monotonic() when it was sent (real-time budgets)
 
 
 def free_port() -> int:
@@ -99,6 +100,7 @@ class Rig:
         self.braked_at = float("inf")  # the first brake command after the fault
         self.braked_tick = 1 << 62  # its tick: the order of commands, exact on any clock
         self.brake_fault = ""
+        self.control: ControlTicks | None = None
 
     @property
     def rt(self) -> Runtime:
@@ -150,10 +152,14 @@ class Rig:
             scan_age = now - scan.stamp if scan else float("inf")
             vesc_age = now - vesc.stamp if vesc else float("inf")
             speed = runtime.config.car.erpm_to_speed(cmd.erpm or 0.0)
-            self.sent.append(Sent(now, runtime.ticks, braking, fault, scan_age, vesc_age, speed))
+            tick = runtime.ticks
+            self.sent.append(
+                Sent(now, tick, braking, fault, scan_age, vesc_age, speed, time.monotonic())
+            )
             return send(cmd)
 
         runtime.vesc.send = recording  # type: ignore[method-assign,assignment]
+        self.control = ControlTicks(runtime)
 
     # --- the operator ---------------------------------------------------------------------
 
@@ -167,11 +173,14 @@ class Rig:
         self.pads.append(ScriptedSource(xbox_info()))
 
     async def until(self, pred: Callable[[], bool], within: float = 4.0) -> None:
-        async with asyncio.timeout(within):
-            # The conditions are the simulated world's and the runtime's state; neither
-            # has an event to wait on, so poll at half a control tick.
-            while not pred():  # noqa: ASYNC110
-                await asyncio.sleep(0.005)
+        """Until ``pred`` (on the world's and the runtime's state) holds after a tick."""
+        assert self.control is not None
+        await self.control.until(pred, within)
+
+    async def ticks(self, n: int) -> None:
+        """Until the control loop has sent ``n`` more commands."""
+        assert self.control is not None
+        await self.control.wait(n)
 
     def held(self, name: str) -> bool:
         s = self.rt.gamepad.latest
@@ -181,7 +190,7 @@ class Rig:
         """A fresh press: release first (re-arms the latch), then hold."""
         self.button(name, False)
         await self.until(lambda: not self.held(name))
-        await asyncio.sleep(3 * CONTROL_DT)
+        await self.ticks(3)  # the supervisor sees the release
         self.button(name, True)
         await self.until(lambda: self.held(name))
 
@@ -275,8 +284,9 @@ class Rig:
         # driving tick just before the brake must not count as one after it.
         return any(not s.braking for s in self.sent if s.tick > self.braked_tick)
 
-    async def stays_braked(self, seconds: float = 0.5) -> None:
-        """Since the fault's brake, whatever came back: no motor command moved the car."""
-        await asyncio.sleep(seconds)
+    async def stays_braked(self, ticks: int = 50) -> None:
+        """Since the fault's brake, for ``ticks`` more control ticks, whatever came back: no
+        motor command moved the car."""
+        await self.ticks(ticks)
         assert not self.moved_after_brake()
         assert self.rt.status.mode == "LOCKED"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import logging
 import os
 from pathlib import Path
 
@@ -16,6 +17,26 @@ from carctl.runtime.loops import Runtime
 from carctl.stack.car import run_car
 from tests.notify_server import NotifyServer
 from tests.safety_rig import Rig
+
+
+class Withheld(logging.Handler):
+    """Counts the monitor's "withholding the watchdog ping" records as they are logged."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.count = 0
+        self._logged = asyncio.Event()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if "withholding the watchdog ping" in record.getMessage():
+            self.count += 1
+            self._logged.set()
+
+    async def at_least(self, n: int, within: float = 5.0) -> None:
+        async with asyncio.timeout(within):
+            while self.count < n:
+                self._logged.clear()
+                await self._logged.wait()
 
 
 def test_without_notify_socket_nothing_is_sent() -> None:
@@ -57,6 +78,7 @@ def test_watchdog_pid_of_another_process_means_no_pings() -> None:
     assert Notifier.from_env(env).watchdog_interval == pytest.approx(1.0)
 
 
+@pytest.mark.realtime
 async def test_run_car_is_ready_after_its_devices_pings_while_ticking_and_says_stopping(
     tmp_path: Path,
 ) -> None:
@@ -90,9 +112,15 @@ async def test_run_car_is_ready_after_its_devices_pings_while_ticking_and_says_s
 
         # The control loop dies while the event loop runs on: the pings must stop.
         control = next(t for t in asyncio.all_tasks() if t.get_name() == "control loop")
-        before = server.count("WATCHDOG")
-        control.cancel()
-        await asyncio.sleep(0.6)  # six ping periods
+        withheld = Withheld()
+        logging.getLogger("carctl.daemon.monitor").addHandler(withheld)
+        try:
+            before = server.count("WATCHDOG")
+            control.cancel()
+            await withheld.at_least(5)  # five ping periods: the monitor said so five times
+        finally:
+            logging.getLogger("carctl.daemon.monitor").removeHandler(withheld)
+        server.drain()
         # At most the one check right after the last tick may still pass.
         assert server.count("WATCHDOG") - before <= 1
 

@@ -6,6 +6,7 @@ import io
 import socket
 
 import numpy as np
+import pytest
 
 from carctl.clock import MonotonicClock
 from carctl.config import Config, GamepadConfig, LidarConfig, VescConfig
@@ -15,6 +16,7 @@ from carctl.sim.fake_hokuyo import FakeHokuyo
 from carctl.sim.fake_vesc import FakeVesc, SimplePlant
 
 
+@pytest.mark.realtime
 async def test_all_devices_answer() -> None:
     clock = MonotonicClock()
     lidar = FakeHokuyo(lambda: np.full(1081, 4.0), clock)
@@ -66,6 +68,7 @@ async def test_nothing_connected_says_what_to_fix(tmp_path: object) -> None:
     assert text.count("fix:") == 3
 
 
+@pytest.mark.realtime
 async def test_vesc_fault_is_a_failure() -> None:
     clock = MonotonicClock()
     vesc = FakeVesc(SimplePlant(clock), clock)

@@ -130,6 +130,7 @@ async def wait_for(pad: Gamepad, pred: object, within: float = 1.0) -> GamepadSt
             await pad.state.next()
 
 
+@pytest.mark.realtime
 async def test_disconnect_is_published_at_once_and_pad_rediscovered() -> None:
     devices: list[ScriptedSource] = []
     config = GamepadConfig(rescan_interval=0.02)
@@ -160,13 +161,12 @@ async def test_fd_source_reads_input_event_records_from_a_pipe() -> None:
     fmt = struct.Struct("llHHi")
     records = [(1, 2, EV_KEY, 304, 1), (1, 3, EV_ABS, gp.ABS_X, -32768), (1, 4, EV_SYN, 0, 0)]
     blob = b"".join(fmt.pack(*rec) for rec in records)
-    os.write(w, blob[:30])  # a record split across reads
-    task = asyncio.ensure_future(src.read())
-    await asyncio.sleep(0.01)
+    os.write(w, blob[:30])  # a record and the start of the next: split across reads
+    assert await asyncio.wait_for(src.read(), 1.0) == [(EV_KEY, 304, 1)]
+    waiting = asyncio.ensure_future(src.read())  # nothing readable: it waits for the fd
     os.write(w, blob[30:])
-    first = await asyncio.wait_for(task, 1.0)
-    rest = [] if len(first) == 3 else await asyncio.wait_for(src.read(), 1.0)
-    assert first + rest == [(EV_KEY, 304, 1), (EV_ABS, gp.ABS_X, -32768), (EV_SYN, 0, 0)]
+    rest = await asyncio.wait_for(waiting, 1.0)
+    assert rest == [(EV_ABS, gp.ABS_X, -32768), (EV_SYN, 0, 0)]
     os.close(w)
     with pytest.raises(OSError):
         await asyncio.wait_for(src.read(), 1.0)

@@ -14,7 +14,9 @@ from carctl.hw import scip
 from carctl.hw.hokuyo import HokuyoClient
 from carctl.messages import Scan
 from carctl.sim.fake_hokuyo import FakeHokuyo, SensorSpec
+from tests.ticks import eventually
 
+pytestmark = pytest.mark.realtime  # the clients and the fake sensor on the wall clock
 HOST = "127.0.0.1"
 
 
@@ -95,8 +97,7 @@ async def test_stop_sends_qt_and_is_idempotent(fake: FakeHokuyo) -> None:
     await client.stop()
     assert not fake._laser_on
     assert not client.connected
-    await asyncio.sleep(0.05)
-    assert fake.client_count == 0
+    await eventually(lambda: fake.client_count == 0)  # the fake saw the hang-up
 
 
 async def test_reconnects_after_server_restart() -> None:
@@ -109,8 +110,7 @@ async def test_reconnects_after_server_restart() -> None:
     try:
         await next_scan(client)
         await server.stop()
-        await asyncio.sleep(0.15)
-        assert not client.connected
+        await eventually(lambda: not client.connected)  # within its 0.2 s scan timeout
         server = FakeHokuyo(lambda: np.full(1081, 3.0), clock, port=port)
         await server.start()
         scan = await next_scan(client, 2.0)
@@ -181,15 +181,17 @@ async def test_partial_reads_and_corrupt_lines() -> None:
         await send(good + scip.encode_reply(b"QT", b"00"))
         await answer_setup(reader, send, 4)
         await send(bytes(bad))
-        await asyncio.sleep(0.05)  # the client only sees scans published after it asks
+        await corrupt_seen.wait()  # the client only sees scans published after it asks
         await send(good)
         await reader.read()  # hold the link until the client leaves
 
+    corrupt_seen = asyncio.Event()
     server, port = await raw_server(script)
     client = client_for(port)
     await client.start()
     try:
         corrupt_scan = await next_scan(client, 2.0)
+        corrupt_seen.set()  # next_scan below asks before the script runs again
         clean_scan = await next_scan(client, 2.0)
     finally:
         await client.stop()
@@ -227,12 +229,10 @@ async def test_refused_md_is_retried_with_backoff() -> None:
     client = client_for(port)
     await client.start()
     try:
-        await asyncio.sleep(0.4)
+        await eventually(lambda: attempts >= 2 and "HardwareFaultError" in client.last_error)
     finally:
         await client.stop()
         server.close()
-    assert attempts >= 2
-    assert "HardwareFaultError" in client.last_error
     assert client.stats.scans == 0
 
 
@@ -338,7 +338,7 @@ async def test_client_vanishing_mid_stream_does_not_hurt_the_server(fake: FakeHo
         await c.ask(b"MD0000108001000")
         await c.reply()
         c.writer.transport.abort()
-    await asyncio.sleep(0.06)
+    await eventually(lambda: fake.client_count == 0)
     client = client_for(fake.port)
     await client.start()
     try:

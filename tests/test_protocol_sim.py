@@ -4,6 +4,7 @@ the simulated car via the fake devices on 127.0.0.1 and a pty, in real time."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 from dataclasses import dataclass
 from datetime import datetime
@@ -23,7 +24,9 @@ from carctl.sim.world import World
 from carctl.stack.fast import FastStack
 from carctl.stack.simulated import RealTimeOptions, config_for_fakes, run_protocol
 from carctl.telemetry.sink import TelemetrySink
+from tests.ticks import ControlTicks
 
+pytestmark = pytest.mark.realtime
 CFG = Config()
 
 
@@ -90,16 +93,19 @@ async def test_devices_only_serves_an_outside_controller_and_it_brakes_on_stop()
     # An outside controller: carctl's runtime as `carctl run` would start it, configured
     # with the addresses the simulator printed.
     outside = Runtime(config_for_fakes(CFG, car), _store("wf5"), clock, autodrive=True)
+    ticks = ControlTicks(outside)
     await outside.start()
     try:
         # Across a real clock a loaded machine can stall a scan past its age limit for a
         # tick; what counts is that the outside controller drove the car.
         seen: set[tuple[str, str]] = set()
-        for _ in range(1000):  # up to 10 s, until the car has gone 2 m
-            await asyncio.sleep(0.01)
+
+        def gone_2_m() -> bool:
             seen.add((outside.status.mode, outside.status.reason))
-            if world.distance > 2.0:
-                break
+            return world.distance > 2.0
+
+        with contextlib.suppress(TimeoutError):
+            await ticks.until(gone_2_m, within=10.0)
         assert world.distance > 2.0, f"{world.distance:.2f} m; modes and reasons: {seen}"
         assert "AUTONOMOUS" in {mode for mode, _ in seen}
     finally:
@@ -161,16 +167,14 @@ async def start_run(
 
 async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
     run = await start_run(CFG, seed=2, autodrive=True)
-    await asyncio.sleep(1.5)
+    ticks = ControlTicks(run.runtime)
+    await ticks.until(lambda: run.world.distance > 1.0, within=10.0)
     assert run.runtime.status.mode == "AUTONOMOUS"
     await run.car.lidar.stop()  # the sensor's server dies
-    # The bound is on the car's clock (the world's): wait 100 ms of it plus two ticks.
-    deadline = run.world.time + 0.1 + 0.02
-    for _ in range(400):  # at most 2 s of wall time
-        if run.world.time >= deadline:
-            break
-        await asyncio.sleep(0.005)
-    await asyncio.sleep(0.01)
+    # The bound is on the car's clock (the world's): 100 ms of it, then the next tick.
+    deadline = run.world.time + 0.1
+    await ticks.until(lambda: run.world.time >= deadline)
+    await ticks.wait(1)
     assert run.runtime.status.mode == "LOCKED" and "LiDAR" in run.runtime.status.reason
     assert run.car.vesc.demand.mode == "brake"
     await run.finish()
@@ -188,25 +192,25 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
     match = re.search(r"HUD: (http://127\.0\.0\.1:\d+)/#token=(\S+)", out.getvalue())
     assert match, out.getvalue()
     base, token = match.group(1), match.group(2)
+    ticks = ControlTicks(runtime)
     try:
         async with aiohttp.ClientSession() as http:
             async with http.get(base + "/") as page:
                 assert page.status == 200
-            await asyncio.sleep(0.5)
+            await ticks.wait(50)  # half a second of ticks: nobody holds, the car stands
             assert runtime.status.mode == "LOCKED" and world.distance < 0.05
             async with http.ws_connect(base + "/ws", headers={"Origin": base}) as ws:
-                for _ in range(40):  # hold for 2 s
-                    await ws.send_json({"type": "deadman", "held": True, "token": token})
-                    await asyncio.sleep(0.05)
+                async with asyncio.timeout(10.0):
+                    while world.distance <= 1.0:  # hold: a browser beats at 20 Hz
+                        await ws.send_json({"type": "deadman", "held": True, "token": token})
+                        await asyncio.sleep(0.05)
                 assert runtime.status.mode == "AUTONOMOUS", runtime.status
-                assert world.distance > 1.0
                 await ws.send_json({"type": "deadman", "held": False, "token": token})
-                await asyncio.sleep(0.05)
-                released = world.time + 0.03  # a few ticks on the car's (the world's) clock
-                for _ in range(400):
-                    if world.time >= released:
-                        break
-                    await asyncio.sleep(0.005)
+                await ws.send_json({"type": "ping"})
+                async with asyncio.timeout(3.0):  # messages are handled in order
+                    while (await ws.receive_json())["type"] != "pong":
+                        pass
+                await ticks.wait(2)  # the release reached the server: the next tick brakes
                 assert runtime.status.mode == "LOCKED"
                 assert run.car.vesc.demand.mode == "brake"
     finally:

@@ -10,8 +10,10 @@ from __future__ import annotations
 import asyncio
 import io
 import json
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -33,25 +35,29 @@ from carctl.sim.runner import Referee
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 from carctl.stack.simulated import RealTimeOptions, run_protocol
+from tests.ticks import ControlTicks
 
 CFG = Config()
 
 
-async def _record_protocol_run(path: Path, seconds: float = 3.0) -> None:
-    """Drive the simulated car in real time, recording; max_speed changes half-way."""
+async def _record_protocol_run(path: Path, ticks: int = 300) -> None:
+    """Drive the simulated car in real time, recording, for ``ticks`` control ticks (3 s);
+    max_speed changes half-way."""
     world = World(load_track("seed"), CFG, seed=0)
     referee = Referee(world, 5, track_name="seed", driver_name="wf5")
     stop = asyncio.Event()
     store = ParamStore()
+    tasks: list[asyncio.Task[None]] = []
 
-    async def script() -> None:
-        await asyncio.sleep(seconds / 2)
+    async def script(control: ControlTicks) -> None:
+        await control.wait(ticks // 2)
         store.set("max_speed", 4.0, "test")
-        await asyncio.sleep(seconds / 2)
+        await control.wait(ticks // 2)
         stop.set()
 
     def ready(car: SimulatedCar, runtime: Runtime | None) -> None:
-        asyncio.get_running_loop().create_task(script())
+        assert runtime is not None
+        tasks.append(asyncio.get_running_loop().create_task(script(ControlTicks(runtime))))
 
     await run_protocol(
         world,
@@ -69,6 +75,7 @@ def protocol_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+@pytest.mark.realtime
 def test_protocol_recording_replays_exactly(protocol_recording: Path) -> None:
     rec = read_recording(protocol_recording)
     assert rec.complete and rec.problem == ""
@@ -88,6 +95,7 @@ def test_protocol_recording_replays_exactly(protocol_recording: Path) -> None:
     assert report.steering.max_abs == 0.0 and report.speed.max_abs == 0.0
 
 
+@pytest.mark.realtime
 def test_changed_parameter_shows_deltas(protocol_recording: Path) -> None:
     rec = read_recording(protocol_recording)
     report = replay(rec, CFG.car, {"max_speed": 1.0})
@@ -100,6 +108,7 @@ def test_changed_parameter_shows_deltas(protocol_recording: Path) -> None:
     assert data["identical"] is False and data["speed"]["max_abs"] == report.speed.max_abs
 
 
+@pytest.mark.realtime
 def test_recording_opens_with_the_mcap_reader_as_foxglove_laserscan(
     protocol_recording: Path,
 ) -> None:
@@ -123,6 +132,7 @@ def test_recording_opens_with_the_mcap_reader_as_foxglove_laserscan(
         assert scan["timestamp"]["sec"] * 10**9 + scan["timestamp"]["nsec"] == message.log_time
 
 
+@pytest.mark.realtime
 def test_truncated_recording_reads_partially_and_replays(
     protocol_recording: Path, tmp_path: Path
 ) -> None:
@@ -162,6 +172,14 @@ def test_recording_left_open_is_read_up_to_its_last_flush(tmp_path: Path) -> Non
     """What a crash leaves: flushed chunks, no summary. Reading it must not need a close."""
     path = tmp_path / "open.mcap"
     rec = McapRecorder(path, flush_interval=0.05, poll=0.01)
+    flushed, flush = threading.Event(), rec._flush
+
+    def flush_and_tell(writer: Any) -> None:
+        flush(writer)
+        if rec.stats.written == 11:
+            flushed.set()
+
+    rec._flush = flush_and_tell  # type: ignore[method-assign]
     try:
         rec.put(schemas.PARAMS, 0.0, schemas.encode_params("snapshot", {}), droppable=False)
         for i in range(5):
@@ -171,17 +189,9 @@ def test_recording_left_open_is_read_up_to_its_last_flush(tmp_path: Path) -> Non
                 ((schemas.SCAN, schemas.encode_scan(scan, i + 1)), (schemas.DRIVER, out)),
                 scan.stamp,
             )
-        deadline = time.monotonic() + 5.0
-        got = None
-        while time.monotonic() < deadline:
-            try:
-                got = read_recording(path)
-            except RecordingError:  # created, nothing flushed yet
-                got = None
-            if got is not None and len(got.steps) == 5:
-                break
-            time.sleep(0.05)
-        assert got is not None and len(got.steps) == 5
+        assert flushed.wait(5.0), rec.stats  # the writer thread flushed all 11 messages
+        got = read_recording(path)
+        assert len(got.steps) == 5
         assert not got.complete and "not closed cleanly" in got.problem
         step = got.steps[0]
         assert np.isinf(step.scan.ranges[3]) and np.isnan(step.scan.ranges[7])
@@ -294,6 +304,7 @@ def _short_recording(path: Path, scans: int = 20) -> None:
     recorder.close()
 
 
+@pytest.mark.realtime
 def test_realtime_replay_with_hud(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "short.mcap"
     _short_recording(path)

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import asyncio
 import io
-from collections.abc import Callable
 from pathlib import Path
 
 import aiohttp
+import pytest
 
 from carctl.clock import MonotonicClock
 from carctl.config import Config
@@ -23,16 +23,17 @@ from carctl.sim.track import load_track
 from carctl.sim.world import World
 from carctl.stack.car import run_car
 from carctl.stack.simulated import config_for_fakes
+from tests.ticks import ControlTicks
 
 VIEW = 314  # the Xbox "view" button, the default gamepad.record_button
 
 
-async def eventually(cond: Callable[[], bool]) -> None:
-    async with asyncio.timeout(10.0):
-        while not cond():  # noqa: ASYNC110 - state of another task, polled
-            await asyncio.sleep(0.01)
+def view_held(rt: Runtime) -> bool:
+    state = rt.gamepad.latest
+    return state is not None and state.pressed("view")
 
 
+@pytest.mark.realtime
 async def test_run_records_from_cli_gamepad_and_hud(tmp_path: Path) -> None:
     base = Config.model_validate(
         {"paths": {"data_dir": str(tmp_path)}, "web": {"port": 0, "token": "run-token-1234"}}
@@ -62,17 +63,18 @@ async def test_run_records_from_cli_gamepad_and_hud(tmp_path: Path) -> None:
             )
         )
         rt = await asyncio.wait_for(ready, 20.0)
+        ticks = ControlTicks(rt)
         assert rt.recorder.recording and f"Recording: {cli_file}" in out.getvalue()
-        await eventually(lambda: rt.core.scan_steps > 30)
+        await ticks.until(lambda: rt.core.scan_steps > 30, within=10.0)
         pad_src.push((EV_KEY, VIEW, 1))  # toggles: the CLI's recording stops
-        await eventually(lambda: not rt.recorder.recording)
+        await ticks.until(lambda: not rt.recorder.recording)
         pad_src.push((EV_KEY, VIEW, 0))
-        await asyncio.sleep(0.05)
+        await ticks.until(lambda: not view_held(rt))  # released before the next press
         pad_src.push((EV_KEY, VIEW, 1))  # and a new one starts under data_dir
-        await eventually(lambda: rt.recorder.recording)
+        await ticks.until(lambda: rt.recorder.recording)
         pad_src.push((EV_KEY, VIEW, 0))
         steps = rt.core.scan_steps
-        await eventually(lambda: rt.core.scan_steps > steps + 20)
+        await ticks.until(lambda: rt.core.scan_steps > steps + 20, within=10.0)
 
         hud = next(line for line in out.getvalue().splitlines() if line.startswith("HUD: "))
         origin = hud.removeprefix("HUD: ").split("/#")[0]

@@ -10,10 +10,14 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import aiohttp
+import pytest
 
 from tests.notify_server import NotifyServer
+
+pytestmark = pytest.mark.realtime
 
 
 def _read_until(proc: subprocess.Popen[str], prefix: str, timeout: float = 20.0) -> str:
@@ -66,7 +70,10 @@ def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
         )  # fmt: skip
         hud = _read_until(run, "HUD: ")
         assert hud.startswith("http://127.0.0.1:")
-        time.sleep(2.0)  # connected, streaming, polling; nobody holds a dead-man
+        # Connected, streaming, polling; nobody holds a dead-man: 40 rows of the HUD's
+        # telemetry (2 s at its 20 Hz), at least one of them ready to drive.
+        rows_seen = asyncio.run(_telemetry(hud.split("/#")[0], 40))
+        assert any(r["Safety"].startswith("ready") for r in rows_seen)
         run.send_signal(signal.SIGTERM)
         assert run.wait(timeout=10) == 0
         lines = csv.read_text().splitlines()
@@ -82,6 +89,23 @@ def test_carctl_run_connects_to_the_simulated_car_holds_it_and_stops_cleanly(
     assert sim.returncode == 0
 
 
+async def _telemetry(hud: str, n: int) -> list[dict[str, Any]]:
+    """The next ``n`` telemetry rows the HUD streams (it needs no token to watch)."""
+    rows: list[dict[str, Any]] = []
+    async with (
+        asyncio.timeout(30.0),
+        aiohttp.ClientSession() as http,
+        http.ws_connect(hud + "/ws", headers={"Origin": hud}) as ws,
+    ):
+        async for msg in ws:
+            data = msg.json()
+            if data.get("type") == "telemetry":
+                rows.append(data["row"])
+                if len(rows) >= n:
+                    break
+    return rows
+
+
 async def _ready_then_hold_to_drive(hud: str, token: str, server: NotifyServer) -> list[str]:
     """Wait for READY and pings, then drive by the HUD's hold-to-drive as an operator
     would: hold, watch the HUD's own telemetry, and if a fault latched (a loaded machine
@@ -95,12 +119,21 @@ async def _ready_then_hold_to_drive(hud: str, token: str, server: NotifyServer) 
         aiohttp.ClientSession() as http,
         http.ws_connect(hud + "/ws", headers={"Origin": hud}) as ws,
     ):
+        row = asyncio.Event()
 
         async def watch() -> None:
             async for msg in ws:
                 data = msg.json()
                 if data.get("type") == "telemetry":
                     seen.append(str(data["row"].get("DriveMode")))
+                    row.set()
+
+        async def rows(k: int) -> None:
+            target = len(seen) + k
+            async with asyncio.timeout(5.0):
+                while len(seen) < target:
+                    row.clear()
+                    await row.wait()
 
         watcher = asyncio.create_task(watch())
         try:
@@ -115,7 +148,7 @@ async def _ready_then_hold_to_drive(hud: str, token: str, server: NotifyServer) 
                 await ws.send_json({"type": "deadman", "token": token, "held": False})
                 if driven >= 20:
                     break
-                await asyncio.sleep(0.3)  # let go before pressing again
+                await rows(6)  # let go before pressing again: 6 rows at 20 Hz (0.3 s)
         finally:
             watcher.cancel()
     return seen

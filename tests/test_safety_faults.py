@@ -22,6 +22,7 @@ from carctl.pipeline.base import VehicleEstimate
 from carctl.runtime.control import CONTROL_DT
 from tests.safety_rig import JITTER, Rig, base_config, record
 
+pytestmark = pytest.mark.realtime  # the whole stack against the simulated car in real time
 SCAN_AGE = 0.1
 VESC_AGE = 0.2
 
@@ -56,7 +57,7 @@ async def test_hud_heartbeat_stop_brakes_at_expiry(tmp_path: Path) -> None:
         async def browser() -> None:
             while beating:
                 hb.beat("browser", rig.clock.now())
-                await asyncio.sleep(0.05)
+                await rig.clock.sleep(0.05)  # a browser's 20 Hz, on the car's clock
 
         await rig.until(lambda: rig.rt.status.reason.startswith("ready"))
         task = asyncio.create_task(browser())
@@ -94,10 +95,10 @@ async def test_lidar_faults_brake_within_the_scan_age(
         assert "LiDAR" in rig.brake_fault
         if fault == "killed":
             await stopping
-            await asyncio.sleep(0.3)
-            await lidar.start()  # the sensor comes back on the same address
+            await rig.ticks(30)  # the sensor stays away for 30 control ticks
+            await lidar.start()  # and comes back on the same address
         else:
-            await asyncio.sleep(0.3)
+            await rig.ticks(30)
             monkeypatch.undo()
         await recovers(rig)
 
@@ -112,7 +113,7 @@ async def test_vesc_pty_closed_brakes_and_recovers(tmp_path: Path) -> None:
         assert seconds <= VESC_AGE + CONTROL_DT + JITTER
         assert not rig.drove_stale(mark[0], SCAN_AGE, VESC_AGE)
         assert "VESC" in rig.brake_fault
-        await asyncio.sleep(0.2)
+        await rig.ticks(20)
         await rig.car.vesc.start()  # replugged: the link points at the new pty
         await rig.until(lambda: rig.rt.vesc.connected)
         await recovers(rig)
@@ -145,10 +146,10 @@ async def test_gamepad_enodev_while_held_brakes_and_latches(tmp_path: Path) -> N
         record("Gamepad ENODEV while held", seconds, ticks, "from the removal")
         assert ticks == 1
         assert rig.brake_fault.startswith("gamepad lost")
-        await rig.stays_braked(0.3)
+        await rig.stays_braked(30)
         rig.plug_in()  # the pad comes back: ready, but nothing held
         await rig.until(lambda: rig.rt.gamepad.connected)
-        await rig.stays_braked(0.2)
+        await rig.stays_braked(20)
         await rig.resume("rb")
 
 
@@ -164,12 +165,12 @@ async def test_battery_sag_below_cut_off(tmp_path: Path) -> None:
         await rig.until(lambda: rig.rt.supervisor.battery.cutoff)
         await rig.press("rb")
         await rig.until(lambda: rig.rt.status.reason == "battery at cut-off: autonomous refused")
-        await asyncio.sleep(0.2)
+        await rig.ticks(20)
         assert not rig.moved_after_brake()
         rig.button("rb", False)
         rig.throttle(1.0)
         await rig.resume("lb")
-        await asyncio.sleep(0.6)
+        await rig.ticks(60)
         since = [s.speed for s in rig.sent if s.tick >= rig.braked_tick]
         assert 0.0 < max(since) <= config.safety.crawl_speed + 1e-6
 

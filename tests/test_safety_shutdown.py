@@ -8,6 +8,7 @@ import asyncio
 import io
 import os
 import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -25,6 +26,7 @@ from tests.safety_rig import JITTER, Rig, record
 SHUTDOWN_BUDGET = 0.2
 
 
+@pytest.mark.realtime
 async def test_sigterm_at_full_speed_brakes_first_then_stops_within_200_ms(
     tmp_path: Path,
 ) -> None:
@@ -42,10 +44,15 @@ async def test_sigterm_at_full_speed_brakes_first_then_stops_within_200_ms(
         rig.watch(rig.runtime)
         await rig.drive(speed=3.5)  # the seed track's first straight tops out near 4 m/s
         mark = rig.mark()
+        # The budget is the process's real time (time.monotonic), not the simulated world's
+        # clock the car's software runs on, which pauses when this machine stalls.
+        signalled = time.monotonic()
         os.kill(os.getpid(), signal.SIGTERM)
         assert await task == 0
-        done = rig.clock.now() - mark[0]
-        seconds, _ = await rig.brake_after(mark)
+        done = time.monotonic() - signalled
+        await rig.brake_after(mark)
+        brake = next(s for s in rig.sent if s.tick == rig.braked_tick and s.braking)
+        seconds = brake.mono - signalled
         record(
             "SIGTERM at full speed", seconds, None, f"devices stopped after {done * 1000:.0f} ms"
         )

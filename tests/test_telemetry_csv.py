@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -179,7 +178,7 @@ def test_unwritable_data_dir_is_reported_not_raised(tmp_path: Path) -> None:
 
 CHILD = textwrap.dedent(
     """
-    import sys, time
+    import sys
     from datetime import datetime
     from pathlib import Path
     from carctl.telemetry import CsvLog, TelemetryFrame, TelemetryStats
@@ -194,8 +193,8 @@ CHILD = textwrap.dedent(
                                               max_speed=9.0, steering=0.1, erpm=1.0,
                                               drive_mode="AUTONOMOUS; x")))
         i += 1
-        if i % 50 == 0:
-            time.sleep(0.001)
+        if i % 50 == 0:  # tell the test how far the file has got
+            print(log.status.path.stat().st_size, flush=True)
     """
 )
 
@@ -207,9 +206,9 @@ def test_kill_9_leaves_a_parseable_file(tmp_path: Path) -> None:
     try:
         assert child.stdout is not None
         path = Path(child.stdout.readline().strip())
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and path.stat().st_size < 300_000:
-            time.sleep(0.02)
+        for line in child.stdout:  # until the child has written 300 KB, then kill it
+            if int(line) >= 300_000:
+                break
     finally:
         child.send_signal(signal.SIGKILL)
         child.wait()

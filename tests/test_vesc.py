@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 import pytest
@@ -18,6 +18,7 @@ from carctl.hw import vesc_codec as codec
 from carctl.hw.vesc import VescClient, VescState
 from carctl.messages import MotorCommand
 from carctl.sim.fake_vesc import Battery, FakeVesc, MotorDemand, PlantReadings, SimplePlant
+from tests.ticks import eventually
 
 FW5 = codec.FirmwareVersion(5, 3, "FOCBOX")
 
@@ -402,22 +403,35 @@ def test_battery_sags_under_load_and_falls_with_use() -> None:
 
 
 class RecordingPlant:
-    """A plant that remembers every demand (for command and timeout tests)."""
+    """A plant that remembers every demand (for command and timeout tests).
+
+    The fake calls it for every command it takes and on every tick of its own simulation
+    (``readings``, where it also decides its timeout): :meth:`until` looks again at each."""
 
     def __init__(self) -> None:
         self.demands: list[MotorDemand] = []
         self.servos: list[float] = []
         self.erpm = 0.0
         self.current = 0.0
+        self._called = asyncio.Event()
 
     def apply(self, demand: MotorDemand) -> None:
         self.demands.append(demand)
+        self._called.set()
 
     def set_servo(self, position: float) -> None:
         self.servos.append(position)
+        self._called.set()
 
     def readings(self) -> PlantReadings:
+        self._called.set()
         return PlantReadings(self.erpm, self.current)
+
+    async def until(self, pred: Callable[[], bool], within: float = 2.0) -> None:
+        async with asyncio.timeout(within):
+            while not pred():
+                self._called.clear()
+                await self._called.wait()
 
 
 # --- client against the fake ----------------------------------------------------------------
@@ -443,6 +457,7 @@ async def plant_and_fake() -> AsyncIterator[tuple[RecordingPlant, FakeVesc]]:
     await fake.stop()
 
 
+@pytest.mark.realtime
 async def test_state_and_commands(plant_and_fake: tuple[RecordingPlant, FakeVesc]) -> None:
     plant, fake = plant_and_fake
     plant.erpm, plant.current = 6930.0, 10.0
@@ -456,7 +471,7 @@ async def test_state_and_commands(plant_and_fake: tuple[RecordingPlant, FakeVesc
         assert 10.0 < state.v_in <= 12.6 and state.fault == 0
         assert client.send(MotorCommand(servo=0.25, erpm=4614))
         assert client.send(MotorCommand(servo=0.75, brake_current=12.5))
-        await asyncio.sleep(0.05)
+        await plant.until(lambda: plant.servos[-1:] == [0.75])
     finally:
         await client.close()
         await client.close()
@@ -464,21 +479,22 @@ async def test_state_and_commands(plant_and_fake: tuple[RecordingPlant, FakeVesc
     assert plant.servos[-2:] == [0.25, 0.75]
 
 
+@pytest.mark.realtime
 async def test_polls_at_least_20_hz(plant_and_fake: tuple[RecordingPlant, FakeVesc]) -> None:
     _, fake = plant_and_fake
     client = make_client(fake.port, poll_rate=50.0)
     await client.start()
     try:
         s0 = await first_state(client)
-        await asyncio.sleep(0.3)
-        assert client.latest is not None
-        n = client.stats.states
-        elapsed = client.latest.stamp - s0.stamp
+        for _ in range(10):  # ten newer states (more if one came while this one woke)
+            last = await first_state(client)
+        elapsed = last.stamp - s0.stamp
     finally:
         await client.close()
-    assert (n - 1) / elapsed >= 20.0
+    assert 10 / elapsed >= 20.0
 
 
+@pytest.mark.realtime
 async def test_firmware_timeout_brakes_and_alive_resets_it(
     plant_and_fake: tuple[RecordingPlant, FakeVesc],
 ) -> None:
@@ -488,31 +504,35 @@ async def test_firmware_timeout_brakes_and_alive_resets_it(
     try:
         await first_state(client)
         client.send(MotorCommand(servo=0.5, erpm=3000))
-        for _ in range(5):  # ALIVE keeps the demand beyond the timeout
-            await asyncio.sleep(0.05)
+        clock = MonotonicClock()
+        for _ in range(5):  # ALIVE every 50 ms keeps the demand beyond the 150 ms timeout
+            await clock.sleep(0.05)
             assert client.send_alive()
+            last_alive = clock.now()
         assert not fake.timed_out and plant.demands[-1] == MotorDemand("rpm", 3000)
-        await asyncio.sleep(0.25)  # silence (GET_VALUES and servo don't count)
-        assert fake.timed_out
+        await plant.until(lambda: fake.timed_out)  # GET_VALUES and servo don't count
+        assert clock.now() - last_alive >= 0.15  # the fake took the ALIVE after it was sent
         assert plant.demands[-1] == MotorDemand("brake", 3.0)
         client.send(MotorCommand(servo=0.5, erpm=1000))
-        await asyncio.sleep(0.03)
+        await plant.until(lambda: plant.demands[-1] == MotorDemand("rpm", 1000))
         assert not fake.timed_out
     finally:
         await client.close()
 
 
+@pytest.mark.realtime
 async def test_timeout_without_brake_current_coasts() -> None:
     plant = RecordingPlant()
     fake = FakeVesc(plant, MonotonicClock(), timeout_msec=50)
     await fake.start()
     try:
-        await asyncio.sleep(0.1)
-        assert fake.timed_out and plant.demands[-1] == MotorDemand("coast")
+        await plant.until(lambda: fake.timed_out)  # nobody ever commanded it
+        assert plant.demands[-1] == MotorDemand("coast")
     finally:
         await fake.stop()
 
 
+@pytest.mark.realtime
 async def test_battery_sags_in_get_values() -> None:
     clock = MonotonicClock()
     plant = SimplePlant(clock)
@@ -522,10 +542,9 @@ async def test_battery_sags_in_get_values() -> None:
     await client.start()
     try:
         rest = await first_state(client)
-        for _ in range(10):
+        for _ in range(10):  # a command after each reading, as the control loop does
             client.send(MotorCommand(servo=0.5, erpm=30000))
-            await asyncio.sleep(0.02)
-        loaded = client.latest
+            loaded = await first_state(client)
     finally:
         await client.close()
         await fake.stop()
@@ -535,6 +554,7 @@ async def test_battery_sags_in_get_values() -> None:
     assert loaded.tachometer > 0 and loaded.amp_hours > 0
 
 
+@pytest.mark.realtime
 async def test_legacy_firmware_uses_its_ids() -> None:
     plant = RecordingPlant()
     fake = FakeVesc(plant, MonotonicClock(), firmware=codec.FirmwareVersion(2, 18))
@@ -546,7 +566,7 @@ async def test_legacy_firmware_uses_its_ids() -> None:
         state = await first_state(client)
         assert state.erpm == -500
         client.send(MotorCommand(servo=0.6, erpm=100))
-        await asyncio.sleep(0.05)
+        await plant.until(lambda: plant.servos != [])
     finally:
         await client.close()
         await fake.stop()
@@ -554,6 +574,7 @@ async def test_legacy_firmware_uses_its_ids() -> None:
     assert fake.stats.unknown == 0
 
 
+@pytest.mark.realtime
 async def test_future_firmware_with_longer_replies() -> None:
     fake = FakeVesc(
         RecordingPlant(),
@@ -572,6 +593,7 @@ async def test_future_firmware_with_longer_replies() -> None:
         await fake.stop()
 
 
+@pytest.mark.realtime
 async def test_unsupported_firmware_is_reported_not_driven() -> None:
     plant = RecordingPlant()
     fake = FakeVesc(plant, MonotonicClock(), firmware=codec.FirmwareVersion(5, 3))
@@ -580,9 +602,8 @@ async def test_unsupported_firmware_is_reported_not_driven() -> None:
     client = make_client(fake.port)
     await client.start()
     try:
-        await asyncio.sleep(0.2)
+        await plant.until(lambda: "UnsupportedFirmware" in client.last_error)
         assert not client.connected
-        assert "UnsupportedFirmware" in client.last_error
         assert not client.send(MotorCommand(servo=0.5, erpm=1000))
     finally:
         await client.close()
@@ -590,6 +611,7 @@ async def test_unsupported_firmware_is_reported_not_driven() -> None:
     assert all(d.mode == "coast" for d in plant.demands)
 
 
+@pytest.mark.realtime
 async def test_garbage_on_the_line_is_skipped(
     plant_and_fake: tuple[RecordingPlant, FakeVesc],
 ) -> None:
@@ -600,10 +622,9 @@ async def test_garbage_on_the_line_is_skipped(
     try:
         await first_state(client)
         assert fake._master is not None
-        for _ in range(5):
+        for _ in range(5):  # junk between replies; the client reads on through it
             os.write(fake._master, b"\x02\x05junk\x03\xffnoise")
-            await asyncio.sleep(0.03)
-        state = await first_state(client)
+            state = await first_state(client)
         stats = client.decoder_stats
     finally:
         await client.close()
@@ -611,6 +632,7 @@ async def test_garbage_on_the_line_is_skipped(
     assert stats is not None and stats.garbage_bytes > 0
 
 
+@pytest.mark.realtime
 async def test_reconnects_when_the_pty_closes_and_returns(tmp_path: Path) -> None:
     link = tmp_path / "vesc"
     clock = MonotonicClock()
@@ -622,8 +644,7 @@ async def test_reconnects_when_the_pty_closes_and_returns(tmp_path: Path) -> Non
     try:
         await first_state(client)
         await fake.stop()
-        await asyncio.sleep(0.1)
-        assert not client.connected
+        await eventually(lambda: not client.connected)  # the client sees the hang-up
         assert not client.send(MotorCommand(servo=0.5, erpm=10))
         plant.erpm = 777.0
         fake = FakeVesc(plant, clock, link=link)

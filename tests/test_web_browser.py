@@ -168,6 +168,7 @@ def asks_for(request: DriveRequest | None, max_speed: float) -> bool:
     )
 
 
+@pytest.mark.realtime
 async def test_hold_to_drive_moves_the_simulated_car() -> None:
     """The whole stack as `carctl sim` runs it: simulator, runtime, safety supervisor, the
     HUD it serves, Chromium."""
