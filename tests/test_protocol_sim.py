@@ -176,7 +176,10 @@ async def test_lost_lidar_brakes_within_a_scan_age_and_a_tick() -> None:
     await ticks.until(lambda: run.world.time >= deadline)
     await ticks.wait(1)
     assert run.runtime.status.mode == "LOCKED" and "LiDAR" in run.runtime.status.reason
-    assert run.car.vesc.demand.mode == "brake"
+    # The brake frame still has to cross the pty to the fake VESC: within two more ticks.
+    braked_at = ticks.count
+    await ticks.until(lambda: run.car.vesc.demand.mode == "brake")
+    assert ticks.count - braked_at <= 2
     await run.finish()
 
 
@@ -210,9 +213,11 @@ async def test_sim_serves_the_hud_and_drives_only_while_hold_to_drive_is_held() 
                 async with asyncio.timeout(3.0):  # messages are handled in order
                     while (await ws.receive_json())["type"] != "pong":
                         pass
-                await ticks.wait(2)  # the release reached the server: the next tick brakes
+                await ticks.wait(1)  # the release reached the server: the next tick brakes
                 assert runtime.status.mode == "LOCKED"
-                assert run.car.vesc.demand.mode == "brake"
+                released_at = ticks.count  # and its frame crosses the pty within two more
+                await ticks.until(lambda: run.car.vesc.demand.mode == "brake")
+                assert ticks.count - released_at <= 2
     finally:
         await run.finish()
 
