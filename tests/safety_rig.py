@@ -152,9 +152,9 @@ class Rig:
             scan_age = now - scan.stamp if scan else float("inf")
             vesc_age = now - vesc.stamp if vesc else float("inf")
             speed = runtime.config.car.erpm_to_speed(cmd.erpm or 0.0)
-            tick = runtime.ticks
+            mono = time.monotonic()
             self.sent.append(
-                Sent(now, tick, braking, fault, scan_age, vesc_age, speed, time.monotonic())
+                Sent(now, runtime.ticks, braking, fault, scan_age, vesc_age, speed, mono)
             )
             return send(cmd)
 
