@@ -42,9 +42,20 @@ def _bench_tracks() -> list[Track]:
     return tracks
 
 
-def lidar_throughput(track: Track, n: int) -> float:
-    """Scans per second of 1081 beams, cast from poses spread along the centerline."""
-    caster = RayCaster(track.wall_segments)
+def split_segments(segments: np.ndarray, parts: int) -> np.ndarray:
+    """Each segment cut into ``parts`` collinear pieces: the same walls in ``parts`` times
+    as many segments, for the question whether ray casting's cost grows with their count."""
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    f = np.arange(parts + 1) / parts
+    a, b = seg[:, None, :2], seg[:, None, 2:]
+    pts = a + (b - a) * f[None, :, None]
+    return np.concatenate((pts[:, :-1], pts[:, 1:]), axis=2).reshape(-1, 4)
+
+
+def lidar_throughput(track: Track, n: int, segments: np.ndarray | None = None) -> float:
+    """Scans per second of 1081 beams, cast from poses spread along the centerline
+    (against ``segments``, the track's walls by default)."""
+    caster = RayCaster(track.wall_segments if segments is None else segments)
     idx = np.linspace(0, len(track.centerline) - 1, n).astype(int)
     pts = track.centerline[idx]
     nxt = track.centerline[(idx + 5) % len(track.centerline)]
@@ -75,18 +86,125 @@ def obstacle_scan(config: Config) -> Any:
     return World(track, config, obstacles=[box], seed=0).scan()
 
 
-def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
-    track = load_track("seed")
-    world = World(track, config, seed=0)
+def _stack(config: Config, track: Track, driver: str, seed: int = 0) -> tuple[World, StackPilot]:
+    world = World(track, config, seed=seed)
     store = ParamStore(LiveParams().model_copy())
     store.set("general.driver", driver)
-    pilot = StackPilot(make_driver(driver, config.car), store, Controller(config.car))
+    return world, StackPilot(make_driver(driver, config.car), store, Controller(config.car))
+
+
+def closed_loop(
+    config: Config, driver: str, laps: int, track: Track | None = None
+) -> dict[str, float]:
+    """Fast mode's real-time factor: simulated seconds per wall-clock second of stepping
+    (the world is built before the clock starts; see ``trial_startup_s`` for that)."""
+    track = track or load_track("seed")
+    world, pilot = _stack(config, track, driver)
     result = run_fast(world, pilot, laps, track_name=track.name, driver_name=driver)
     return {
         "realtime_factor": result.sim_time_s / result.wall_time_s,
         "sim_time_s": result.sim_time_s,
+        "wall_time_s": result.wall_time_s,
         "completed": result.completed,
     }
+
+
+class _Stopwatches:
+    """Wall time spent in named callables, by replacing them on their objects with timed
+    wrappers (a wrapper costs ~0.2 µs a call; nested ones are subtracted by the caller)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+
+    def wrap(self, owner: object, attr: str, label: str) -> None:
+        inner = getattr(owner, attr)
+        clock = time.perf_counter
+        seconds, calls = self.seconds, self.calls
+        seconds.setdefault(label, 0.0)
+        calls.setdefault(label, 0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                seconds[label] += clock() - t0
+                calls[label] += 1
+
+        setattr(owner, attr, timed)
+
+
+SIM_COMPONENTS = ("driver", "lidar", "vehicle", "collision", "laptimer", "control", "referee")
+"""The shares ``component_profile`` reports; "other" is the rest of the session's step."""
+
+
+def component_profile(
+    config: Config, driver: str, laps: int, track: Track | None = None
+) -> dict[str, Any]:
+    """Where a fast-mode run's wall time goes, per component: share of the stepping time
+    and milliseconds per simulated second. Timed with wrappers around each component's
+    entry point on this world (driver step, scan, vehicle sub-steps, collision check, lap
+    timer, control tick, referee), so the figures add up to the run."""
+    from carctl.sim.runner import SimSession, run_session
+
+    track = track or load_track("seed")
+    world, pilot = _stack(config, track, driver)
+    session = SimSession(world, pilot, laps, track_name=track.name, driver_name=driver)
+    watch = _Stopwatches()
+    watch.wrap(pilot.driver, "step", "driver")
+    watch.wrap(world, "scan", "lidar")
+    watch.wrap(world.vehicle, "advance", "vehicle")
+    watch.wrap(world, "collides", "collision")
+    watch.wrap(world.timer, "update", "laptimer")
+    watch.wrap(pilot.controller, "tick", "control")
+    watch.wrap(session.referee, "check", "referee")
+    t0 = time.perf_counter()
+    result = run_session(session)
+    total = time.perf_counter() - t0
+    sim_s = max(result.sim_time_s, 1e-9)
+    parts = {k: watch.seconds.get(k, 0.0) for k in SIM_COMPONENTS}
+    parts["other"] = max(0.0, total - sum(parts.values()))
+    return {
+        "wall_time_s": total,
+        "sim_time_s": result.sim_time_s,
+        "share": {k: v / total for k, v in parts.items()},
+        "ms_per_sim_s": {k: 1e3 * v / sim_s for k, v in parts.items()},
+        "calls": dict(watch.calls),
+    }
+
+
+def scaled_track(path: Path, factor: float) -> Track:
+    """A centerline track with its layout scaled by ``factor`` and its widths kept: a
+    track ``factor`` times as long with ``factor`` times the wall segments' span, for the
+    question whether ray casting's cost grows with the track."""
+    from carctl.sim.track import track_from_csv_text
+
+    rows = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        parts = [p.strip() for p in line.split(",")]
+        if not line.strip() or line.lstrip().startswith("#") or len(parts) < 4:
+            continue
+        x, y, wr, wl = (float(p) for p in parts[:4])
+        rows.append(f"{x * factor},{y * factor},{wr},{wl}")
+    name = f"{path.stem.removesuffix('_centerline')}x{factor:g}"
+    return track_from_csv_text("\n".join(rows), f"{path} scaled {factor:g}", name)
+
+
+def trial_startup_s(config: Config, track: Track, driver: str, trials: int) -> dict[str, float]:
+    """Seconds from a trial's spec to its first simulated step in a warm process (imports
+    done, track loaded): building the world, driver, pilot and session. Median of
+    ``trials``; the first trial in the process pays for caches the later ones reuse."""
+    from carctl.sim.runner import SimSession
+
+    times = []
+    for k in range(trials):
+        t0 = time.perf_counter()
+        world, pilot = _stack(config, track, driver, seed=k)
+        session = SimSession(world, pilot, 1, track_name=track.name, driver_name=driver)
+        session.step()
+        times.append(time.perf_counter() - t0)
+    return {"first_s": times[0], "median_s": float(np.median(times)), "max_s": max(times)}
 
 
 LAP_BOXES = "auto:4:0"

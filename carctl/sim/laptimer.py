@@ -2,10 +2,15 @@
 direction after passing every checkpoint in order since its last crossing.
 
 Shortcuts (a checkpoint skipped), reverse laps and wiggling back over a line never count.
+
+The gates are tested only near them: after a test the timer knows how far the nearest
+gate is, and until the car has moved that far (summed over its moves) none of its moves
+can reach a gate, so they are not tested.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from carctl.sim.track import Gate
@@ -34,6 +39,16 @@ def segment_crosses(
     return (1 if along > 0 else -1), t
 
 
+def gate_distance(x: float, y: float, gate: Gate) -> float:
+    """Distance from (x, y) to the gate's line segment."""
+    (ax, ay), (bx, by) = gate.p1, gate.p2
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 <= 0.0 else ((x - ax) * dx + (y - ay) * dy) / length2
+    t = min(1.0, max(0.0, t))
+    return math.hypot(x - (ax + t * dx), y - (ay + t * dy))
+
+
 @dataclass(frozen=True)
 class LapEvent:
     number: int
@@ -53,6 +68,8 @@ class LapTimer:
         self._lap_start: float | None = None
         self._valid = False
         self._last: tuple[float, float, float] | None = None
+        self._moved = 0.0  # m moved since the gates were last tested
+        self._clear = 0.0  # m from where they were last tested to the nearest gate
 
     @property
     def lap_started(self) -> bool:
@@ -65,6 +82,12 @@ class LapTimer:
         prev, self._last = self._last, (x, y, now)
         if prev is None:
             return None
+        self._moved += math.hypot(x - prev[0], y - prev[1])
+        if self._moved < self._clear:
+            return None  # every move since the last test stayed closer to it than a gate
+        self._moved = 0.0
+        # A nanometre less, for the rounding of the crossing test.
+        self._clear = min(gate_distance(x, y, g) for g in self.gates) - 1e-9
         event = None
         for idx, gate in enumerate(self.gates):
             d, frac = segment_crosses((prev[0], prev[1]), (x, y), gate)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ import numpy as np
 from carctl.errors import UsageError
 from carctl.messages import FloatArray
 from carctl.sim import geometry as geo
+from carctl.sim.collision import ClearanceField, SegmentGrid
 
 BUILTIN_TRACKS = {"seed": "seed-racetrack.json", "seed-racetrack": "seed-racetrack.json"}
 SAMPLE_SPACING = 0.05  # m, resolution of the internal centerline
@@ -63,7 +65,9 @@ class Track:
     license: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
-    @property
+    # Derived data is computed once per track (cached on the instance, which is frozen):
+    # fast mode asks for it every simulated second, and a batch of runs shares it.
+    @cached_property
     def length(self) -> float:
         return geo.loop_length(self.centerline)
 
@@ -72,11 +76,30 @@ class Track:
         out: FloatArray = self.width_left + self.width_right
         return out
 
-    @property
+    @cached_property
     def wall_segments(self) -> FloatArray:
-        return np.vstack(
+        segs = np.vstack(
             (geo.polyline_segments(self.left_wall), geo.polyline_segments(self.right_wall))
         )
+        segs.flags.writeable = False
+        return segs
+
+    @cached_property
+    def wall_grid(self) -> SegmentGrid:
+        """The walls bucketed for the footprint's exact test."""
+        return SegmentGrid(self.wall_segments)
+
+    @cached_property
+    def wall_clearance(self) -> ClearanceField:
+        """Lower bounds of the distance to the walls (tiles built as the car gets there)."""
+        return ClearanceField(self.wall_segments)
+
+    @cached_property
+    def tangents(self) -> FloatArray:
+        """Unit tangents of the centerline."""
+        t = geo.tangents(self.centerline)
+        t.flags.writeable = False
+        return t
 
     @property
     def s(self) -> FloatArray:
@@ -86,7 +109,7 @@ class Track:
         """Centerline point and unit tangent at arc length ``s`` (wraps around)."""
         n = len(self.centerline)
         i = round((s % self.length) / self.length * n) % n
-        return self.centerline[i], geo.tangents(self.centerline)[i]
+        return self.centerline[i], self.tangents[i].copy()
 
     def start_pose(self) -> Pose:
         p, t = self.point_at(-START_BEFORE_LINE)
@@ -94,7 +117,7 @@ class Track:
 
     def gates(self, n_checkpoints: int = N_CHECKPOINTS) -> list[Gate]:
         """Start/finish line (index 0) then ``n_checkpoints`` checkpoints in driving order."""
-        tang = geo.tangents(self.centerline)
+        tang = self.tangents
         n = len(self.centerline)
         out = []
         for k in range(n_checkpoints + 1):
@@ -117,7 +140,7 @@ class Track:
         """Arc length of the nearest centerline sample and the signed lateral offset."""
         d = self.centerline - np.array([x, y])
         i = int(np.argmin(np.einsum("ij,ij->i", d, d)))
-        t = geo.tangents(self.centerline)[i]
+        t = self.tangents[i]
         lateral = float(-d[i, 0] * -t[1] + -d[i, 1] * t[0])
         return float(i * self.length / len(self.centerline)), lateral
 
@@ -210,7 +233,7 @@ def _from_walls(data: dict[str, Any], source: str, name: str) -> Track:
     )
 
 
-def _from_centerline_csv(text: str, source: str, name: str) -> Track:
+def track_from_csv_text(text: str, source: str, name: str) -> Track:
     rows = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
@@ -287,5 +310,5 @@ def load_track(spec: str | Path | None) -> Track:
             raise TrackError(source, "", "expected a JSON object with inner/outer/centerline")
         return _from_walls(data, source, name)
     if path.suffix.lower() in {".csv", ".txt"}:
-        return _from_centerline_csv(text, source, name)
+        return track_from_csv_text(text, source, name)
     raise TrackError(source, "", "unknown track format (expected .json walls or .csv centerline)")

@@ -40,7 +40,14 @@ class VehicleState:
 
 
 class Vehicle:
-    """The simulated car's dynamics, stepped by the simulator at ``physics_dt``."""
+    """The simulated car's dynamics, stepped by the simulator at ``physics_dt``.
+
+    :meth:`advance` runs many sub-steps in one call with the state in local floats: the
+    model's constants are read once per call, not once per 2 ms step, and what depends only
+    on the demand (its target speed) or the wheel angle (the kinematic slip angle) is
+    computed when that changes. Every sub-step does the same floating-point operations in
+    the same order as a plain step would, so the trajectory is the same to the bit.
+    """
 
     def __init__(self, car: CarConfig, sim: SimConfig, mu: float | None = None) -> None:
         self.car = car
@@ -55,6 +62,7 @@ class Vehicle:
         self._drive = MotorDemand("brake", 0.0)
         self._servo = car.servo_center
         self.time = 0.0
+        self._k = _Constants.of(car, sim, self._lf, self._lr, self._fz_f, self._fz_r)
 
     def reset(self, x: float, y: float, yaw: float) -> None:
         self.state = VehicleState(x=x, y=y, yaw=yaw)
@@ -87,94 +95,204 @@ class Vehicle:
     def servo(self) -> float:
         return self._servo
 
-    def _longitudinal_demand(self, vx: float) -> float:
-        """Acceleration the drivetrain asks of the tyres (before the friction limit)."""
-        sim, car, d = self.sim, self.car, self._drive
-        if d.mode == "rpm":
-            target = car.erpm_to_speed(max(-car.max_erpm, min(car.max_erpm, d.value)))
-            a = sim.speed_loop_gain * (target - vx)
-            brake_max = car.max_brake_current * sim.brake_decel_per_amp
-            return max(-brake_max, min(sim.motor_accel_max, a))
-        if d.mode == "current":  # motor torque: same amperes-to-force constant as braking
-            a = d.value * sim.brake_decel_per_amp
-            return max(-sim.motor_accel_max, min(sim.motor_accel_max, a))
-        decel = max(0.0, d.value) * sim.brake_decel_per_amp if d.mode == "brake" else 0.0
-        if abs(vx) < 1e-3:
-            return -vx / max(sim.physics_dt, 1e-6)
-        return -math.copysign(min(decel, abs(vx) / sim.physics_dt), vx)
-
     def step(self, dt: float) -> None:
-        """Advance by ``dt`` seconds (semi-implicit Euler)."""
-        self.time += dt
-        while self._pending and self._pending[0][0] <= self.time + 1e-12:
-            _, drive, servo = self._pending.popleft()
-            if drive is not None:
-                self._drive = drive
-            if servo is not None:
-                self._servo = servo
-        s, car, sim, mu = self.state, self.car, self.sim, self.mu
-        m = car.mass
-        # Steering servo: rate-limited toward the commanded angle.
-        target_delta = car.servo_to_steering(self._servo)
-        max_step = sim.servo_rate * dt
-        s.steering += max(-max_step, min(max_step, target_delta - s.steering))
-        delta = s.steering
+        """Advance by ``dt`` seconds (one semi-implicit Euler step)."""
+        self.advance(1, dt)
 
-        a_dem = self._longitudinal_demand(s.vx)
-        # Longitudinal load transfer from the last step's acceleration.
-        shift = m * s.ax * sim.tyres.cg_height / car.wheelbase
-        fz_f = max(0.05 * self._fz_f, self._fz_f - shift)
-        fz_r = max(0.05 * self._fz_r, self._fz_r + shift)
-        # 4WD: drive force split by axle load, each capped by its friction circle.
-        fx_f = a_dem * m * fz_f / (fz_f + fz_r)
-        fx_r = a_dem * m * fz_r / (fz_f + fz_r)
-        cap_f, cap_r = mu * fz_f, mu * sim.tyres.rear_grip * fz_r
-        fx_f = max(-cap_f, min(cap_f, fx_f))
-        fx_r = max(-cap_r, min(cap_r, fx_r))
-        resist = sim.rolling_resistance * math.tanh(s.vx / 0.05) + sim.drag * s.vx * abs(s.vx)
+    def advance(self, n: int, dt: float) -> None:
+        """Advance by ``n`` semi-implicit Euler steps of ``dt`` seconds each."""
+        k, mu, pending = self._k, self.mu, self._pending
+        s = self.state
+        x, y, yaw, vx, vy, r = s.x, s.y, s.yaw, s.vx, s.vy, s.yaw_rate
+        steering, sliding, ax_last = s.steering, s.sliding, s.ax
+        t = self.time
+        demand = _Demand.of(self._drive, k)
+        target_delta = self.car.servo_to_steering(self._servo)
+        max_step = k.servo_rate * dt
+        cap_r_share = mu * k.rear_grip
+        kin_delta = math.nan  # the wheel angle the kinematic terms below were computed for
+        tan_d = cos_beta = vy_share = cd = sd = 0.0
+        wheelbase, lf, lr, m = k.wheelbase, k.lf, k.lr, k.mass
+        for _ in range(n):
+            t += dt
+            if pending and pending[0][0] <= t + 1e-12:
+                while pending and pending[0][0] <= t + 1e-12:
+                    _, drive, servo = pending.popleft()
+                    if drive is not None:
+                        self._drive = drive
+                    if servo is not None:
+                        self._servo = servo
+                demand = _Demand.of(self._drive, k)
+                target_delta = self.car.servo_to_steering(self._servo)
+            # Steering servo: rate-limited toward the commanded angle.
+            # The builtins' min/max written out, with their exact semantics (min(a, b) is
+            # b if b < a else a): a call each costs more than the arithmetic here.
+            gap = target_delta - steering
+            gap = gap if gap < max_step else max_step
+            steering += gap if gap > -max_step else -max_step
+            delta = steering
 
-        vx_abs = abs(s.vx)
-        blend_lo = sim.tyres.kinematic_below
-        # Blend on the total speed: a car sliding sideways is not slow.
-        w = min(1.0, max(0.0, (math.hypot(s.vx, s.vy) - blend_lo) / blend_lo))
-        sliding = False
-        if w > 0.0:
-            lf, lr = self._lf, self._lr
-            vxs = max(vx_abs, 0.1)
-            alpha_f = delta - math.atan2(s.vy + lf * s.yaw_rate, vxs)
-            alpha_r = -math.atan2(s.vy - lr * s.yaw_rate, vxs)
-            fy_f, sat_f = _lateral_force(
-                sim.tyres.cornering_stiffness_front * fz_f, alpha_f, cap_f, fx_f
-            )
-            fy_r, sat_r = _lateral_force(
-                sim.tyres.cornering_stiffness_rear * fz_r, alpha_r, cap_r, fx_r
-            )
-            sliding = sat_f or sat_r
-            cd, sd = math.cos(delta), math.sin(delta)
-            ax = (fx_f * cd - fy_f * sd + fx_r) / m - resist + s.vy * s.yaw_rate
-            ay = (fx_f * sd + fy_f * cd + fy_r) / m - s.vx * s.yaw_rate
-            r_dot = (lf * (fx_f * sd + fy_f * cd) - lr * fy_r) / sim.tyres.yaw_inertia
-            vy_dyn = s.vy + ay * dt
-            r_dyn = s.yaw_rate + r_dot * dt
-        else:
-            ax = (fx_f + fx_r) / m - resist
-            vy_dyn = r_dyn = 0.0
-        vx_new = s.vx + ax * dt
-        if s.vx != 0.0 and vx_new * s.vx < 0.0 and self._drive.mode in ("brake", "coast"):
-            vx_new = 0.0  # brakes stop the car, they do not reverse it
-        # Kinematic bicycle: no slip, yaw rate from geometry.
-        beta = math.atan(self._lr * math.tan(delta) / car.wheelbase)
-        r_kin = vx_new * math.cos(beta) * math.tan(delta) / car.wheelbase
-        vy_kin = vx_new * math.tan(beta)
-        s.vy = w * vy_dyn + (1.0 - w) * vy_kin
-        s.yaw_rate = w * r_dyn + (1.0 - w) * r_kin
-        s.ax = (vx_new - s.vx) / dt
-        s.vx = vx_new
-        s.sliding = sliding
-        c, sn = math.cos(s.yaw), math.sin(s.yaw)
-        s.x += (s.vx * c - s.vy * sn) * dt
-        s.y += (s.vx * sn + s.vy * c) * dt
-        s.yaw = (s.yaw + s.yaw_rate * dt + math.pi) % (2.0 * math.pi) - math.pi
+            a_dem = demand.acceleration(vx, k)
+            # Longitudinal load transfer from the last step's acceleration.
+            shift = m * ax_last * k.cg_height / wheelbase
+            fz_f = k.fz_f - shift
+            fz_f = fz_f if fz_f > k.fz_f_floor else k.fz_f_floor
+            fz_r = k.fz_r + shift
+            fz_r = fz_r if fz_r > k.fz_r_floor else k.fz_r_floor
+            # 4WD: drive force split by axle load, each capped by its friction circle.
+            fx_f = a_dem * m * fz_f / (fz_f + fz_r)
+            fx_r = a_dem * m * fz_r / (fz_f + fz_r)
+            cap_f, cap_r = mu * fz_f, cap_r_share * fz_r
+            fx_f = fx_f if fx_f < cap_f else cap_f
+            fx_f = fx_f if fx_f > -cap_f else -cap_f
+            fx_r = fx_r if fx_r < cap_r else cap_r
+            fx_r = fx_r if fx_r > -cap_r else -cap_r
+            resist = k.rolling_resistance * math.tanh(vx / 0.05) + k.drag * vx * abs(vx)
+
+            vx_abs = abs(vx)
+            # Blend on the total speed: a car sliding sideways is not slow.
+            w = (math.hypot(vx, vy) - k.blend_lo) / k.blend_lo
+            w = w if w > 0.0 else 0.0
+            w = w if w < 1.0 else 1.0
+            if delta != kin_delta:
+                kin_delta = delta
+                tan_d = math.tan(delta)
+                beta = math.atan(lr * tan_d / wheelbase)
+                cos_beta = math.cos(beta)
+                vy_share = math.tan(beta)
+                cd, sd = math.cos(delta), math.sin(delta)
+            sliding = False
+            if w > 0.0:
+                vxs = 0.1 if vx_abs < 0.1 else vx_abs
+                alpha_f = delta - math.atan2(vy + lf * r, vxs)
+                alpha_r = -math.atan2(vy - lr * r, vxs)
+                fy_f, sat_f = _lateral_force(k.stiffness_front * fz_f, alpha_f, cap_f, fx_f)
+                fy_r, sat_r = _lateral_force(k.stiffness_rear * fz_r, alpha_r, cap_r, fx_r)
+                sliding = sat_f or sat_r
+                ax = (fx_f * cd - fy_f * sd + fx_r) / m - resist + vy * r
+                ay = (fx_f * sd + fy_f * cd + fy_r) / m - vx * r
+                r_dot = (lf * (fx_f * sd + fy_f * cd) - lr * fy_r) / k.yaw_inertia
+                vy_dyn = vy + ay * dt
+                r_dyn = r + r_dot * dt
+            else:
+                ax = (fx_f + fx_r) / m - resist
+                vy_dyn = r_dyn = 0.0
+            vx_new = vx + ax * dt
+            if vx != 0.0 and vx_new * vx < 0.0 and demand.stops:
+                vx_new = 0.0  # brakes stop the car, they do not reverse it
+            # Kinematic bicycle: no slip, yaw rate from geometry.
+            r_kin = vx_new * cos_beta * tan_d / wheelbase
+            vy_kin = vx_new * vy_share
+            vy = w * vy_dyn + (1.0 - w) * vy_kin
+            r = w * r_dyn + (1.0 - w) * r_kin
+            ax_last = (vx_new - vx) / dt
+            vx = vx_new
+            c, sn = math.cos(yaw), math.sin(yaw)
+            x += (vx * c - vy * sn) * dt
+            y += (vx * sn + vy * c) * dt
+            yaw = (yaw + r * dt + math.pi) % (2.0 * math.pi) - math.pi
+        self.time = t
+        s.x, s.y, s.yaw, s.vx, s.vy, s.yaw_rate = x, y, yaw, vx, vy, r
+        s.steering, s.sliding, s.ax = steering, sliding, ax_last
+
+
+@dataclass(frozen=True)
+class _Constants:
+    """What one sub-step reads of the car and the simulator, as plain floats."""
+
+    mass: float
+    wheelbase: float
+    lf: float
+    lr: float
+    fz_f: float
+    fz_r: float
+    fz_f_floor: float
+    fz_r_floor: float
+    cg_height: float
+    rear_grip: float
+    stiffness_front: float
+    stiffness_rear: float
+    yaw_inertia: float
+    blend_lo: float
+    servo_rate: float
+    rolling_resistance: float
+    drag: float
+    speed_loop_gain: float
+    motor_accel_max: float
+    brake_max: float
+    brake_decel_per_amp: float
+    max_erpm: float
+    speed_to_erpm_gain: float
+    physics_dt: float
+
+    @classmethod
+    def of(
+        cls, car: CarConfig, sim: SimConfig, lf: float, lr: float, fz_f: float, fz_r: float
+    ) -> _Constants:
+        t = sim.tyres
+        return cls(
+            mass=car.mass,
+            wheelbase=car.wheelbase,
+            lf=lf,
+            lr=lr,
+            fz_f=fz_f,
+            fz_r=fz_r,
+            fz_f_floor=0.05 * fz_f,
+            fz_r_floor=0.05 * fz_r,
+            cg_height=t.cg_height,
+            rear_grip=t.rear_grip,
+            stiffness_front=t.cornering_stiffness_front,
+            stiffness_rear=t.cornering_stiffness_rear,
+            yaw_inertia=t.yaw_inertia,
+            blend_lo=t.kinematic_below,
+            servo_rate=sim.servo_rate,
+            rolling_resistance=sim.rolling_resistance,
+            drag=sim.drag,
+            speed_loop_gain=sim.speed_loop_gain,
+            motor_accel_max=sim.motor_accel_max,
+            brake_max=car.max_brake_current * sim.brake_decel_per_amp,
+            brake_decel_per_amp=sim.brake_decel_per_amp,
+            max_erpm=car.max_erpm,
+            speed_to_erpm_gain=car.speed_to_erpm_gain,
+            physics_dt=sim.physics_dt,
+        )
+
+
+class _Demand:
+    """The drivetrain's demand reduced to what a sub-step needs: the speed loop's target
+    (ERPM), a fixed acceleration (motor current), or a deceleration toward standstill
+    (brake, coast)."""
+
+    __slots__ = ("fixed", "kind", "stops", "target")
+
+    def __init__(self, kind: int, target: float, fixed: float, stops: bool) -> None:
+        self.kind, self.target, self.fixed, self.stops = kind, target, fixed, stops
+
+    @classmethod
+    def of(cls, d: MotorDemand, k: _Constants) -> _Demand:
+        if d.mode == "rpm":
+            erpm = max(-k.max_erpm, min(k.max_erpm, d.value))
+            return cls(_SPEED_LOOP, erpm / k.speed_to_erpm_gain, 0.0, False)
+        if d.mode == "current":  # motor torque: same amperes-to-force constant as braking
+            a = d.value * k.brake_decel_per_amp
+            return cls(_FIXED, 0.0, max(-k.motor_accel_max, min(k.motor_accel_max, a)), False)
+        decel = max(0.0, d.value) * k.brake_decel_per_amp if d.mode == "brake" else 0.0
+        return cls(_TO_STANDSTILL, 0.0, decel, d.mode in ("brake", "coast"))
+
+    def acceleration(self, vx: float, k: _Constants) -> float:
+        """Acceleration the drivetrain asks of the tyres (before the friction limit)."""
+        if self.kind == _SPEED_LOOP:
+            a = k.speed_loop_gain * (self.target - vx)
+            a = a if a < k.motor_accel_max else k.motor_accel_max
+            return a if a > -k.brake_max else -k.brake_max
+        if self.kind == _FIXED:
+            return self.fixed
+        if abs(vx) < 1e-3:
+            return -vx / max(k.physics_dt, 1e-6)
+        return -math.copysign(min(self.fixed, abs(vx) / k.physics_dt), vx)
+
+
+_SPEED_LOOP, _FIXED, _TO_STANDSTILL = 0, 1, 2
 
 
 def _lateral_force(stiffness: float, alpha: float, cap: float, fx: float) -> tuple[float, bool]:

@@ -14,7 +14,7 @@ import numpy as np
 from carctl.config import Config
 from carctl.messages import FloatArray, MotorCommand, Scan
 from carctl.sim.clutter import Clutter
-from carctl.sim.collision import SegmentGrid, rectangle_hits
+from carctl.sim.collision import FootprintChecker, SegmentGrid
 from carctl.sim.laptimer import LapEvent, LapTimer
 from carctl.sim.lidar import LidarGeometry, LidarNoise, RayCaster
 from carctl.sim.obstacles import Box
@@ -48,10 +48,16 @@ class World:
         self.track = track
         self.config = config
         self.obstacles = list(obstacles or [])
-        segs = [track.wall_segments] + [b.segments() for b in self.obstacles]
-        self.segments = np.vstack(segs)
+        boxes = [b.segments() for b in self.obstacles]
+        self.segments = np.vstack([track.wall_segments, *boxes])
         self.lidar = RayCaster(self.segments, geometry)
-        self.grid = SegmentGrid(self.segments)
+        self.footprint = FootprintChecker(
+            track.wall_grid,
+            track.wall_clearance,
+            boxes,
+            config.car.length / 2,
+            config.car.width / 2,
+        )
         self.rng = np.random.default_rng(seed)
         sim = config.sim
         self.noise = LidarNoise(self.rng, sim.lidar_noise)
@@ -74,8 +80,11 @@ class World:
         pose = track.start_pose()
         self.vehicle.reset(pose.x, pose.y, pose.yaw)
         self.timer.update(pose.x, pose.y, 0.0)
-        self._half_len = config.car.length / 2
-        self._half_wid = config.car.width / 2
+
+    @property
+    def grid(self) -> SegmentGrid:
+        """Every segment (walls and obstacles) bucketed by grid cell."""
+        return SegmentGrid(self.segments)
 
     @property
     def state(self) -> VehicleState:
@@ -92,18 +101,21 @@ class World:
         n = max(1, round(dt / self.config.sim.physics_dt))
         h = dt / n
         x0, y0 = v.state.x, v.state.y
-        for _ in range(n):
-            v.step(h)
+        v.advance(n, h)
         self.time += dt
         s = v.state
         self.distance += math.hypot(s.x - x0, s.y - y0)
         self.v_max = max(self.v_max, abs(s.speed))
-        near = self.grid.near(s.x, s.y)
-        if rectangle_hits(near, s.x, s.y, s.yaw, self._half_len, self._half_wid):
+        if self.collides():
             self.crash = Crash(self.time, s.x, s.y, s.speed)
             return []
         event = self.timer.update(s.x, s.y, self.time)
         return [event] if event else []
+
+    def collides(self) -> bool:
+        """Whether the car's footprint touches a wall or an obstacle where it is now."""
+        s = self.vehicle.state
+        return self.footprint.hits(s.x, s.y, s.yaw)
 
     def lidar_pose(self) -> tuple[float, float, float]:
         s = self.vehicle.state

@@ -1,0 +1,234 @@
+"""The simulator's fast paths against what they replace: the clearance field and the
+footprint checker against the exact test on every segment, the lap timer's skipping
+against testing every gate on every move, the vehicle's multi-step advance against single
+steps and against the states the model produced before it was rewritten, and crashes
+against the times, positions and speeds today's checker recorded."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import pytest
+
+from carctl.config import Config
+from carctl.control import Controller
+from carctl.messages import MotorCommand, MotorDemand
+from carctl.params import LiveParams, ParamStore
+from carctl.pipeline.registry import make_driver
+from carctl.sim import geometry as geo
+from carctl.sim.collision import ClearanceField, FootprintChecker, SegmentGrid, rectangle_hits
+from carctl.sim.laptimer import LapTimer, segment_crosses
+from carctl.sim.obstacles import auto_obstacles, parse_obstacles
+from carctl.sim.runner import StackPilot, run_fast
+from carctl.sim.track import Track, load_track
+from carctl.sim.vehicle import Vehicle
+from carctl.sim.world import World
+
+CFG = Config()
+HL, HW = CFG.car.length / 2, CFG.car.width / 2
+
+
+@pytest.fixture(scope="module")
+def seed_track() -> Track:
+    return load_track("seed")
+
+
+def _poses_near_walls(track: Track, n: int, seed: int) -> np.ndarray:
+    """Poses along the track, many of them within a footprint of a wall."""
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, len(track.centerline), n)
+    normal = np.column_stack((-track.tangents[i, 1], track.tangents[i, 0]))
+    side = rng.uniform(-1.0, 1.0, n) * (track.width_left[i] + 0.3)
+    xy = track.centerline[i] + normal * side[:, None]
+    return np.column_stack((xy, rng.uniform(-math.pi, math.pi, n)))
+
+
+def test_clearance_never_exceeds_the_distance_to_the_walls(seed_track: Track) -> None:
+    field = ClearanceField(seed_track.wall_segments)
+    poses = _poses_near_walls(seed_track, 3000, 1)
+    exact = geo.point_segment_distance(poses[:, :2], seed_track.wall_segments)
+    bound = np.array([field.lower_bound(x, y) for x, y, _ in poses])
+    assert (bound <= exact).all()
+    # ...and is close to it where it matters (within the cell's diagonal).
+    close = exact < 1.0
+    assert (exact[close] - bound[close] < 0.15).all()
+
+
+def test_footprint_checker_agrees_with_the_exact_test_on_every_segment(
+    seed_track: Track,
+) -> None:
+    boxes = [b.segments() for b in auto_obstacles(seed_track, 12, 3)]
+    every = np.vstack([seed_track.wall_segments, *boxes])
+    checker = FootprintChecker(
+        SegmentGrid(seed_track.wall_segments),
+        ClearanceField(seed_track.wall_segments),
+        boxes,
+        HL,
+        HW,
+    )
+    poses = _poses_near_walls(seed_track, 4000, 2)
+    got = [checker.hits(x, y, yaw) for x, y, yaw in poses]
+    want = [rectangle_hits(every, x, y, yaw, HL, HW) for x, y, yaw in poses]
+    assert got == want
+    assert 0 < sum(want) < len(want)  # both kinds of pose were tried
+    assert checker.exact_checks < len(poses)  # and the field answered some on its own
+
+
+def _wandering_drive(track: Track, n: int) -> list[tuple[float, float, float]]:
+    """Positions mostly forward along the track, sometimes back, with lateral noise and a
+    few teleports (as learning's placements make)."""
+    rng = np.random.default_rng(5)
+    m = len(track.centerline)
+    s_idx, out = 0.0, []
+    for k in range(n):
+        s_idx += rng.normal(6.0, 4.0)  # centerline samples are 5 cm apart
+        if k % 4000 == 3999:
+            s_idx += rng.uniform(0, m)
+        p = track.centerline[int(s_idx) % m] + rng.normal(0.0, 0.3, 2)
+        out.append((float(p[0]), float(p[1]), 0.01 * k))
+    return out
+
+
+def test_lap_timer_skipping_gates_counts_the_same_laps(seed_track: Track) -> None:
+    """The timer reports the same laps and events as one that tests every gate on every
+    move (what it did before it learnt to skip them far from any gate)."""
+    fast, every = LapTimer(seed_track.gates()), LapTimer(seed_track.gates())
+    crossings = 0
+    prev = None
+    for x, y, t in _wandering_drive(seed_track, 20000):
+        if prev is not None:
+            crossings += sum(segment_crosses(prev, (x, y), g)[0] != 0 for g in every.gates)
+        prev = (x, y)
+        every._clear = -math.inf  # never skip
+        assert fast.update(x, y, t) == every.update(x, y, t)
+    assert crossings > 100 and len(fast.laps) > 2
+    assert fast.laps == every.laps
+
+
+# The vehicle model's states under a scripted sequence of commands, as the model computed
+# them before its sub-steps were rewritten as one loop (sha256 of the repr of the states,
+# and the last state in full).
+VEHICLE_GOLDEN = {
+    0.9: (
+        "a9b3947ddaaf4d0fef178f0360f137daa5344327b8de2d7a78dcd8cc54e5ad4b",
+        (
+            9.361347835391408,
+            3.2903228938792712,
+            0.02827105019753695,
+            0.5726647899855511,
+            -0.06554560507042588,
+            -0.3721167971231643,
+            -0.20944601528955908,
+            False,
+            -0.20657073410217386,
+        ),
+    ),
+    0.4: (
+        "05fd476565ba8990513d2b901db5f10d379fd9a64ca649fe0deaacf750d1b6e4",
+        (
+            9.377258747053762,
+            3.0115094949007317,
+            2.4554341724797872,
+            -1.0487705471711317,
+            0.10597661082688833,
+            0.5325136713165979,
+            -0.20944601528955908,
+            True,
+            -0.16295715682348444,
+        ),
+    ),
+}
+
+
+def _scripted_states(mu: float, substeps: int) -> list[tuple[object, ...]]:
+    car = CFG.car
+    v = Vehicle(car, CFG.sim, mu)
+    v.reset(1.0, -2.0, 0.3)
+    plan = [
+        (MotorCommand(servo=car.servo_center, erpm=car.speed_to_erpm(9.0)), 0.8),
+        (MotorCommand(servo=car.steering_to_servo(0.35), erpm=car.speed_to_erpm(9.0)), 0.6),
+        (
+            MotorCommand(servo=car.steering_to_servo(-0.4), brake_current=car.max_brake_current),
+            0.4,
+        ),
+        (MotorCommand(servo=car.steering_to_servo(0.1), erpm=car.speed_to_erpm(-2.0)), 0.5),
+        (MotorCommand(servo=car.servo_center, brake_current=0.0), 0.3),
+    ]
+
+    def state() -> tuple[object, ...]:
+        s = v.state
+        return (s.x, s.y, s.yaw, s.vx, s.vy, s.yaw_rate, s.steering, s.sliding, s.ax)
+
+    out = []
+    for cmd, seconds in plan:
+        for k in range(round(seconds / 0.01)):
+            if k % 3 == 0:
+                v.command(cmd)
+            if substeps == 1:
+                for _ in range(5):
+                    v.step(0.002)
+            else:
+                v.advance(5, 0.002)
+            out.append(state())
+    v.set_drive(MotorDemand("current", 3.0))
+    v.set_servo(0.7)
+    v.advance(100, 0.002)
+    v.set_drive(MotorDemand("coast"))
+    v.advance(300, 0.0025)
+    out.append(state())
+    return out
+
+
+@pytest.mark.parametrize("mu", [0.9, 0.4])
+def test_vehicle_states_are_those_of_the_model_before_the_rewrite(mu: float) -> None:
+    digest, last = VEHICLE_GOLDEN[mu]
+    for substeps in (1, 5):  # single steps and a loop of five give the same bits
+        states = _scripted_states(mu, substeps)
+        assert states[-1] == last
+        assert hashlib.sha256(repr(states).encode()).hexdigest() == digest
+
+
+# Crashes recorded with the checker that tested every footprint exactly, before the
+# clearance field: (driver, sets, obstacles, sim μ, seed) → (time, x, y, speed).
+CRASHES = [
+    (
+        ("wf2", {"wf2_max_speed": 15.0, "wf2_min_speed": 5.0}, None, None, 0),
+        (4.759999999999943, 8.612980420183076, 16.063682659127956, -4.406483784290409),
+    ),
+    (
+        ("wf5", {}, "auto:6:1", None, 0),
+        (2.774999999999994, 11.719376653962618, 4.118617603082999, 3.14296110751439),
+    ),
+    (
+        ("wf5", {"general.dynamic_friction": 1.4}, None, 0.5, 2),
+        (1.8800000000000014, 9.509224995708578, -0.022213230259924496, 5.551580339243453),
+    ),
+    (
+        ("wf5", {"general.dynamic_friction": 1.5}, None, 0.8, 4),
+        (1.999999999999997, 11.055404443630588, 1.4293586938111642, 6.405864684432692),
+    ),
+]
+
+
+@pytest.mark.parametrize(("case", "want"), CRASHES)
+def test_crashes_happen_where_and_when_the_exact_checker_had_them(
+    seed_track: Track, case: tuple[object, ...], want: tuple[float, float, float, float]
+) -> None:
+    driver, sets, boxes, mu, seed = case
+    assert isinstance(driver, str) and isinstance(sets, dict) and isinstance(seed, int)
+    world = World(
+        seed_track,
+        CFG,
+        parse_obstacles(boxes if isinstance(boxes, str) else None, seed_track),
+        mu=mu if isinstance(mu, float) else None,
+        seed=seed,
+    )
+    store = ParamStore(LiveParams().model_copy())
+    store.update({"general.driver": driver, **sets})
+    pilot = StackPilot(make_driver(driver, CFG.car), store, Controller(CFG.car))
+    result = run_fast(world, pilot, 2, track_name=seed_track.name, driver_name=driver)
+    assert result.ended == "crash" and world.crash is not None
+    c = world.crash
+    assert (c.time, c.x, c.y, c.speed) == want
