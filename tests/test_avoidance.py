@@ -16,6 +16,7 @@ from carctl.pipeline.avoidance import (
     CLEARANCE,
     RETURN_SPACING,
     Pass,
+    PassConfig,
     chord_block,
     plan_pass,
     resample,
@@ -73,14 +74,16 @@ def plan(
         sxy[:, 0],
         sxy[:, 1],
         target,
-        mu=0.9,
-        car_width=WIDTH,
-        horizon=5.0,
-        grip=0.75,
-        stop_margin=0.45,
-        half_width=half,
-        front=0.0,
-        keep=keep,
+        PassConfig(
+            mu=0.9,
+            car_width=WIDTH,
+            horizon=5.0,
+            grip=0.75,
+            stop_margin=0.45,
+            half_width=half,
+            front=0.0,
+            keep=keep,
+        ),
     )
 
 
@@ -267,13 +270,15 @@ def test_a_car_already_in_the_gap_is_not_slowed_to_reach_its_middle() -> None:
         solid.x,
         solid.y,
         (1.5, -0.5),
-        mu=0.9,
-        car_width=WIDTH,
-        horizon=5.0,
-        grip=0.75,
-        stop_margin=0.45,
-        half_width=1.0,
-        front=0.0,
+        PassConfig(
+            mu=0.9,
+            car_width=WIDTH,
+            horizon=5.0,
+            grip=0.75,
+            stop_margin=0.45,
+            half_width=1.0,
+            front=0.0,
+        ),
     )
     assert p is not None and p.side == "left" and p.speed == math.inf
 

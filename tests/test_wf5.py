@@ -601,3 +601,55 @@ def test_the_preview_half_width_is_half_the_gap_between_the_nearest_wall_returns
     assert trace_centre(walls).half_width == pytest.approx(0.7, abs=0.02)
     none = Walls(np.zeros(0), np.zeros(0), xr, np.full_like(xr, -0.7))
     assert trace_centre(none).half_width == 0.0
+
+
+# --- what persists between scans ------------------------------------------------------
+
+
+def _avoidance_drive(n_scans: int) -> tuple[LiveParams, list[tuple[Scan, VehicleEstimate]]]:
+    """The scans and estimates of a closed-loop WF5 drive past boxes on the seed track."""
+    from carctl.config import Config
+    from carctl.control import Controller
+    from carctl.params import ParamStore
+    from carctl.sim.obstacles import parse_obstacles
+    from carctl.sim.runner import SimSession, StackPilot
+    from carctl.sim.track import load_track
+    from carctl.sim.world import World
+
+    config = Config()
+    track = load_track("seed")
+    world = World(track, config, parse_obstacles("auto:6:2", track), seed=0)
+    store = ParamStore(LiveParams().model_copy())
+    store.update({"general.driver": "wf5", "wall_following.use_obstacle_avoidance": True})
+    pilot = StackPilot(Wf5Driver(config.car), store, Controller(config.car))
+    inputs: list[tuple[Scan, VehicleEstimate]] = []
+    pilot.on_step = lambda scan, est, _: inputs.append((scan, est))
+    session = SimSession(world, pilot, 1, track_name=track.name, driver_name="wf5")
+    while not session.done and len(inputs) < n_scans:
+        session.step()
+    return store.current, inputs
+
+
+def test_all_that_persists_between_scans_is_the_drivers_state() -> None:
+    """A driver given a copy of another's ``state`` mid-drive answers every later scan as
+    that one does, and a reset driver as a new one: no state hides elsewhere."""
+    import copy
+
+    params, inputs = _avoidance_drive(700)
+    assert len(inputs) == 700
+    first, half = Wf5Driver(CarConfig()), len(inputs) // 2
+    for scan, est in inputs[:half]:
+        first.step(scan, params, est)
+    second = Wf5Driver(CarConfig())
+    second.state = copy.deepcopy(first.state)
+    passed = 0
+    for scan, est in inputs[half:]:
+        a, b = first.step(scan, params, est), second.step(scan, params, est)
+        assert (a.speed, a.steering, a.limited_by) == (b.speed, b.steering, b.limited_by)
+        passed += "obstacle_pass" in a.debug
+    assert passed > 0  # the second half includes passes, whose side the state carries
+    first.reset()
+    fresh = Wf5Driver(CarConfig())
+    for scan, est in inputs[:50]:
+        a, b = first.step(scan, params, est), fresh.step(scan, params, est)
+        assert (a.speed, a.steering, a.limited_by) == (b.speed, b.steering, b.limited_by)

@@ -207,37 +207,49 @@ def _offset_at(line: Line, px: float, py: float) -> tuple[int, float]:
     return k, float(off)
 
 
+@dataclass(frozen=True)
+class PassConfig:
+    """What the planner is told besides the centre line, the returns and the target.
+
+    ``mu`` and ``grip``: the friction the driver assumes and the share of it a pass may
+    turn with; ``stop_margin``: m kept before a block; ``horizon``: m of line looked at;
+    ``half_width``: half the track's width at the car; ``front``: the bumper's x in the
+    car frame; ``keep``: the side of a pass already under way ("left", "right" or "")."""
+
+    mu: float
+    car_width: float
+    horizon: float
+    grip: float
+    stop_margin: float
+    half_width: float
+    front: float = 0.0
+    keep: str = ""
+
+
 def plan_pass(
     centre_x: FloatArray,
     centre_y: FloatArray,
     solid_x: FloatArray,
     solid_y: FloatArray,
     target: tuple[float, float],
-    *,
-    mu: float,
-    car_width: float,
-    horizon: float,
-    grip: float,
-    stop_margin: float,
-    half_width: float,
-    front: float,
-    keep: str = "",
+    cfg: PassConfig,
 ) -> Pass | None:
     """The line to take instead of the driver's, or ``None`` while the driver's is clear.
 
     The driver's way is the chord from the car to its target, then the line parallel to
     the centre through the target; a line is blocked where a return comes within half the
-    car plus ``CLEARANCE``. ``front`` is the bumper's x in the
-    car frame: what stands beside or behind it is being passed, not run into. Candidates
-    stay within ``half_width`` (half the track's width at the car) less the car's half and
-    the clearance: a line beyond a wall meets no return and would look clear. ``keep``
-    ("left" or "right") is the side the car is already passing on: a gap there wins over a
+    car plus ``CLEARANCE``. What stands beside or behind the bumper (``cfg.front``) is
+    being passed, not run into. Candidates stay within half the track's width at the car
+    less the car's half and the clearance: a line beyond a wall meets no return and would
+    look clear. A gap on the side the car is already passing on (``cfg.keep``) wins over a
     nearer one on the other side, so a box in the middle of the track, whose two gaps are
     about as near the driver's line, is not passed left and right on alternate scans. With
     no line clear, the car brakes toward the line blocked farthest on that side: a box in a
     corner, half seen, opens a gap on one scan and closes it on the next, and swerving
     toward the other side's line between them ends in the box.
     """
+    mu, car_width, horizon, grip = cfg.mu, cfg.car_width, cfg.horizon, cfg.grip
+    stop_margin, half_width, front, keep = cfg.stop_margin, cfg.half_width, cfg.front, cfg.keep
     line = resample(centre_x, centre_y, horizon)
     if line is None:
         return None  # no centre traced: one wall unseen; the free-distance term remains

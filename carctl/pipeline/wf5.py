@@ -9,7 +9,7 @@ so the HUD can show why the car goes as fast as it does.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -21,6 +21,7 @@ from carctl.pipeline import physics
 from carctl.pipeline.avoidance import (
     RETURN_SPACING,
     Pass,
+    PassConfig,
     plan_pass,
     thin_returns,
 )
@@ -326,27 +327,105 @@ class SpeedDecision:
     terms: dict[str, float]
 
 
+@dataclass
+class Wf5State:
+    """What WF5 keeps from one scan to the next, and nothing else: the steering PID, the
+    side of the pass it is making and when it last planned one, and the recovery from a
+    block (which remembers the last stop)."""
+
+    pid: Pid
+    recovery: Recovery
+    pass_side: str = ""  # "left" or "right" while a pass is under way, "" when none
+    pass_stamp: float = -math.inf
+
+    @classmethod
+    def initial(cls, car: CarConfig) -> Wf5State:
+        return cls(Pid(), Recovery(car))
+
+    def reset(self) -> None:
+        self.pid.reset()
+        self.pass_side, self.pass_stamp = "", -math.inf
+        self.recovery.reset()
+
+    def passing(self, stamp: float) -> bool:
+        """Whether a pass was planned within ``PASS_MEMORY_S`` of ``stamp``."""
+        return stamp - self.pass_stamp <= PASS_MEMORY_S
+
+
+@dataclass(frozen=True)
+class Perception:
+    """What one scan shows: the returns, the recognition chain's result when it runs, the
+    two walls and the wall model with the curve ahead."""
+
+    points: Points
+    rec: Recognition | None
+    walls: Walls
+    curve: CurveInfo
+
+
+@dataclass(frozen=True)
+class Aim:
+    """Where the car heads: the look-ahead, the target (moved past an obstacle when one is
+    in the way), the traced centre, the pass if any and the returns that stand ahead."""
+
+    distance: float
+    target: tuple[float, float]
+    preview: CentrePreview
+    passing: Pass | None
+    ahead: Points
+
+
+@dataclass(frozen=True)
+class Steer:
+    """The steering: the PID's output, the angle after the limit and the arc check, the
+    limit itself, the error it came from and the target's distance."""
+
+    raw: float
+    angle: float
+    bound: float
+    error: float
+    target_distance: float
+
+
 class Wf5Driver:
-    """WF5: aim at the track centre, steer by PID, drive as fast as friction allows."""
+    """WF5: aim at the track centre, steer by PID, drive as fast as friction allows.
+
+    Each scan goes through named stages — perceive, aim, steer, speed — whose results are
+    small frozen records; what persists between scans is in :class:`Wf5State`."""
 
     name = "wf5"
 
     def __init__(self, car: CarConfig) -> None:
         self._car = car
-        self._pid = Pid()
+        self.state = Wf5State.initial(car)
         self.probe: Probe = NULL_PROBE
-        self._pass_side = ""  # the side of the current pass, "" when none
-        self._pass_stamp = -math.inf
-        self._recovery = Recovery(car)
 
     def reset(self) -> None:
-        self._pid.reset()
-        self._pass_side, self._pass_stamp = "", -math.inf
-        self._recovery.reset()
+        self.state.reset()
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         p = params.wall_following
         mu = params.general.dynamic_friction
+        seen = self._perceive(scan, params)
+        if not (seen.curve.left.valid or seen.curve.right.valid):
+            return self._no_walls(scan, seen)
+        speed_now = max(0.0, state.speed)
+        aim = self._aim(scan, p, mu, seen, speed_now)
+        steer = self._steer(scan, p, mu, aim, speed_now)
+        decision = self._speed(p, mu, speed_now, seen, aim, steer)
+        self.probe.mark("speed")
+        debug = self._debug(seen, aim, steer, decision)
+        request = DriveRequest(
+            decision.speed, steer.angle, scan.stamp, decision.speed, decision.limited_by, debug
+        )
+        if p.use_obstacle_avoidance and p.obstacle_recovery:
+            request = self._recover(scan, state, request, aim)
+        self.probe.mark("debug")
+        return request
+
+    def _perceive(self, scan: Scan, params: LiveParams) -> Perception:
+        """Points, walls (from the recognition chain when it runs), circles and curve."""
+        p = params.wall_following
         probe = self.probe
         points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
         probe.mark("points")
@@ -366,99 +445,193 @@ class Wf5Driver:
         probe.mark("circles")
         curve = analyse_curve(walls, left, right, p.radius_curve_entry_proportion)
         probe.mark("curve")
-        if not (curve.left.valid or curve.right.valid):
-            self._pid.reset()
-            why: dict[str, Any] = {"curve": "none", "points": points.size}
-            if rec is not None:
-                why["recognition"] = rec  # what the chain saw instead of walls
-            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls", why)
-        speed_now = max(0.0, state.speed)
+        return Perception(points, rec, walls, curve)
+
+    def _no_walls(self, scan: Scan, seen: Perception) -> DriveRequest:
+        """Stand still: neither wall could be modelled."""
+        self.state.pid.reset()
+        why: dict[str, Any] = {"curve": "none", "points": seen.points.size}
+        if seen.rec is not None:
+            why["recognition"] = seen.rec  # what the chain saw instead of walls
+        return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls", why)
+
+    def _aim(
+        self, scan: Scan, p: WallFollowingParams, mu: float, seen: Perception, speed_now: float
+    ) -> Aim:
+        """The target at the look-ahead, the traced centre, and the way past an obstacle."""
+        probe = self.probe
         distance = predicted_distance(speed_now, p.max_predicted_distance)
-        tx, ty = self._target(p, curve, walls, points, distance)
+        tx, ty = self._target(p, seen.curve, seen.walls, seen.points, distance)
         probe.mark("target")
-        preview = trace_centre(walls)
+        preview = trace_centre(seen.walls)
         probe.mark("preview")
-        passing: Pass | None = None
         # With the chain running, what stands ahead is the returns in its solid voxels: a
         # spurious return or a dust speck is noise to DBSCAN, not a wall to brake for or to
         # steer round.
-        ahead = points if rec is None else solid_points(rec, points)
+        rec = seen.rec
+        ahead = seen.points if rec is None else solid_points(rec, seen.points)
+        aim = Aim(distance, (tx, ty), preview, None, ahead)
         if p.use_obstacle_avoidance and rec is not None:
-            thin = thin_returns(ahead.x, ahead.y, RETURN_SPACING)
-            passing = plan_pass(
-                preview.x,
-                preview.y,
-                ahead.x[thin],
-                ahead.y[thin],
-                (tx, ty),
-                mu=mu,
-                car_width=self._car.width,
-                horizon=max(OBSTACLE_HORIZON, OBSTACLE_LOOKAHEAD_S * speed_now),
-                grip=TURN_GRIP,
-                stop_margin=p.brake_safety_margin,
-                # The candidates' span: the circles fitted to the few voxels of a corner's
-                # inner wall, seen only up to its apex, put that wall too near and shut out
-                # the gap beside a box there; the two nearest wall returns do not.
-                half_width=max(half_track_width(curve.left, curve.right), preview.half_width),
-                front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
-                keep=self._pass_side if scan.stamp - self._pass_stamp <= PASS_MEMORY_S else "",
-            )
+            passing = self._plan_pass(scan, p, mu, seen, aim, speed_now)
             if passing is not None:
-                tx, ty = passing.target
-                self._pass_stamp = scan.stamp
-                if passing.side != "none":
-                    self._pass_side = passing.side
+                aim = replace(aim, target=passing.target, passing=passing)
         probe.mark("avoidance")
+        return aim
+
+    def _plan_pass(
+        self,
+        scan: Scan,
+        p: WallFollowingParams,
+        mu: float,
+        seen: Perception,
+        aim: Aim,
+        speed_now: float,
+    ) -> Pass | None:
+        """The obstacle planner on the thinned solid returns; remembers the pass's side."""
+        st = self.state
+        preview, ahead = aim.preview, aim.ahead
+        thin = thin_returns(ahead.x, ahead.y, RETURN_SPACING)
+        cfg = PassConfig(
+            mu=mu,
+            car_width=self._car.width,
+            horizon=max(OBSTACLE_HORIZON, OBSTACLE_LOOKAHEAD_S * speed_now),
+            grip=TURN_GRIP,
+            stop_margin=p.brake_safety_margin,
+            # The candidates' span: the circles fitted to the few voxels of a corner's
+            # inner wall, seen only up to its apex, put that wall too near and shut out
+            # the gap beside a box there; the two nearest wall returns do not.
+            half_width=max(half_track_width(seen.curve.left, seen.curve.right), preview.half_width),
+            front=0.0,  # the LiDAR's x: the bumper is a few cm further, never behind
+            keep=st.pass_side if st.passing(scan.stamp) else "",
+        )
+        passing = plan_pass(preview.x, preview.y, ahead.x[thin], ahead.y[thin], aim.target, cfg)
+        if passing is not None:
+            st.pass_stamp = scan.stamp
+            if passing.side != "none":
+                st.pass_side = passing.side
+        return passing
+
+    def _steer(
+        self, scan: Scan, p: WallFollowingParams, mu: float, aim: Aim, speed_now: float
+    ) -> Steer:
+        """PID on the target's bearing, the friction-limited bound, and near a box an arc
+        clear of every return."""
+        tx, ty = aim.target
         target_distance = math.hypot(tx, ty)
         error = ty / target_distance if target_distance > 1e-9 else 0.0
-        raw = self._pid.step(error, scan.stamp, p.pid_p, p.pid_i, p.pid_d, p.anti_windup)
+        raw = self.state.pid.step(error, scan.stamp, p.pid_p, p.pid_i, p.pid_d, p.anti_windup)
         bound = steering_bound(p, self._car, speed_now, TURN_GRIP * mu)
         steering = max(-bound, min(bound, raw))
-        if passing is not None or scan.stamp - self._pass_stamp <= PASS_MEMORY_S:
+        if aim.passing is not None or self.state.passing(scan.stamp):
             # Near a box only (in a plain bend at speed the steered arc meets the outer
             # wall within the braking distance, and the line is the driver's to choose):
             # clear for as far as the free-distance term needs to allow the present speed.
             brake = max(mu, 1e-3) * physics.G
             need = speed_now**2 / (2.0 * brake) + p.brake_safety_margin + FREE_DISTANCE_MARGIN
             half = self._car.width / 2.0 + ARC_CLEARANCE
-            steering = clear_steering(ahead, steering, bound, self._car.wheelbase, half, need)
-        probe.mark("steering")
-        # A way past is one more speed term, under the friction circle like the others:
-        # braking hard for a box while turning at the limit spins the car into it. With no
-        # way past, stopping short of the block overrides everything, floor included.
+            car = self._car
+            steering = clear_steering(aim.ahead, steering, bound, car.wheelbase, half, need)
+        self.probe.mark("steering")
+        return Steer(raw, steering, bound, error, target_distance)
+
+    def _speed(
+        self,
+        p: WallFollowingParams,
+        mu: float,
+        v0: float,
+        seen: Perception,
+        aim: Aim,
+        steer: Steer,
+    ) -> SpeedDecision:
+        """The lowest of the named speed terms, floored by ``min_speed``, the grip a
+        loaded turn leaves for a change applied. A way past an obstacle is one more term,
+        under the friction circle like the others: braking hard for a box while turning at
+        the limit spins the car into it. With no way past, stopping short of the block
+        overrides everything, floor included."""
+        passing = aim.passing
         stop = passing if passing is not None and passing.side == "none" else None
-        decision = self._speed(
-            p,
-            mu,
-            speed_now,
-            curve,
-            ahead,
-            preview,
-            distance,
-            target_distance,
-            raw,
-            steering,
-            passing.speed if passing is not None and stop is None else math.inf,
-        )
+        obstacle = passing.speed if passing is not None and stop is None else math.inf
+        terms, free = self._speed_terms(p, mu, seen, aim, steer, obstacle)
+        a = max(mu, 1e-3) * physics.G
+        limited_by = min(terms, key=terms.__getitem__)
+        speed = terms[limited_by]
+        wheelbase = self._car.wheelbase
+        steering = steer.angle
+        if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
+            gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR)
+            loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
+            if speed < v0 - loss * SCAN_PERIOD:
+                speed, limited_by = v0 - loss * SCAN_PERIOD, limited_by + "+grip"
+            elif speed > v0 + gain * SCAN_PERIOD:
+                speed, limited_by = v0 + gain * SCAN_PERIOD, limited_by + "+grip"
+        floor, why = speed_floor(p, free, a)
+        if speed < floor:
+            speed, limited_by = floor, why
+        decision = SpeedDecision(speed, limited_by, terms)
         if stop is not None and stop.speed < decision.speed:
-            terms = {**decision.terms, "obstacle": stop.speed}
-            decision = SpeedDecision(stop.speed, "obstacle", terms)
-        probe.mark("speed")
-        debug = self._debug(walls, curve, distance, (tx, ty), decision, error, bound)
-        if passing is not None:
-            debug["obstacle_pass"] = passing.as_dict()
-        if rec is not None:
-            debug["recognition"] = rec  # a reference: the HUD thins it only if someone watches
-        request = DriveRequest(
-            decision.speed, steering, scan.stamp, decision.speed, decision.limited_by, debug
+            decision = SpeedDecision(stop.speed, "obstacle", {**terms, "obstacle": stop.speed})
+        return decision
+
+    def _speed_terms(
+        self,
+        p: WallFollowingParams,
+        mu: float,
+        seen: Perception,
+        aim: Aim,
+        steer: Steer,
+        obstacle: float,
+    ) -> tuple[dict[str, float], float]:
+        """Each speed term by name (``obstacle``: what the move past an obstacle allows,
+        inf for none), and the free distance along the steered arc (inf when not asked)."""
+        curve, preview = seen.curve, aim.preview
+        a = max(mu, 1e-3) * physics.G
+        half = half_track_width(curve.left, curve.right)
+        terms: dict[str, float] = {"max_speed": p.max_speed}
+        radius = min(path_radius(curve.left, half), path_radius(curve.right, half))
+        terms["corner"] = physics.corner_speed(mu, radius)
+        if curve.entry is not None and curve.upper.valid:
+            vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
+            s = max(0.0, curve.entry[0])
+            terms["braking"] = physics.braking_envelope(
+                s, vt, BRAKE_SHARE * a, p.brake_safety_margin
+            )
+        if preview.s.shape[0] >= 4:
+            ahead = np.maximum(0.0, preview.s - p.brake_safety_margin)
+            turn = np.maximum(preview.curvature, 1e-6)
+            v2 = TURN_GRIP * mu * physics.G / turn + 2.0 * BRAKE_SHARE * a * ahead
+            terms["preview"] = float(np.sqrt(v2.min()))
+        wheelbase = self._car.wheelbase
+        if abs(steer.raw) > abs(steer.angle):
+            terms["steering"] = physics.corner_speed(
+                TURN_GRIP * mu, physics.radius_for_steering(steer.raw, wheelbase)
+            )
+        if p.emergency_slowdown:
+            ratio = steer.target_distance / aim.distance
+            if ratio < EMERGENCY_RATIO:
+                terms["emergency"] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
+        free = math.inf  # along the steered arc: for this term and the floor
+        if p.emergency_slowdown or p.use_obstacle_avoidance:
+            curvature = math.tan(steer.angle) / wheelbase
+            free = free_distance(aim.ahead, curvature, self._car.width / 2.0)
+        if p.emergency_slowdown and math.isfinite(free):
+            room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
+            terms["free_distance"] = math.sqrt(2.0 * a * room)
+        if math.isfinite(obstacle):
+            terms["obstacle"] = obstacle
+        return terms, free
+
+    def _recover(
+        self, scan: Scan, state: VehicleEstimate, request: DriveRequest, aim: Aim
+    ) -> DriveRequest:
+        """Backing off a block the planner found no way past, when it is time to."""
+        ahead = aim.ahead
+        back = self.state.recovery.step(
+            scan.stamp, state.speed, request, aim.target[1], ahead.x, ahead.y
         )
-        if p.use_obstacle_avoidance and p.obstacle_recovery:
-            back = self._recovery.step(scan.stamp, state.speed, request, ty, ahead.x, ahead.y)
-            if back is not None:
-                self._pid.reset()  # its integral belongs to driving forward
-                request = back
-        probe.mark("debug")
-        return request
+        if back is None:
+            return request
+        self.state.pid.reset()  # its integral belongs to driving forward
+        return back
 
     def _target(
         self,
@@ -504,81 +677,12 @@ class Wf5Driver:
         k = p.advanced_trajectory * room / gap
         return tx + (ox - tx) * k, ty + (oy - ty) * k
 
-    def _speed(
-        self,
-        p: WallFollowingParams,
-        mu: float,
-        v0: float,
-        curve: CurveInfo,
-        points: Points,
-        preview: CentrePreview,
-        distance: float,
-        target_distance: float,
-        raw_steering: float,
-        steering: float,
-        obstacle: float = math.inf,
-    ) -> SpeedDecision:
-        """The lowest of the named speed terms, floored by ``min_speed``; ``obstacle`` is
-        what the move past an obstacle allows (inf: none)."""
-        a = max(mu, 1e-3) * physics.G
-        half = half_track_width(curve.left, curve.right)
-        terms: dict[str, float] = {"max_speed": p.max_speed}
-        radius = min(path_radius(curve.left, half), path_radius(curve.right, half))
-        terms["corner"] = physics.corner_speed(mu, radius)
-        if curve.entry is not None and curve.upper.valid:
-            vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
-            s = max(0.0, curve.entry[0])
-            terms["braking"] = physics.braking_envelope(
-                s, vt, BRAKE_SHARE * a, p.brake_safety_margin
-            )
-        if preview.s.shape[0] >= 4:
-            ahead = np.maximum(0.0, preview.s - p.brake_safety_margin)
-            turn = np.maximum(preview.curvature, 1e-6)
-            v2 = TURN_GRIP * mu * physics.G / turn + 2.0 * BRAKE_SHARE * a * ahead
-            terms["preview"] = float(np.sqrt(v2.min()))
-        wheelbase = self._car.wheelbase
-        if abs(raw_steering) > abs(steering):
-            terms["steering"] = physics.corner_speed(
-                TURN_GRIP * mu, physics.radius_for_steering(raw_steering, wheelbase)
-            )
-        if p.emergency_slowdown:
-            ratio = target_distance / distance
-            if ratio < EMERGENCY_RATIO:
-                terms["emergency"] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
-        free = math.inf  # along the steered arc: for this term and the floor
-        if p.emergency_slowdown or p.use_obstacle_avoidance:
-            free = free_distance(points, math.tan(steering) / wheelbase, self._car.width / 2.0)
-        if p.emergency_slowdown and math.isfinite(free):
-            room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
-            terms["free_distance"] = math.sqrt(2.0 * a * room)
-        if math.isfinite(obstacle):
-            terms["obstacle"] = obstacle
-        limited_by = min(terms, key=terms.__getitem__)
-        speed = terms[limited_by]
-        if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
-            gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR)
-            loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
-            if speed < v0 - loss * SCAN_PERIOD:
-                speed, limited_by = v0 - loss * SCAN_PERIOD, limited_by + "+grip"
-            elif speed > v0 + gain * SCAN_PERIOD:
-                speed, limited_by = v0 + gain * SCAN_PERIOD, limited_by + "+grip"
-        floor, why = speed_floor(p, free, a)
-        if speed < floor:
-            speed, limited_by = floor, why
-        return SpeedDecision(speed, limited_by, terms)
-
-    @staticmethod
     def _debug(
-        walls: Walls,
-        curve: CurveInfo,
-        distance: float,
-        target: tuple[float, float],
-        decision: SpeedDecision,
-        error: float,
-        bound: float,
+        self, seen: Perception, aim: Aim, steer: Steer, decision: SpeedDecision
     ) -> dict[str, Any]:
         """What the HUD draws to show why the car decided as it did."""
-        return {
+        walls, curve = seen.walls, seen.curve
+        debug: dict[str, Any] = {
             "left_points": _thin(walls.left_x, walls.left_y),
             "right_points": _thin(walls.right_x, walls.right_y),
             "upper_points": _thin(curve.upper_x, curve.upper_y),
@@ -587,11 +691,16 @@ class Wf5Driver:
             "upper_circle": curve.upper.as_dict() if curve.upper.valid else None,
             "curve": curve.direction.value,
             "curve_entry": list(curve.entry) if curve.entry is not None else None,
-            "predicted": [distance, 0.0],
-            "target": [target[0], target[1]],
-            "error": error,
-            "steering_limit": bound,
+            "predicted": [aim.distance, 0.0],
+            "target": [aim.target[0], aim.target[1]],
+            "error": steer.error,
+            "steering_limit": steer.bound,
             "speed_limit": decision.speed,
             "limited_by": decision.limited_by,
             "speed_terms": decision.terms,
         }
+        if aim.passing is not None:
+            debug["obstacle_pass"] = aim.passing.as_dict()
+        if seen.rec is not None:
+            debug["recognition"] = seen.rec  # a reference: the HUD thins it only if someone watches
+        return debug
