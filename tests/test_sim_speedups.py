@@ -232,3 +232,62 @@ def test_crashes_happen_where_and_when_the_exact_checker_had_them(
     assert result.ended == "crash" and world.crash is not None
     c = world.crash
     assert (c.time, c.x, c.y, c.speed) == want
+
+
+def _reference_cast(segments: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
+    """The ray caster as it was before its cell index: every segment in range projected
+    onto the beams it spans, nearest hit per beam (modulo and mask for the wrap)."""
+    from carctl.sim.lidar import TWO_PI, LidarGeometry
+
+    g = LidarGeometry()
+    seg = segments[
+        np.hypot(segments[:, 2] - segments[:, 0], segments[:, 3] - segments[:, 1]) > 1e-9
+    ]
+    p1, p2 = seg[:, :2], seg[:, 2:]
+    origin = np.array([x, y])
+    mid, half = 0.5 * (p1 + p2), 0.5 * np.hypot(*(p2 - p1).T)
+    dm = mid - origin
+    near = np.flatnonzero(np.hypot(dm[:, 0], dm[:, 1]) - half < g.range_max)
+    ranges = np.full(g.n_beams, np.inf)
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    a, b = (p1[near] - origin) @ rot, (p2[near] - origin) @ rot
+    ang_a = np.arctan2(a[:, 1], a[:, 0])
+    span = (np.arctan2(b[:, 1], b[:, 0]) - ang_a + math.pi) % TWO_PI - math.pi
+    k_lo = np.ceil((ang_a + np.minimum(span, 0.0) - g.angle_min) / g.angle_increment)
+    k_hi = np.floor((ang_a + np.maximum(span, 0.0) - g.angle_min) / g.angle_increment)
+    counts = np.maximum(k_hi.astype(np.int64) - k_lo.astype(np.int64) + 1, 0)
+    seg_of = np.repeat(np.arange(len(near)), counts)
+    k = np.arange(counts.sum()) - np.repeat(
+        np.cumsum(counts) - counts - k_lo.astype(np.int64), counts
+    )
+    k %= g.steps_per_rev
+    visible = k < g.n_beams
+    k, seg_of = k[visible], seg_of[visible]
+    e = b - a
+    num = a[:, 0] * e[:, 1] - a[:, 1] * e[:, 0]
+    beam = g.angle_min + np.arange(g.steps_per_rev) * g.angle_increment
+    denom = np.cos(beam)[k] * e[seg_of, 1] - np.sin(beam)[k] * e[seg_of, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = num[seg_of] / denom
+    t[~(t > 0.0)] = np.inf
+    np.minimum.at(ranges, k, t)
+    ranges[(ranges > g.range_max) | (ranges < g.range_min)] = np.inf
+    return ranges
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_ray_caster_gives_the_ranges_of_the_plain_cast_to_the_bit(
+    seed_track: Track, compiled: bool
+) -> None:
+    """Walls and boxes, from poses along the track facing every way, with and without the
+    compiled kernel: the same ranges as the plain cast over every segment."""
+    from carctl.sim.lidar import RayCaster
+
+    boxes = [b.segments() for b in auto_obstacles(seed_track, 20, 4)]
+    segs = np.vstack([seed_track.wall_segments, *boxes])
+    caster = RayCaster(segs, compiled=compiled)
+    for x, y, yaw in _poses_near_walls(seed_track, 300, 7):
+        want = _reference_cast(segs, x, y, yaw)
+        got = caster.cast(x, y, yaw)
+        assert np.array_equal(got, want)

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from carctl.messages import FloatArray
+from carctl.sim import kernels
 
 IntArray = npt.NDArray[np.int64]
 
@@ -73,8 +74,18 @@ class RayCaster:
     segments would, operation for operation, so the result is the same to the bit.
     """
 
-    def __init__(self, segments: FloatArray, geometry: LidarGeometry | None = None) -> None:
+    def __init__(
+        self,
+        segments: FloatArray,
+        geometry: LidarGeometry | None = None,
+        compiled: bool | None = None,
+    ) -> None:
+        """``compiled``: use the numba kernel (True), the numpy code (False), or the kernel
+        when it is installed (None); both give the same ranges to the bit."""
         self.geometry = g = geometry or LidarGeometry()
+        self._fan = None if compiled is False else kernels.fan_kernel()
+        if compiled and self._fan is None:
+            raise RuntimeError("the compiled ray-casting kernel needs numba (the fast extra)")
         seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
         length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
         seg = seg[length > 1e-9]
@@ -128,6 +139,22 @@ class RayCaster:
         rot = np.array([[c, -s], [s, c]])  # world offsets @ rot = sensor-frame coordinates
         # Both endpoints in one product: its rows do not depend on each other, so each is
         # what a product of that row alone gives.
+        if self._fan is not None:
+            ab = (cand.p12 - np.array([x, y])) @ rot
+            ang = np.arctan2(ab[:, 1], ab[:, 0])
+            return self._fan(
+                ab,
+                ang,
+                near,
+                g.angle_min,
+                g.angle_increment,
+                g.steps_per_rev,
+                self._n,
+                self._cos,
+                self._sin,
+                g.range_min,
+                g.range_max,
+            )
         p12 = cand.p12 if m == cand.n else cand.p12[np.concatenate((near, near))]
         ab = (p12 - np.array([x, y])) @ rot
         ang = np.arctan2(ab[:, 1], ab[:, 0])
