@@ -5,6 +5,7 @@ and the start-up of one more trial in a warm process.
     .venv/bin/python bench/sim_speed.py            # the figures of docs/benchmarks.md
     .venv/bin/python bench/sim_speed.py --quick    # one lap, fewer casts
     .venv/bin/python bench/sim_speed.py --json     # one JSON object on stdout
+    .venv/bin/python bench/sim_speed.py --kernels numba   # ray casting with the numba kernel
 
 Timing figures depend on what else runs on the machine: compare A/B back to back, and
 read the component shares (which move less than the totals) beside them.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from typing import Any
@@ -53,9 +55,11 @@ def measure(quick: bool, repeat: int) -> dict[str, Any]:
         for driver in DRIVERS:
             runs = [closed_loop(config, driver, laps, track) for _ in range(repeat)]
             factors = sorted(r["realtime_factor"] for r in runs)
+            cpu = sorted(r["cpu_factor"] for r in runs)
             loops[f"{tname}/{driver}"] = {
                 "realtime_factor": factors[len(factors) // 2],
                 "factors": factors,
+                "cpu_factor": cpu[len(cpu) // 2],
                 "sim_time_s": runs[0]["sim_time_s"],
                 "completed": runs[0]["completed"],
             }
@@ -74,6 +78,11 @@ def measure(quick: bool, repeat: int) -> dict[str, Any]:
         big = scaled_track(shared / "Spielberg_centerline.csv", 3.0)
         cast_cases["Spielberg x3 long"] = (big, big.wall_segments)
         walls = spielberg.wall_segments
+        # Two more copies of the track beside it: three times the segments, the same
+        # walls around the car (a longer track's segment count, Spielberg's density).
+        shift = float(np.ptp(walls[:, [0, 2]])) + 10.0
+        copies = [walls + np.array([dx, 0.0, dx, 0.0]) for dx in (-shift, 0.0, shift)]
+        cast_cases["Spielberg 3 copies"] = (spielberg, np.vstack(copies))
         cast_cases["Spielberg 3x segs"] = (spielberg, split_segments(walls, 3))
         boxes = np.vstack([b.segments() for b in auto_obstacles(spielberg, 100, 0)])
         cast_cases["Spielberg+100 box"] = (spielberg, np.vstack((walls, boxes)))
@@ -84,16 +93,16 @@ def measure(quick: bool, repeat: int) -> dict[str, Any]:
             "length_m": track.length,
             "segments": float(len(segs)),
         }
-    first = next(iter(tracks.values()))
     t0 = time.perf_counter()
     load_track("seed")
     load_s = time.perf_counter() - t0
-    startup = trial_startup_s(config, first, "wf5", 5 if quick else 20)
+    startup: dict[str, Any] = trial_startup_s("seed", "wf5", 5 if quick else 20)
     startup["load_track_s"] = load_s
-    if "Spielberg" in tracks:
-        startup["Spielberg"] = trial_startup_s(config, tracks["Spielberg"], "wf5", 5)  # type: ignore[assignment]
+    if shared is not None and (shared / "Spielberg_centerline.csv").exists():
+        startup["Spielberg"] = trial_startup_s(shared / "Spielberg_centerline.csv", "wf5", 10)
     return {
         "date": time.strftime("%Y-%m-%d %H:%M"),
+        "kernels": os.environ.get("CARCTL_KERNELS", "numpy"),
         "laps": laps,
         "closed_loop": loops,
         "profile": profile,
@@ -103,12 +112,15 @@ def measure(quick: bool, repeat: int) -> dict[str, Any]:
 
 
 def format_figures(r: dict[str, Any]) -> str:
-    lines = [f"Fast-mode closed loop, {r['laps']} laps (median real-time factor)"]
+    lines = [
+        f"Fast-mode closed loop, {r['laps']} laps (median real-time factor),"
+        f" ray casting: {r['kernels']}"
+    ]
     for key, d in r["closed_loop"].items():
         spread = "–".join(f"{f:.1f}" for f in (d["factors"][0], d["factors"][-1]))
         lines.append(
-            f"  {key:<22} {d['realtime_factor']:6.1f}x  ({spread}; {d['sim_time_s']:.1f} sim s,"
-            f" {d['completed']} laps)"
+            f"  {key:<22} {d['realtime_factor']:6.1f}x  ({spread}; {d['cpu_factor']:.1f}x per CPU"
+            f" s; {d['sim_time_s']:.1f} sim s, {d['completed']} laps)"
         )
     for key, p in r["profile"].items():
         lines.append(f"Component shares, {key} ({p['wall_time_s']:.2f} s wall)")
@@ -140,7 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="one lap, fewer casts")
     ap.add_argument("--json", action="store_true", help="JSON on stdout")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure (median)")
+    ap.add_argument(
+        "--kernels", choices=("numpy", "numba"), default="numpy", help="ray-casting kernel"
+    )
     args = ap.parse_args(argv)
+    os.environ["CARCTL_KERNELS"] = args.kernels  # read when each ray caster is built
     report = measure(args.quick, max(1, args.repeat))
     print(json.dumps(report) if args.json else format_figures(report))
     return 0

@@ -100,9 +100,14 @@ def closed_loop(
     (the world is built before the clock starts; see ``trial_startup_s`` for that)."""
     track = track or load_track("seed")
     world, pilot = _stack(config, track, driver)
+    cpu0 = time.process_time()
     result = run_fast(world, pilot, laps, track_name=track.name, driver_name=driver)
+    cpu = time.process_time() - cpu0
     return {
         "realtime_factor": result.sim_time_s / result.wall_time_s,
+        # Simulated seconds per second of this process's CPU time: what the factor would
+        # be with the CPU to itself (a shared machine's other jobs lower the wall one).
+        "cpu_factor": result.sim_time_s / max(cpu, 1e-9),
         "sim_time_s": result.sim_time_s,
         "wall_time_s": result.wall_time_s,
         "completed": result.completed,
@@ -191,20 +196,23 @@ def scaled_track(path: Path, factor: float) -> Track:
     return track_from_csv_text("\n".join(rows), f"{path} scaled {factor:g}", name)
 
 
-def trial_startup_s(config: Config, track: Track, driver: str, trials: int) -> dict[str, float]:
-    """Seconds from a trial's spec to its first simulated step in a warm process (imports
-    done, track loaded): building the world, driver, pilot and session. Median of
-    ``trials``; the first trial in the process pays for caches the later ones reuse."""
-    from carctl.sim.runner import SimSession
+def trial_startup_s(track: str | Path, driver: str, trials: int) -> dict[str, float]:
+    """Seconds from a trial's spec to its first simulated step in a warm tuning worker
+    (imports done, one :class:`~carctl.sim.batch.WorldFactory` for all trials): the
+    world, driver, pilot and session. ``first_s`` includes loading the track and
+    compiling what the process compiles once; ``median_s`` is what each later trial pays.
+    """
+    from carctl.sim.batch import RunSpec, WorldFactory
 
+    factory = WorldFactory()
     times = []
     for k in range(trials):
         t0 = time.perf_counter()
-        world, pilot = _stack(config, track, driver, seed=k)
-        session = SimSession(world, pilot, 1, track_name=track.name, driver_name=driver)
+        session = factory.session(RunSpec(track=track, driver=driver, seed=k))
         session.step()
         times.append(time.perf_counter() - t0)
-    return {"first_s": times[0], "median_s": float(np.median(times)), "max_s": max(times)}
+    later = times[1:] or times
+    return {"first_s": times[0], "median_s": float(np.median(later)), "max_s": max(later)}
 
 
 LAP_BOXES = "auto:4:0"
@@ -303,15 +311,17 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {
         name: closed_loop(config, name, 1 if quick else 3)
-        for name in ("disparity", "wf5")
+        for name in ("disparity", "wf5", "wf2")
         if name in DRIVERS
     }
+    shares = component_profile(config, "wf5", 1, load_track("seed"))["share"]
     report: dict[str, Any] = {
         "latency_ms": latency,
         "lidar_scans_per_s": min(by_track.values()),
         "lidar_scans_per_s_by_track": by_track,
         "realtime_factor": loops["disparity"]["realtime_factor"],
         "closed_loop": loops,
+        "component_share": shares,
     }
     if not quick:
         report["headless_10_laps_rss_mb"] = headless_rss_mb(10)
@@ -331,7 +341,12 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"  {name:<28} {v:9.0f} scans/s")
     lines.append("Fast-mode closed loop (seed track)")
     for name, data in report["closed_loop"].items():
-        lines.append(f"  {name:<28} {data['realtime_factor']:7.1f}x real time")
+        cpu = f"  ({data['cpu_factor']:.1f}x per CPU second)" if "cpu_factor" in data else ""
+        lines.append(f"  {name:<28} {data['realtime_factor']:7.1f}x real time{cpu}")
+    if "component_share" in report:
+        lines.append("Fast-mode time by component (WF5, seed track, one lap)")
+        for comp, share in sorted(report["component_share"].items(), key=lambda kv: -kv[1]):
+            lines.append(f"  {comp:<28} {100 * share:7.1f} %")
     if "headless_10_laps_rss_mb" in report:
         lines.append(f"Headless 10-lap run peak RSS     {report['headless_10_laps_rss_mb']:.0f} MB")
     return "\n".join(lines)

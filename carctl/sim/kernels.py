@@ -8,11 +8,16 @@ numpy computes with its own SIMD routines (``arctan2``, ``hypot`` on AVX-512 dif
 the C library's in the last bit) and the BLAS product are left to numpy: the kernels take
 their results as inputs. Numba compiles without fast-math, so no multiply-add is fused.
 
-``CARCTL_KERNELS=numpy`` turns the kernels off for a process.
+Loading numba and the kernel from its cache costs a process about 0.7 s, which a single
+short run does not earn back (the kernel saves ~2.5 ms per simulated second), so plain
+runs use numpy unless ``CARCTL_KERNELS=numba``; batches of runs in one process
+(:mod:`carctl.sim.batch`) use the kernel whenever numba is installed, unless
+``CARCTL_KERNELS=numpy``.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 from collections.abc import Callable
@@ -27,8 +32,22 @@ BoolArray = Any  # numpy boolean array; numba's dispatcher hides the exact type 
 FanKernel = Callable[..., FloatArray]
 
 
+def _setting() -> str:
+    return os.environ.get("CARCTL_KERNELS", "").strip().lower()
+
+
+def requested() -> bool:
+    """Whether this process asked for the kernels (``CARCTL_KERNELS=numba``)."""
+    return _setting() == "numba"
+
+
+def available() -> bool:
+    """Whether numba is installed and the kernels are not turned off."""
+    return _setting() != "numpy" and importlib.util.find_spec("numba") is not None
+
+
 def _compile() -> FanKernel | None:
-    if os.environ.get("CARCTL_KERNELS", "").lower() == "numpy":
+    if _setting() == "numpy":
         return None
     try:
         import numba
@@ -82,6 +101,22 @@ def _compile() -> FanKernel | None:
                 ranges[k] = np.inf
         return ranges
 
+    # Load (or compile) the machine code now, not in the middle of the first cast: a run's
+    # clock then starts with the kernel ready, and the cost is the process's start-up.
+    empty = np.zeros((0, 2))
+    fan(
+        empty,
+        np.zeros(0),
+        np.zeros(0, dtype=np.bool_),
+        0.0,
+        1.0,
+        1,
+        1,
+        empty[:, 0],
+        empty[:, 0],
+        0.0,
+        1.0,
+    )
     fan_kernel: FanKernel = fan
     return fan_kernel
 

@@ -80,13 +80,16 @@ class RayCaster:
         geometry: LidarGeometry | None = None,
         compiled: bool | None = None,
     ) -> None:
-        """``compiled``: use the numba kernel (True), the numpy code (False), or the kernel
-        when it is installed (None); both give the same ranges to the bit."""
+        """``compiled``: use the numba kernel (True), the numpy code (False), or what the
+        process asked for with ``CARCTL_KERNELS`` (None, numpy unless it says numba); both
+        give the same ranges to the bit."""
         self.geometry = g = geometry or LidarGeometry()
-        self._fan = None if compiled is False else kernels.fan_kernel()
-        if compiled and self._fan is None:
+        want = kernels.requested() if compiled is None else compiled
+        self._fan = kernels.fan_kernel() if want else None
+        if want and self._fan is None:
             raise RuntimeError("the compiled ray-casting kernel needs numba (the fast extra)")
         seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        self.segments = seg  # as given (zero-length ones are dropped below)
         length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
         seg = seg[length > 1e-9]
         self._p1 = seg[:, :2].copy()

@@ -16,7 +16,7 @@ from carctl.messages import FloatArray, MotorCommand, Scan
 from carctl.sim.clutter import Clutter
 from carctl.sim.collision import FootprintChecker, SegmentGrid
 from carctl.sim.laptimer import LapEvent, LapTimer
-from carctl.sim.lidar import LidarGeometry, LidarNoise, RayCaster
+from carctl.sim.lidar import LidarNoise, RayCaster
 from carctl.sim.obstacles import Box
 from carctl.sim.track import Track
 from carctl.sim.vehicle import Vehicle, VehicleState
@@ -33,6 +33,12 @@ class Crash:
         return f"crash at t={self.time:.2f} s, x={self.x:.2f} y={self.y:.2f}, {self.speed:.2f} m/s"
 
 
+def world_segments(track: Track, obstacles: list[Box]) -> FloatArray:
+    """Every segment of a world: the track's walls, then each obstacle's four sides."""
+    out: FloatArray = np.vstack([track.wall_segments, *(b.segments() for b in obstacles)])
+    return out
+
+
 class World:
     """Track, obstacles, car, LiDAR and referee, advanced in fixed physics steps."""
 
@@ -43,14 +49,18 @@ class World:
         obstacles: list[Box] | None = None,
         mu: float | None = None,
         seed: int = 0,
-        geometry: LidarGeometry | None = None,
+        lidar: RayCaster | None = None,
     ) -> None:
+        """``lidar``: a ray caster built over this world's segments (walls, then each
+        obstacle's), to reuse the cells it has indexed; by default a new one, UST-10LX."""
         self.track = track
         self.config = config
         self.obstacles = list(obstacles or [])
         boxes = [b.segments() for b in self.obstacles]
-        self.segments = np.vstack([track.wall_segments, *boxes])
-        self.lidar = RayCaster(self.segments, geometry)
+        self.segments = world_segments(track, self.obstacles)
+        if lidar is not None and not np.array_equal(lidar.segments, self.segments):
+            raise ValueError("the ray caster was built over other segments than this world's")
+        self.lidar = lidar or RayCaster(self.segments)
         self.footprint = FootprintChecker(
             track.wall_grid,
             track.wall_clearance,
