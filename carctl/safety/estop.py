@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from carctl.config import CarConfig, SafetyConfig
-from carctl.messages import Scan
+from carctl.messages import FloatArray, Scan
 from carctl.pipeline.physics import G, steering_limit
 
 STRAIGHT = 0.02  # rad: a request this small is driving straight on
@@ -39,6 +39,8 @@ class EmergencyStop:
         self.nearest = float("inf")
         self._last_hit = float("-inf")
         self._scan: Scan | None = None
+        self._points_of: Scan | None = None
+        self._points: tuple[FloatArray, FloatArray] = (np.zeros(0), np.zeros(0))
 
     def update(
         self, scan: Scan | None, speed: float, mu: float, now: float, steering: float = 0.0
@@ -59,24 +61,66 @@ class EmergencyStop:
 
     def _nearest_in_corridor(self, scan: Scan, steering: float) -> float:
         """Path distance from the front bumper to the closest return inside the corridor."""
-        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
-        r = np.where(valid, scan.ranges, 0.0)
-        x = r * np.cos(scan.angles) + self.mount_x
-        y = r * np.sin(scan.angles)
+        return self._nearest_on_arcs(scan, [steering])[0]
+
+    def _returns(self, scan: Scan) -> tuple[FloatArray, FloatArray]:
+        """The valid returns in the car frame (x from the centre of mass), once per scan."""
+        if self._points_of is not scan:
+            valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
+            r = scan.ranges[valid]
+            a = scan.angles[valid]
+            self._points = (r * np.cos(a) + self.mount_x, r * np.sin(a))
+            self._points_of = scan
+        return self._points
+
+    def _nearest_on_arcs(self, scan: Scan, steerings: list[float]) -> list[float]:
+        """:meth:`_nearest_in_corridor` for several arcs at once, the same to the bit: the
+        lateral offsets of all arcs in one pass, the angle along the arc only for the
+        returns within the corridor's width (the only ones that can count)."""
+        x, y = self._returns(scan)
         half = self.car.width / 2.0 + self.config.estop_side_margin
-        curvature = math.tan(steering) / self.car.wheelbase
-        if abs(curvature) < 1e-3:
-            along, lateral = x, np.abs(y)
-        else:
-            radius = 1.0 / abs(curvature)
-            side = y if curvature > 0 else -y  # mirror right turns onto left ones
-            along = np.arctan2(x, radius - side) * radius
-            lateral = np.abs(np.hypot(x, side - radius) - radius)
-        along = along - self.car.length / 2.0
-        inside = valid & (lateral <= half) & (along > 0.0)
-        if not np.any(inside):
-            return float("inf")
-        return float(np.min(along[inside]))
+        bumper = self.car.length / 2.0
+        out = [math.inf] * len(steerings)
+        curved: list[int] = []
+        for i, steering in enumerate(steerings):
+            if abs(math.tan(steering) / self.car.wheelbase) >= 1e-3:
+                curved.append(i)
+                continue
+            along = x[np.abs(y) <= half] - bumper
+            ahead = along[along > 0.0]
+            out[i] = float(ahead.min()) if ahead.shape[0] else math.inf
+        if not curved or x.shape[0] == 0:
+            return out
+        curvature = np.array([math.tan(steerings[i]) / self.car.wheelbase for i in curved])
+        radius = 1.0 / np.abs(curvature)
+        sign = np.where(curvature > 0, 1.0, -1.0)
+        if bool((sign == sign[0]).all()):
+            # All arcs turn one way: a return more than the half width on the other side
+            # is outside every corridor (its distance from the centre exceeds r + half).
+            keep = sign[0] * y >= -half - 1e-9
+            x, y = x[keep], y[keep]
+        # Right turns mirrored onto left ones, as a row per arc.
+        across = sign[:, None] * y - radius[:, None]
+        # Within the corridor, |hypot(x, across) - r| <= half. np.hypot is slow, so the
+        # squared distance first keeps a ring a little wider than the corridor (never
+        # narrower, whatever the rounding), and the test proper runs on that ring alone.
+        d2 = x * x + across * across
+        slack = 1e-9 * (radius + half)
+        inner = np.maximum(radius - half - slack, 0.0) ** 2
+        outer = (radius + half + slack) ** 2
+        arc, ret = ((d2 >= inner[:, None]) & (d2 <= outer[:, None])).nonzero()
+        lateral = np.abs(np.hypot(x[ret], across[arc, ret]) - radius[arc])
+        band = lateral <= half
+        arc, ret = arc[band], ret[band]
+        side_minus_r = across[arc, ret]
+        # radius - side, as (side - radius) negated: the same bits.
+        along = np.arctan2(x[ret], -side_minus_r) * radius[arc] - bumper
+        keep = along > 0.0
+        nearest = np.full(len(curved), np.inf)
+        np.minimum.at(nearest, arc[keep], along[keep])
+        for j, i in enumerate(curved):
+            out[i] = float(nearest[j])
+        return out
 
     def _free_path(self, scan: Scan, speed: float, mu: float, steering: float) -> float:
         """The longest free path over the arcs from straight on, through the requested one,
@@ -85,11 +129,11 @@ class EmergencyStop:
         if abs(steering) < STRAIGHT:
             # No side to turn to yet, but even a small angle bends the path: 0.01 rad moves
             # it 0.15 m sideways over 3 m, about half the car's width.
-            return max(self._nearest_in_corridor(scan, a) for a in (steering, 0.0))
+            return max(self._nearest_on_arcs(scan, [steering, 0.0]))
         limit = min(self.car.max_steering_angle, steering_limit(speed, mu, self.car.wheelbase))
         tightest = math.copysign(max(limit, abs(steering)), steering)
         arcs = [steering, *np.linspace(0.0, tightest, TIGHTER_ARCS).tolist()]
-        return max(self._nearest_in_corridor(scan, float(a)) for a in arcs)
+        return max(self._nearest_on_arcs(scan, [float(a) for a in arcs]))
 
     @property
     def state(self) -> str:
