@@ -166,9 +166,23 @@ class Vehicle:
                 vxs = 0.1 if vx_abs < 0.1 else vx_abs
                 alpha_f = delta - math.atan2(vy + lf * r, vxs)
                 alpha_r = -math.atan2(vy - lr * r, vxs)
-                fy_f, sat_f = _lateral_force(k.stiffness_front * fz_f, alpha_f, cap_f, fx_f)
-                fy_r, sat_r = _lateral_force(k.stiffness_rear * fz_r, alpha_r, cap_r, fx_r)
-                sliding = sat_f or sat_r
+                # Each tyre's lateral force: linear in slip until close to what the friction
+                # circle leaves after the longitudinal force, then flat (sliding). A
+                # super-ellipse knee (exponent 8) keeps it near-linear up to ~85 % of the
+                # limit, like a real tyre's short transition between grip and slide, and is
+                # smooth for the integrator. Written out per axle (a call per axle and step
+                # costs more than its arithmetic); max(a, b) as b if b > a else a.
+                avail = cap_f * cap_f - fx_f * fx_f
+                least = (0.05 * cap_f) ** 2
+                avail = math.sqrt(least if least > avail else avail)
+                xf = k.stiffness_front * fz_f * alpha_f / avail
+                fy_f = avail * xf / (1.0 + xf**8) ** 0.125
+                avail = cap_r * cap_r - fx_r * fx_r
+                least = (0.05 * cap_r) ** 2
+                avail = math.sqrt(least if least > avail else avail)
+                xr = k.stiffness_rear * fz_r * alpha_r / avail
+                fy_r = avail * xr / (1.0 + xr**8) ** 0.125
+                sliding = abs(xf) > 1.2 or abs(xr) > 1.2
                 ax = (fx_f * cd - fy_f * sd + fx_r) / m - resist + vy * r
                 ay = (fx_f * sd + fy_f * cd + fy_r) / m - vx * r
                 r_dot = (lf * (fx_f * sd + fy_f * cd) - lr * fy_r) / k.yaw_inertia
@@ -293,17 +307,3 @@ class _Demand:
 
 
 _SPEED_LOOP, _FIXED, _TO_STANDSTILL = 0, 1, 2
-
-
-def _lateral_force(stiffness: float, alpha: float, cap: float, fx: float) -> tuple[float, bool]:
-    """Tyre lateral force: linear in slip until close to what the friction circle leaves
-    after the longitudinal force, then flat (sliding); also whether the tyre slides.
-
-    A super-ellipse knee (exponent 8) keeps the force near-linear up to ~85 % of the limit,
-    like a real tyre's short transition between grip and slide, and is smooth for the
-    integrator.
-    """
-    available = math.sqrt(max(cap * cap - fx * fx, (0.05 * cap) ** 2))
-    x = stiffness * alpha / available
-    force = available * x / (1.0 + x**8) ** 0.125
-    return force, abs(x) > 1.2
