@@ -29,6 +29,7 @@ from carctl.bench import (
     scaled_track,
     shared_tracks_dir,
     split_segments,
+    supervisor_tick_cost,
     trial_startup_s,
 )
 from carctl.config import Config
@@ -66,6 +67,9 @@ def measure(quick: bool, repeat: int) -> dict[str, Any]:
     profile = {
         f"{tname}/wf5": component_profile(config, "wf5", laps, track)
         for tname, track in tracks.items()
+    }
+    supervisor = {
+        tname: supervisor_tick_cost(config, laps, track) for tname, track in tracks.items()
     }
     n_casts = 300 if quick else 3000
     casting: dict[str, dict[str, float]] = {}
@@ -106,6 +110,7 @@ def measure(quick: bool, repeat: int) -> dict[str, Any]:
         "laps": laps,
         "closed_loop": loops,
         "profile": profile,
+        "supervisor": supervisor,
         "ray_casting": casting,
         "trial_startup": startup,
     }
@@ -127,6 +132,12 @@ def format_figures(r: dict[str, Any]) -> str:
         for comp, share in sorted(p["share"].items(), key=lambda kv: -kv[1]):
             ms = p["ms_per_sim_s"][comp]
             lines.append(f"  {comp:<12} {100 * share:5.1f} %  {ms:6.2f} ms per simulated s")
+    for key, sup in r.get("supervisor", {}).items():
+        lines.append(
+            f"Supervisor.step per 10 ms tick, {key}: {sup['us_per_tick']:.1f} us (emergency"
+            f" stop {sup['estop_us_per_tick']:.1f} us), {sup['ms_per_sim_s']:.2f} ms per"
+            " simulated s"
+        )
     lines.append("Ray casting, 1081 beams")
     for key, d in r["ray_casting"].items():
         lines.append(

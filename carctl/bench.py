@@ -179,6 +179,59 @@ def component_profile(
     }
 
 
+def supervisor_tick_cost(config: Config, laps: int, track: Track | None = None) -> dict[str, float]:
+    """Cost of the safety supervisor stepped at every control tick of a WF5 fast-mode run,
+    as the car runs it: the newest scan and request, the commanded speed and steering, and
+    a fresh VESC state each tick (emergency stop on, autodrive holding the dead-man).
+    Microseconds per tick, of which the emergency stop's, and ms per simulated second."""
+    from carctl.hw.vesc import VescState
+    from carctl.safety.supervisor import SafetyInputs, Supervisor
+    from carctl.sim.runner import SimSession
+
+    track = track or load_track("seed")
+    world, pilot = _stack(config, track, "wf5")
+    safety = config.safety.model_copy(update={"emergency_stop": True})
+    sup = Supervisor(safety, config.car, mount_x=config.lidar.mount_x, autodrive=True)
+    watch = _Stopwatches()
+    watch.wrap(sup.estop, "update", "estop")
+    latest: list[Any] = []
+    scan_of = world.scan
+
+    def keep_scan() -> Any:
+        latest[:] = [scan_of()]
+        return latest[0]
+
+    world.scan = keep_scan  # type: ignore[method-assign]
+    session = SimSession(world, pilot, laps, track_name=track.name, driver_name="wf5")
+    spent, ticks, last = 0.0, 0, -1.0
+    while not session.done:
+        session.step()
+        if not latest or world.time - last < 0.01 - 1e-9:
+            continue
+        last = world.time
+        vesc = VescState(0.0, world.state.vx, 16.0, 0, 0, 0, 30, 30, 0, 0, 0, 0, 0, world.time)
+        inp = SafetyInputs(
+            now=world.time,
+            scan=latest[0],
+            vesc=vesc,
+            vesc_connected=True,
+            request=pilot.request,
+            speed=pilot.output.speed,
+            steering=pilot.output.steering,
+            mu=pilot.store.current.general.dynamic_friction,
+        )
+        t0 = time.perf_counter()
+        sup.step(inp)
+        spent += time.perf_counter() - t0
+        ticks += 1
+    n = max(ticks, 1)
+    return {
+        "us_per_tick": 1e6 * spent / n,
+        "estop_us_per_tick": 1e6 * watch.seconds["estop"] / n,
+        "ms_per_sim_s": 1e3 * spent / max(world.time, 1e-9),
+    }
+
+
 def scaled_track(path: Path, factor: float) -> Track:
     """A centerline track with its layout scaled by ``factor`` and its widths kept: a
     track ``factor`` times as long with ``factor`` times the wall segments' span, for the
