@@ -39,16 +39,46 @@ def empty_points() -> Points:
     return Points(e, e, e, e)
 
 
+@dataclass(frozen=True)
+class _Fan:
+    """What depends only on the beam layout and the field of view: every scan of a sensor
+    shares it, so it is computed once (the cosines and sines are those of each angle)."""
+
+    angles: FloatArray
+    in_view: npt.NDArray[np.bool_]
+    cos: FloatArray
+    sin: FloatArray
+
+
+_FANS: dict[tuple[float, float, int, float], _Fan] = {}
+
+
+def _fan(scan: Scan, half: float) -> _Fan:
+    key = (scan.angle_min, scan.angle_increment, int(scan.ranges.shape[0]), half)
+    fan = _FANS.get(key)
+    if fan is None:
+        if len(_FANS) >= 8:
+            _FANS.clear()
+        angles = scan.angles
+        fan = _FANS[key] = _Fan(angles, np.abs(angles) <= half, np.cos(angles), np.sin(angles))
+    return fan
+
+
+def beam_trig(scan: Scan) -> tuple[FloatArray, FloatArray]:
+    """Cosine and sine of every beam's angle, shared by all scans of one beam layout."""
+    fan = _fan(scan, math.inf)
+    return fan.cos, fan.sin
+
+
 def scan_to_points(scan: Scan, usable_range_deg: float, max_range: float) -> Points:
     """Keep finite returns inside the central ``usable_range_deg`` and within ``max_range``."""
     ranges = np.asarray(scan.ranges, dtype=np.float64)
     if ranges.shape[0] == 0:
         return empty_points()
-    angles = scan.angles
     half = math.radians(usable_range_deg) / 2.0
+    fan = _fan(scan, half)
     upper = min(max_range, scan.range_max)
     with np.errstate(invalid="ignore"):
-        keep = (np.abs(angles) <= half) & (ranges >= scan.range_min) & (ranges <= upper)
+        keep = fan.in_view & (ranges >= scan.range_min) & (ranges <= upper)
     r = ranges[keep]
-    a = angles[keep]
-    return Points(r * np.cos(a), r * np.sin(a), a, r)
+    return Points(r * fan.cos[keep], r * fan.sin[keep], fan.angles[keep], r)

@@ -20,6 +20,7 @@ import numpy as np
 from carctl.config import CarConfig, SafetyConfig
 from carctl.messages import FloatArray, Scan
 from carctl.pipeline.physics import G, steering_limit
+from carctl.pipeline.points import beam_trig
 
 STRAIGHT = 0.02  # rad: a request this small is driving straight on
 TIGHTER_ARCS = 6  # arcs tried from straight on to the tyres' limit
@@ -68,8 +69,8 @@ class EmergencyStop:
         if self._points_of is not scan:
             valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
             r = scan.ranges[valid]
-            a = scan.angles[valid]
-            self._points = (r * np.cos(a) + self.mount_x, r * np.sin(a))
+            cos, sin = beam_trig(scan)
+            self._points = (r * cos[valid] + self.mount_x, r * sin[valid])
             self._points_of = scan
         return self._points
 
