@@ -14,7 +14,7 @@ import numpy as np
 from carctl.config import Config
 from carctl.messages import FloatArray, MotorCommand, Scan
 from carctl.sim.clutter import Clutter
-from carctl.sim.collision import FootprintChecker, SegmentGrid
+from carctl.sim.collision import FootprintChecker
 from carctl.sim.laptimer import LapEvent, LapTimer
 from carctl.sim.lidar import LidarNoise, RayCaster
 from carctl.sim.obstacles import Box
@@ -90,11 +90,6 @@ class World:
         pose = track.start_pose()
         self.vehicle.reset(pose.x, pose.y, pose.yaw)
         self.timer.update(pose.x, pose.y, 0.0)
-
-    @property
-    def grid(self) -> SegmentGrid:
-        """Every segment (walls and obstacles) bucketed by grid cell."""
-        return SegmentGrid(self.segments)
 
     @property
     def state(self) -> VehicleState:
