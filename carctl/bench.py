@@ -368,6 +368,7 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
         if name in DRIVERS
     }
     shares = component_profile(config, "wf5", 1, load_track("seed"))["share"]
+    supervisor = supervisor_tick_cost(config, 1)
     report: dict[str, Any] = {
         "latency_ms": latency,
         "lidar_scans_per_s": min(by_track.values()),
@@ -375,6 +376,7 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
         "realtime_factor": loops["disparity"]["realtime_factor"],
         "closed_loop": loops,
         "component_share": shares,
+        "supervisor_tick": supervisor,
     }
     if not quick:
         report["headless_10_laps_rss_mb"] = headless_rss_mb(10)
@@ -400,6 +402,12 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append("Fast-mode time by component (WF5, seed track, one lap)")
         for comp, share in sorted(report["component_share"].items(), key=lambda kv: -kv[1]):
             lines.append(f"  {comp:<28} {100 * share:7.1f} %")
+    if "supervisor_tick" in report:
+        sup = report["supervisor_tick"]
+        lines.append(
+            f"Supervisor.step per control tick (WF5 run): {sup['us_per_tick']:.1f} us, emergency"
+            f" stop {sup['estop_us_per_tick']:.1f} us ({sup['ms_per_sim_s']:.2f} ms per sim s)"
+        )
     if "headless_10_laps_rss_mb" in report:
         lines.append(f"Headless 10-lap run peak RSS     {report['headless_10_laps_rss_mb']:.0f} MB")
     return "\n".join(lines)
