@@ -14,9 +14,9 @@ import numpy as np
 from carctl.config import Config
 from carctl.messages import FloatArray, MotorCommand, Scan
 from carctl.sim.clutter import Clutter
-from carctl.sim.collision import SegmentGrid, rectangle_hits
+from carctl.sim.collision import FootprintChecker
 from carctl.sim.laptimer import LapEvent, LapTimer
-from carctl.sim.lidar import LidarGeometry, LidarNoise, RayCaster
+from carctl.sim.lidar import LidarNoise, RayCaster
 from carctl.sim.obstacles import Box
 from carctl.sim.track import Track
 from carctl.sim.vehicle import Vehicle, VehicleState
@@ -33,6 +33,12 @@ class Crash:
         return f"crash at t={self.time:.2f} s, x={self.x:.2f} y={self.y:.2f}, {self.speed:.2f} m/s"
 
 
+def world_segments(track: Track, obstacles: list[Box]) -> FloatArray:
+    """Every segment of a world: the track's walls, then each obstacle's four sides."""
+    out: FloatArray = np.vstack([track.wall_segments, *(b.segments() for b in obstacles)])
+    return out
+
+
 class World:
     """Track, obstacles, car, LiDAR and referee, advanced in fixed physics steps."""
 
@@ -43,15 +49,25 @@ class World:
         obstacles: list[Box] | None = None,
         mu: float | None = None,
         seed: int = 0,
-        geometry: LidarGeometry | None = None,
+        lidar: RayCaster | None = None,
     ) -> None:
+        """``lidar``: a ray caster built over this world's segments (walls, then each
+        obstacle's), to reuse the cells it has indexed; by default a new one, UST-10LX."""
         self.track = track
         self.config = config
         self.obstacles = list(obstacles or [])
-        segs = [track.wall_segments] + [b.segments() for b in self.obstacles]
-        self.segments = np.vstack(segs)
-        self.lidar = RayCaster(self.segments, geometry)
-        self.grid = SegmentGrid(self.segments)
+        boxes = [b.segments() for b in self.obstacles]
+        self.segments = world_segments(track, self.obstacles)
+        if lidar is not None and not np.array_equal(lidar.segments, self.segments):
+            raise ValueError("the ray caster was built over other segments than this world's")
+        self.lidar = lidar or RayCaster(self.segments)
+        self.footprint = FootprintChecker(
+            track.wall_grid,
+            track.wall_clearance,
+            boxes,
+            config.car.length / 2,
+            config.car.width / 2,
+        )
         self.rng = np.random.default_rng(seed)
         sim = config.sim
         self.noise = LidarNoise(self.rng, sim.lidar_noise)
@@ -74,8 +90,6 @@ class World:
         pose = track.start_pose()
         self.vehicle.reset(pose.x, pose.y, pose.yaw)
         self.timer.update(pose.x, pose.y, 0.0)
-        self._half_len = config.car.length / 2
-        self._half_wid = config.car.width / 2
 
     @property
     def state(self) -> VehicleState:
@@ -92,18 +106,21 @@ class World:
         n = max(1, round(dt / self.config.sim.physics_dt))
         h = dt / n
         x0, y0 = v.state.x, v.state.y
-        for _ in range(n):
-            v.step(h)
+        v.advance(n, h)
         self.time += dt
         s = v.state
         self.distance += math.hypot(s.x - x0, s.y - y0)
         self.v_max = max(self.v_max, abs(s.speed))
-        near = self.grid.near(s.x, s.y)
-        if rectangle_hits(near, s.x, s.y, s.yaw, self._half_len, self._half_wid):
+        if self.collides():
             self.crash = Crash(self.time, s.x, s.y, s.speed)
             return []
         event = self.timer.update(s.x, s.y, self.time)
         return [event] if event else []
+
+    def collides(self) -> bool:
+        """Whether the car's footprint touches a wall or an obstacle where it is now."""
+        s = self.vehicle.state
+        return self.footprint.hits(s.x, s.y, s.yaw)
 
     def lidar_pose(self) -> tuple[float, float, float]:
         s = self.vehicle.state
