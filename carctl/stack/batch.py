@@ -5,8 +5,8 @@ does not change from one trial to the next — loaded tracks with their wall gri
 clearance fields, parsed obstacle sets, and ray casters with the cells they have already
 indexed — and builds only the per-trial parts (the world's state and random generator,
 the car's stack: driver, parameter store, supervisor, controller). Each trial starts from
-scratch in every way that matters to its result: the same spec gives the same laps whether it runs first,
-later, or alone in ``carctl sim --headless``.
+scratch in every way that matters to its result: the same spec gives the same laps whether
+it runs first, later, or alone in ``carctl sim --headless``.
 
     from carctl.stack.batch import RunSpec, run_many
     results = run_many([RunSpec(seed=s, params={"max_speed": 8.0}) for s in range(10)])
