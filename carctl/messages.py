@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import Flag, StrEnum, auto
 from functools import cached_property
 from typing import Any, Literal
 
@@ -44,6 +45,43 @@ class Scan:
         return float(self.angle_min + self.angle_increment * (self.ranges.shape[0] - 1))
 
 
+class SpeedLimit(StrEnum):
+    """Why a driver asks for the speed it does: the term that bound it (the HUD shows it,
+    recovery reads it, recordings keep it). The values are the words logs always had."""
+
+    NONE = ""
+    MAX_SPEED = "max_speed"
+    MIN_SPEED = "min_speed"  # WF5's floor
+    CORNER = "corner"  # sqrt(mu g r) of the curve ahead
+    BRAKING = "braking"  # the braking envelope toward the curve
+    PREVIEW = "preview"  # the corner speeds along the path ahead
+    STEERING = "steering"  # the corner speed of the steering asked for
+    EMERGENCY = "emergency"  # WF5 steering far beyond its limit
+    FREE_DISTANCE = "free_distance"  # stopping room ahead
+    OBSTACLE = "obstacle"  # passing or stopping for an obstacle
+    RADIUS = "radius"  # WF2's wall-circle radius term
+    ERROR = "error"  # WF2's lateral-error term
+    RAMP = "ramp"  # WF2's acceleration ramp
+    NO_WALLS = "no walls"  # the driver sees nothing to follow: stop
+    NO_FIELD_OF_VIEW = "no field of view"
+    RECOVERY = "recovery"  # backing off a block
+    STUCK = "stuck"  # standing after the back-offs gave up
+    LEARNED = "imitation"  # a learned driver's own speed
+    RACELINE = "raceline"  # the raceline's planned speed
+    RACE_CAP = "race cap"  # race mode's live speed cap (mapping, fallback)
+    THROTTLE = "throttle"  # teleop
+    REVERSE = "reverse"
+    BRAKE_TRIGGER = "brake trigger"
+
+
+class SpeedAdjust(Flag):
+    """What changed the bound term's speed afterwards."""
+
+    NONE = 0
+    GRIP = auto()  # held to what the friction circle leaves in a loaded turn
+    QL = auto()  # raised by the Q-learning hybrid's correction
+
+
 @dataclass(frozen=True)
 class DriveRequest:
     """What a driver wants: a speed and a steering angle, plus why (for the HUD)."""
@@ -52,8 +90,33 @@ class DriveRequest:
     steering: float
     stamp: float
     speed_limit: float = float("inf")
-    limited_by: str = ""
+    limited_by: SpeedLimit = SpeedLimit.NONE
     debug: dict[str, Any] = field(default_factory=dict)
+    adjusted: SpeedAdjust = SpeedAdjust.NONE
+
+    @property
+    def limit_label(self) -> str:
+        """``corner+grip``: the term and its adjustments, as logs and the HUD show them."""
+        return request_label(self.limited_by, self.adjusted)
+
+
+def request_label(limit: SpeedLimit, adjusted: SpeedAdjust) -> str:
+    flags = [f.name.lower() for f in SpeedAdjust if f in adjusted and f.name]
+    return "+".join([limit.value, *flags])
+
+
+def parse_limit(label: str) -> tuple[SpeedLimit, SpeedAdjust]:
+    """The inverse of :attr:`DriveRequest.limit_label`; unknown words (a recording from a
+    version with other terms) read as :attr:`SpeedLimit.NONE`."""
+    term, *flags = label.split("+")
+    try:
+        limit = SpeedLimit(term)
+    except ValueError:
+        limit = SpeedLimit.NONE
+    adjusted = SpeedAdjust.NONE
+    for name in flags:
+        adjusted |= SpeedAdjust.__members__.get(name.upper(), SpeedAdjust.NONE)
+    return limit, adjusted
 
 
 def finite_request(req: DriveRequest) -> bool:

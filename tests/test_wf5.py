@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from carctl.config import CarConfig
-from carctl.messages import Scan
+from carctl.messages import Scan, SpeedAdjust
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics, wf5
 from carctl.pipeline.base import VehicleEstimate
@@ -440,7 +440,7 @@ def test_loaded_turn_limits_the_speed_change_to_the_friction_circle() -> None:
     lateral = physics.lateral_acceleration(6.0, req.steering, 0.325)
     assert lateral > wf5.LOADED_SHARE * mu * physics.G
     loss = physics.longitudinal_room(6.0, req.steering, wf5.BRAKE_GRIP * mu, 0.325, wf5.BRAKE_FLOOR)
-    assert req.limited_by.endswith("+grip")
+    assert req.limit_label.endswith("+grip") and SpeedAdjust.GRIP in req.adjusted
     assert req.speed == pytest.approx(6.0 - loss * wf5.SCAN_PERIOD)
 
 
@@ -653,3 +653,14 @@ def test_all_that_persists_between_scans_is_the_drivers_state() -> None:
     for scan, est in inputs[:50]:
         a, b = first.step(scan, params, est), fresh.step(scan, params, est)
         assert (a.speed, a.steering, a.limited_by) == (b.speed, b.steering, b.limited_by)
+
+
+def test_speed_limit_labels_round_trip() -> None:
+    from carctl.messages import DriveRequest, SpeedLimit, parse_limit
+
+    req = DriveRequest(3.0, 0.1, 0.0, 3.0, SpeedLimit.CORNER, adjusted=SpeedAdjust.GRIP)
+    assert req.limit_label == "corner+grip"
+    assert parse_limit(req.limit_label) == (SpeedLimit.CORNER, SpeedAdjust.GRIP)
+    both = SpeedAdjust.GRIP | SpeedAdjust.QL
+    assert parse_limit("free_distance+grip+ql") == (SpeedLimit.FREE_DISTANCE, both)
+    assert parse_limit("a term of another version") == (SpeedLimit.NONE, SpeedAdjust.NONE)

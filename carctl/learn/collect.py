@@ -15,7 +15,7 @@ import numpy as np
 
 from carctl.config import Config
 from carctl.learn.episodes import make_pilot, place
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.learned.features import FeatureSpec, extract
@@ -69,7 +69,7 @@ class LabellingDriver:
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         req = self.expert.step(scan, params, state)
         f = extract(scan, state.speed, self.spec)
-        if req.limited_by != "no walls":  # WF5 gave up: no label worth learning
+        if req.limited_by is not SpeedLimit.NO_WALLS:  # WF5 gave up: no label worth learning
             self.features.append(f)
             self.labels.append((req.steering / self.scale[0], req.speed / self.scale[1]))
         if self.learner is None:

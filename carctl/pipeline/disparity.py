@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 
@@ -71,7 +71,7 @@ class DisparityDriver:
         )
         front = np.abs(angles) <= math.pi / 2
         if not front.any():
-            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no field of view")
+            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, SpeedLimit.NO_FIELD_OF_VIEW)
         idx_front = np.flatnonzero(front)
         best = idx_front[int(np.argmax(extended[idx_front]))]
         target_angle = float(angles[best])
@@ -92,11 +92,11 @@ class DisparityDriver:
         if abs(steering) > 1e-3:
             radius = self._car.wheelbase / math.tan(abs(steering))
             speed = min(speed, max(p.disparity_min_speed, math.sqrt(mu * G * radius)))
-            limited_by = "steering"
+            limited_by = SpeedLimit.STEERING
         else:
-            limited_by = "free distance"
+            limited_by = SpeedLimit.FREE_DISTANCE
         if speed >= p.disparity_max_speed:
-            speed, limited_by = p.disparity_max_speed, "max_speed"
+            speed, limited_by = p.disparity_max_speed, SpeedLimit.MAX_SPEED
         return DriveRequest(
             speed=speed,
             steering=steering,

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, FloatArray
+from carctl.messages import DriveRequest, FloatArray, SpeedLimit
 
 WAIT_S = 0.5
 """s the car stands before the block before it backs off: the planner's stop is final,
@@ -51,7 +51,7 @@ STILL = 0.1
 MOVING = 0.2
 """m/s above which the car moves (in either direction)."""
 
-STOP_CAUSES = ("obstacle", "free_distance")
+STOP_CAUSES = (SpeedLimit.OBSTACLE, SpeedLimit.FREE_DISTANCE)
 """Speed terms whose zero is a block ahead (not the dead-man, not a missing wall)."""
 
 MARGIN = 0.05
@@ -186,11 +186,7 @@ class Recovery:
                 return self._request(stamp, wanted)
             self._until = -math.inf  # something came into the way, or the credit ran out
             return None
-        stopped = (
-            wanted.speed < STILL
-            and abs(speed) < STILL
-            and wanted.limited_by.split("+")[0] in STOP_CAUSES
-        )
+        stopped = wanted.speed < STILL and abs(speed) < STILL and wanted.limited_by in STOP_CAUSES
         if abs(speed) >= STILL:
             self._open_since = None  # a later stand starts its wait afresh
         elif self.attempts >= MAX_ATTEMPTS:
@@ -229,9 +225,11 @@ class Recovery:
 
     def _request(self, stamp: float, wanted: DriveRequest) -> DriveRequest:
         debug = {**wanted.debug, "recovery": self._info()}
-        return DriveRequest(-BACK_SPEED, self._steering, stamp, -BACK_SPEED, "recovery", debug)
+        return DriveRequest(
+            -BACK_SPEED, self._steering, stamp, -BACK_SPEED, SpeedLimit.RECOVERY, debug
+        )
 
     def _stuck(self, stamp: float, wanted: DriveRequest) -> DriveRequest:
         """Standing for good before the block: the tries are used up."""
         debug = {**wanted.debug, "recovery": {**self._info(), "stuck": True}}
-        return DriveRequest(0.0, wanted.steering, stamp, 0.0, "stuck", debug)
+        return DriveRequest(0.0, wanted.steering, stamp, 0.0, SpeedLimit.STUCK, debug)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, Scan
+from carctl.messages import DriveRequest, Scan, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import fit_circle
@@ -100,7 +100,7 @@ class Wf2Driver:
         probe.mark("circles")
         if not (left.valid or right.valid):
             self.reset()
-            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls")
+            return DriveRequest(0.0, 0.0, scan.stamp, 0.0, SpeedLimit.NO_WALLS)
         look_ahead = p.wf2_corner_cutting + p.wf2_straight_smoothing * self._relative
         tx, ty = centre_near(left, right, look_ahead, 0.0)
         error = ty / look_ahead if look_ahead > 1e-9 else 0.0
@@ -110,10 +110,10 @@ class Wf2Driver:
         dt = 0.0 if self._last_stamp is None else max(0.0, scan.stamp - self._last_stamp)
         self._last_stamp = scan.stamp
         terms = {
-            "radius": map_clamped(min(left.r, right.r), 2.0, 30.0),
-            "error": max(0.0, 1.0 + ERROR_DEAD_ZONE - ERROR_SLOW_DOWN * abs(error)),
-            "ramp": self._relative + RAMP_PER_S * dt,
-            "free_distance": map_clamped(barrier_distance(scan, points), 1.0, 15.0) ** 1.4,
+            SpeedLimit.RADIUS: map_clamped(min(left.r, right.r), 2.0, 30.0),
+            SpeedLimit.ERROR: max(0.0, 1.0 + ERROR_DEAD_ZONE - ERROR_SLOW_DOWN * abs(error)),
+            SpeedLimit.RAMP: self._relative + RAMP_PER_S * dt,
+            SpeedLimit.FREE_DISTANCE: map_clamped(barrier_distance(scan, points), 1.0, 15.0) ** 1.4,
         }
         limited_by = min(terms, key=terms.__getitem__)
         self._relative = max(0.0, min(1.0, terms[limited_by]))

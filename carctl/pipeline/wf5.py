@@ -15,7 +15,14 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import (
+    DriveRequest,
+    FloatArray,
+    Scan,
+    SpeedAdjust,
+    SpeedLimit,
+    request_label,
+)
 from carctl.params import LiveParams, WallFollowingParams
 from carctl.pipeline import physics
 from carctl.pipeline.avoidance import (
@@ -270,7 +277,7 @@ def clear_steering(
     return float(angles[best]) if float(frees[best]) > free else steering
 
 
-def speed_floor(p: WallFollowingParams, free: float, a: float) -> tuple[float, str]:
+def speed_floor(p: WallFollowingParams, free: float, a: float) -> tuple[float, SpeedLimit]:
     """``min_speed`` and its name, or with obstacle avoidance on the speed that stops the
     car ``FREE_DISTANCE_MARGIN`` short of the first return ``free`` m along its steered
     path where that is lower: at the floor the car ran into a box it was steering round
@@ -280,8 +287,8 @@ def speed_floor(p: WallFollowingParams, free: float, a: float) -> tuple[float, s
     if p.use_obstacle_avoidance and math.isfinite(free):
         creep = math.sqrt(2.0 * a * max(0.0, free - FREE_DISTANCE_MARGIN))
         if creep < floor:
-            return creep, "free_distance"
-    return floor, "min_speed"
+            return creep, SpeedLimit.FREE_DISTANCE
+    return floor, SpeedLimit.MIN_SPEED
 
 
 def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: float) -> float:
@@ -323,8 +330,9 @@ def walls_of(rec: Recognition) -> Walls:
 @dataclass(frozen=True)
 class SpeedDecision:
     speed: float
-    limited_by: str
-    terms: dict[str, float]
+    limited_by: SpeedLimit
+    terms: dict[SpeedLimit, float]
+    adjusted: SpeedAdjust = SpeedAdjust.NONE
 
 
 @dataclass
@@ -416,7 +424,13 @@ class Wf5Driver:
         self.probe.mark("speed")
         debug = self._debug(seen, aim, steer, decision)
         request = DriveRequest(
-            decision.speed, steer.angle, scan.stamp, decision.speed, decision.limited_by, debug
+            decision.speed,
+            steer.angle,
+            scan.stamp,
+            decision.speed,
+            decision.limited_by,
+            debug,
+            decision.adjusted,
         )
         if p.use_obstacle_avoidance and p.obstacle_recovery:
             request = self._recover(scan, state, request, aim)
@@ -453,7 +467,7 @@ class Wf5Driver:
         why: dict[str, Any] = {"curve": "none", "points": seen.points.size}
         if seen.rec is not None:
             why["recognition"] = seen.rec  # what the chain saw instead of walls
-        return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls", why)
+        return DriveRequest(0.0, 0.0, scan.stamp, 0.0, SpeedLimit.NO_WALLS, why)
 
     def _aim(
         self, scan: Scan, p: WallFollowingParams, mu: float, seen: Perception, speed_now: float
@@ -555,21 +569,23 @@ class Wf5Driver:
         a = max(mu, 1e-3) * physics.G
         limited_by = min(terms, key=terms.__getitem__)
         speed = terms[limited_by]
+        adjusted = SpeedAdjust.NONE
         wheelbase = self._car.wheelbase
         steering = steer.angle
         if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
             gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR)
             loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
             if speed < v0 - loss * SCAN_PERIOD:
-                speed, limited_by = v0 - loss * SCAN_PERIOD, limited_by + "+grip"
+                speed, adjusted = v0 - loss * SCAN_PERIOD, SpeedAdjust.GRIP
             elif speed > v0 + gain * SCAN_PERIOD:
-                speed, limited_by = v0 + gain * SCAN_PERIOD, limited_by + "+grip"
+                speed, adjusted = v0 + gain * SCAN_PERIOD, SpeedAdjust.GRIP
         floor, why = speed_floor(p, free, a)
         if speed < floor:
-            speed, limited_by = floor, why
-        decision = SpeedDecision(speed, limited_by, terms)
+            speed, limited_by, adjusted = floor, why, SpeedAdjust.NONE
+        decision = SpeedDecision(speed, limited_by, terms, adjusted)
         if stop is not None and stop.speed < decision.speed:
-            decision = SpeedDecision(stop.speed, "obstacle", {**terms, "obstacle": stop.speed})
+            stopped = {**terms, SpeedLimit.OBSTACLE: stop.speed}
+            decision = SpeedDecision(stop.speed, SpeedLimit.OBSTACLE, stopped)
         return decision
 
     def _speed_terms(
@@ -580,44 +596,44 @@ class Wf5Driver:
         aim: Aim,
         steer: Steer,
         obstacle: float,
-    ) -> tuple[dict[str, float], float]:
+    ) -> tuple[dict[SpeedLimit, float], float]:
         """Each speed term by name (``obstacle``: what the move past an obstacle allows,
         inf for none), and the free distance along the steered arc (inf when not asked)."""
         curve, preview = seen.curve, aim.preview
         a = max(mu, 1e-3) * physics.G
         half = half_track_width(curve.left, curve.right)
-        terms: dict[str, float] = {"max_speed": p.max_speed}
+        terms: dict[SpeedLimit, float] = {SpeedLimit.MAX_SPEED: p.max_speed}
         radius = min(path_radius(curve.left, half), path_radius(curve.right, half))
-        terms["corner"] = physics.corner_speed(mu, radius)
+        terms[SpeedLimit.CORNER] = physics.corner_speed(mu, radius)
         if curve.entry is not None and curve.upper.valid:
             vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
             s = max(0.0, curve.entry[0])
-            terms["braking"] = physics.braking_envelope(
+            terms[SpeedLimit.BRAKING] = physics.braking_envelope(
                 s, vt, BRAKE_SHARE * a, p.brake_safety_margin
             )
         if preview.s.shape[0] >= 4:
             ahead = np.maximum(0.0, preview.s - p.brake_safety_margin)
             turn = np.maximum(preview.curvature, 1e-6)
             v2 = TURN_GRIP * mu * physics.G / turn + 2.0 * BRAKE_SHARE * a * ahead
-            terms["preview"] = float(np.sqrt(v2.min()))
+            terms[SpeedLimit.PREVIEW] = float(np.sqrt(v2.min()))
         wheelbase = self._car.wheelbase
         if abs(steer.raw) > abs(steer.angle):
-            terms["steering"] = physics.corner_speed(
+            terms[SpeedLimit.STEERING] = physics.corner_speed(
                 TURN_GRIP * mu, physics.radius_for_steering(steer.raw, wheelbase)
             )
         if p.emergency_slowdown:
             ratio = steer.target_distance / aim.distance
             if ratio < EMERGENCY_RATIO:
-                terms["emergency"] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
+                terms[SpeedLimit.EMERGENCY] = p.max_speed * max(0.3, ratio / EMERGENCY_RATIO)
         free = math.inf  # along the steered arc: for this term and the floor
         if p.emergency_slowdown or p.use_obstacle_avoidance:
             curvature = math.tan(steer.angle) / wheelbase
             free = free_distance(aim.ahead, curvature, self._car.width / 2.0)
         if p.emergency_slowdown and math.isfinite(free):
             room = max(0.0, free - p.brake_safety_margin - FREE_DISTANCE_MARGIN)
-            terms["free_distance"] = math.sqrt(2.0 * a * room)
+            terms[SpeedLimit.FREE_DISTANCE] = math.sqrt(2.0 * a * room)
         if math.isfinite(obstacle):
-            terms["obstacle"] = obstacle
+            terms[SpeedLimit.OBSTACLE] = obstacle
         return terms, free
 
     def _recover(
@@ -696,7 +712,7 @@ class Wf5Driver:
             "error": steer.error,
             "steering_limit": steer.bound,
             "speed_limit": decision.speed,
-            "limited_by": decision.limited_by,
+            "limited_by": request_label(decision.limited_by, decision.adjusted),
             "speed_terms": decision.terms,
         }
         if aim.passing is not None:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, parse_limit
 from carctl.pipeline.base import VehicleEstimate
 
 SCAN = "/scan"
@@ -306,7 +306,7 @@ def request_json(req: DriveRequest | None) -> dict[str, Any] | None:
         "steering": num(req.steering),
         "stamp": num(req.stamp),
         "speed_limit": num(req.speed_limit),
-        "limited_by": req.limited_by,
+        "limited_by": req.limit_label,
     }
 
 
@@ -346,12 +346,14 @@ def decode_driver(data: dict[str, Any]) -> RecordedOutput:
     r = data["request"]
     req = None
     if r is not None:
+        limit, adjusted = parse_limit(str(r["limited_by"]))
         req = DriveRequest(
             speed=unnum(r["speed"]),
             steering=unnum(r["steering"]),
             stamp=unnum(r["stamp"]),
             speed_limit=unnum(r["speed_limit"]),
-            limited_by=str(r["limited_by"]),
+            limited_by=limit,
+            adjusted=adjusted,
         )
     return RecordedOutput(
         step=int(data["step"]),

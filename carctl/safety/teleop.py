@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from carctl.config import CarConfig, SafetyConfig
 from carctl.hw.gamepad import GamepadState
-from carctl.messages import DriveRequest
+from carctl.messages import DriveRequest, SpeedLimit
 from carctl.pipeline.physics import steering_limit
 
 MOVING = 0.1  # m/s: above this the left trigger brakes instead of reversing
@@ -31,11 +31,11 @@ def manual_request(
     reverse = config.manual_reverse_speed if cap is None else min(cap, config.manual_reverse_speed)
     throttle, back = pad.right_trigger, pad.left_trigger
     if back > 0.0 and speed > MOVING:
-        target, why = 0.0, "brake trigger"
+        target, why = 0.0, SpeedLimit.BRAKE_TRIGGER
     elif back > 0.0:
-        target, why = -back * reverse, "reverse"
+        target, why = -back * reverse, SpeedLimit.REVERSE
     else:
-        target, why = throttle * top, "throttle"
+        target, why = throttle * top, SpeedLimit.THROTTLE
     limit = min(car.max_steering_angle, steering_limit(abs(speed), mu, car.wheelbase))
     # Stick right is positive, steering left (counter-clockwise) is positive.
     steering = -pad.left_x * limit

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedAdjust, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.learned.features import FeatureSpec, extract
@@ -79,7 +79,9 @@ class ImitationDriver:
         steering = max(-limit, min(limit, float(out[0])))
         top = params.wall_following.max_speed
         speed = max(0.0, min(top, float(out[1])))
-        return DriveRequest(speed, steering, scan.stamp, speed, "imitation", {"raw": out.tolist()})
+        return DriveRequest(
+            speed, steering, scan.stamp, speed, SpeedLimit.LEARNED, {"raw": out.tolist()}
+        )
 
 
 class QlDriver:
@@ -126,7 +128,7 @@ class QlDriver:
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         req = self.base.step(scan, params, state)
-        if req.limited_by == "no walls":
+        if req.limited_by is SpeedLimit.NO_WALLS:
             return req  # WF5 stops the car; no correction may move it
         if self._count % self.hold == 0:
             self.action = self.policy(extract(scan, state.speed, self.spec))
@@ -140,8 +142,8 @@ class QlDriver:
         )
         steering = max(-limit, min(limit, req.steering + d_steer))
         speed = req.speed + d_speed
-        why = req.limited_by + "+ql" if d_speed > 0.0 else req.limited_by
+        adjusted = req.adjusted | SpeedAdjust.QL if d_speed > 0.0 else req.adjusted
         debug = {**req.debug, "ql_action": self.action}
         return replace(
-            req, speed=speed, steering=steering, speed_limit=speed, limited_by=why, debug=debug
+            req, speed=speed, steering=steering, speed_limit=speed, adjusted=adjusted, debug=debug
         )

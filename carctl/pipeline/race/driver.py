@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig, LidarConfig, SimConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedLimit
 from carctl.params import LiveParams, RaceParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.physics import G
@@ -326,7 +326,9 @@ class RaceDriver:
             raceline_index=cmd.index,
             lookahead=round(cmd.lookahead, 3),
         )
-        return DriveRequest(speed, cmd.steering, scan.stamp, speed, "raceline", {"race": debug})
+        return DriveRequest(
+            speed, cmd.steering, scan.stamp, speed, SpeedLimit.RACELINE, {"race": debug}
+        )
 
     def _within_grip(self, speed: float, state: VehicleEstimate, kappa: float, mu: float) -> float:
         """The request the VESC's speed loop turns into no more acceleration or braking than
@@ -377,7 +379,9 @@ class RaceDriver:
     ) -> DriveRequest:
         req = self._wf5.step(scan, params, state)
         if req.speed > cap:
-            return dataclasses.replace(req, speed=cap, speed_limit=cap, limited_by="race cap")
+            return dataclasses.replace(
+                req, speed=cap, speed_limit=cap, limited_by=SpeedLimit.RACE_CAP
+            )
         return req
 
     @staticmethod
