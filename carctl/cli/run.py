@@ -30,7 +30,10 @@ def run(args: argparse.Namespace) -> int:
     if args.map is not None:
         store.set("general.driver", "race", "--map")
         driver = loaded_driver(args.map, config)
-    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
+    # A CSV per run under the data folder ([telemetry] enabled, as the HUD's runs page
+    # lists them), or the one --telemetry names.
+    wanted = args.telemetry is not None or config.telemetry.enabled
+    sink = TelemetrySink(config, args.telemetry, datetime.now()) if wanted else None
     run = CarRun(telemetry=sink, record=args.record, driver=driver)
     return asyncio.run(run_car(config, store, run))
 
