@@ -36,7 +36,8 @@ class _Section(BaseModel):
 
 
 class CarConfig(_Section):
-    """Constants of the car (ALGORITHMS.md section 1); shared by the controller and the sim."""
+    """Constants of the car (docs/algorithms.md#the-car-and-its-constants); shared by the
+    controller and the simulator."""
 
     wheelbase: float = Field(0.325, gt=0.05, le=2.0, description="m, front to rear axle")
     mass: float = Field(3.5, gt=0.1, le=100.0, description="kg")
@@ -120,7 +121,7 @@ ButtonName = Literal[
 
 
 class GamepadConfig(_Section):
-    """Which evdev device is the gamepad and how its axes map (PROTOCOLS.md)."""
+    """Which evdev device is the gamepad and how its axes map (docs/protocols.md)."""
 
     name: str = Field("", description="substring of the device name; empty = any gamepad")
     uniq: str = Field("", description="exact uniq (Bluetooth MAC); empty = any")

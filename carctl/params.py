@@ -116,7 +116,7 @@ class GeneralParams(ParamGroup):
 
 
 class DisparityParams(ParamGroup):
-    """The disparity extender (ALGORITHMS.md section 6), the 2019 F1/10 winner."""
+    """The disparity extender (docs/algorithms.md#disparity-extender), the 2019 F1/10 winner."""
 
     disparity_threshold: float = param(
         0.25,
@@ -154,7 +154,7 @@ class DisparityParams(ParamGroup):
 
 
 class WallFollowingParams(ParamGroup):
-    """Wall following 5 (ALGORITHMS.md sections 4 and 8), the main driver."""
+    """Wall following 5 (docs/algorithms.md#wall-following-5-wf5), the main driver."""
 
     usable_laser_range: float = param(
         240.0,
@@ -181,7 +181,9 @@ class WallFollowingParams(ParamGroup):
         "2 = farthest straight line to a centre point",
         labels=TARGET_METHOD_LABELS,
     )
-    use_voxel: bool = param(False, "Take the walls from the recognition pipeline (section 7)")
+    use_voxel: bool = param(
+        False, "Take the walls from the recognition pipeline (voxels, clusters, walls)"
+    )
     use_obstacle_avoidance: bool = param(
         False,
         "Steer through the free gap when something blocks the line ahead (takes the walls "
@@ -276,7 +278,8 @@ class WallFollowingParams(ParamGroup):
 
 
 class Wf2Params(ParamGroup):
-    """Wall following 2 (ALGORITHMS.md section 5), the predecessor WF5 must beat."""
+    """Wall following 2 (docs/algorithms.md#wall-following-2-wf2), the predecessor WF5 must
+    beat."""
 
     wf2_usable_laser_range: float = param(
         220.0, "Central field of view used", ge=0.0, le=270.0, step=1.0, unit="°"
@@ -312,7 +315,7 @@ class Wf2Params(ParamGroup):
 
 
 class BoxingParams(ParamGroup):
-    """Recognition stage 1 (ALGORITHMS.md section 7.1): points to a scored 2-D voxel grid."""
+    """Recognition stage 1 (docs/algorithms.md#boxing-voxels): points to a scored voxel grid."""
 
     voxel_size: float = param(
         0.15,
@@ -354,7 +357,7 @@ class BoxingParams(ParamGroup):
 
 
 class ClusteringParams(ParamGroup):
-    """Recognition stage 2 (section 7.2): DBSCAN over the voxel centres."""
+    """Recognition stage 2 (docs/algorithms.md#clustering): DBSCAN over the voxel centres."""
 
     cluster_minimum_points: int = param(
         3,
@@ -369,7 +372,7 @@ class ClusteringParams(ParamGroup):
 
 
 class WallDetectionParams(ParamGroup):
-    """Recognition stage 3 (section 7.3): which clusters are walls and which obstacles."""
+    """Recognition stage 3 (docs/algorithms.md#wall-detection): walls and obstacles."""
 
     wall_search_radius: float = param(
         0.5,

@@ -1,4 +1,6 @@
-"""The acceleration controller's ramp at 100 Hz (ALGORITHMS.md section 3)."""
+"""The acceleration controller's ramp at 100 Hz.
+
+Described in docs/algorithms.md#acceleration-controller-and-control-step."""
 
 from __future__ import annotations
 

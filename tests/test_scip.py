@@ -1,4 +1,4 @@
-"""SCIP 2.0 codec: PROTOCOLS.md byte examples, round trips and a parser that never breaks."""
+"""SCIP 2.0 codec: docs/protocols.md byte examples, round trips and a parser that never breaks."""
 
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def stream_of_replies() -> tuple[bytes, list[Reply]]:
     return data, replies
 
 
-# --- PROTOCOLS.md examples ------------------------------------------------------------------
+# --- docs/protocols.md examples---------------------------------------------------------------
 
 
 def test_checksum_examples() -> None:

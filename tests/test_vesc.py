@@ -1,4 +1,4 @@
-"""VESC codec (PROTOCOLS.md frames, round trips, resync) and the client against the fake."""
+"""VESC codec (docs/protocols.md frames, round trips, resync) and the client against the fake."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from tests.ticks import eventually
 
 FW5 = codec.FirmwareVersion(5, 3, "FOCBOX")
 
-# --- PROTOCOLS.md examples ------------------------------------------------------------------
+# --- docs/protocols.md examples---------------------------------------------------------------
 
 
 def test_crc_check_value() -> None:

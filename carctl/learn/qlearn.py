@@ -1,4 +1,4 @@
-"""The Q-learning hybrid (ALGORITHMS.md section 11): a small network picks one of 6
+"""The Q-learning hybrid (docs/learning.md#q-learning-hybrid): a small network picks one of 6
 (steering, speed) deltas that are added to WF5's output.
 
 Design choices, and why:

@@ -1,4 +1,4 @@
-"""Acceleration controller (ALGORITHMS.md section 3).
+"""Acceleration controller (docs/algorithms.md#acceleration-controller-and-control-step).
 
 Requested speeds jump; tyres cannot. Every control tick the commanded speed moves toward
 the request by at most ``a * dt`` with ``a = mu * g``, so the wheels never spin or lock by

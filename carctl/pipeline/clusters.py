@@ -1,4 +1,4 @@
-"""Clustering (ALGORITHMS.md section 7.2): DBSCAN over the voxel centres, noise dropped.
+"""Clustering (docs/algorithms.md#clustering): DBSCAN over the voxel centres, noise dropped.
 
 scikit-learn's ``DBSCAN`` is the reference, but on the 100-300 voxels of one scan its
 per-call overhead (parameter validation, estimator set-up, a Python-level neighbour loop)

@@ -1,4 +1,6 @@
-"""Curve detection, curve entry and upper wall (WF5 steps 3-4, seed section 7.3.1).
+"""Curve detection, curve entry and upper wall.
+
+Described in docs/algorithms.md#4-curve-ahead-entry-and-upper-wall.
 
 Approaching a curve, one circle per wall fits neither the straight the car is on nor the
 curve ahead. When the outer wall already bends (its centre lies on the inner side) and is

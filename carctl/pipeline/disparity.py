@@ -1,4 +1,5 @@
-"""The disparity extender (ALGORITHMS.md section 6), winner of the 2019 F1/10 race.
+"""The disparity extender (docs/algorithms.md#disparity-extender), winner of the 2019
+F1/10 race.
 
 Edges in the scan hide free space only as wide as the car, so each edge's far side is
 shrunk by half the car width before steering toward the deepest remaining beam.

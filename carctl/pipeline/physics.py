@@ -1,4 +1,4 @@
-"""The seed's driving physics (ALGORITHMS.md section 2) as plain formulas.
+"""The seed's driving physics (docs/algorithms.md#physics) as plain formulas.
 
 Kept apart from the drivers so tests can hold each against a hand-computed value.
 """

@@ -1,4 +1,4 @@
-"""The recognition chain (ALGORITHMS.md section 7): points → voxels → clusters → walls.
+"""The recognition chain (docs/algorithms.md#recognition-chain): points → voxels → clusters → walls.
 
 One call per scan. Every stage's output stays in the result, so the HUD's scan view can
 draw the voxels with their scores, the cluster labels and the wall/obstacle roles, and a

@@ -1,4 +1,4 @@
-"""Where WF5 aims (ALGORITHMS.md section 4 step 6): three target methods.
+"""Where WF5 aims (docs/algorithms.md#6-predicted-point-and-target): three target methods.
 
 0 aims at the track centre near the predicted point (the seed's choice: smooth steering).
 1 aims between the tangents from the car to the wall circles widened by the safety

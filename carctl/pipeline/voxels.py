@@ -1,4 +1,4 @@
-"""Boxing (ALGORITHMS.md section 7.1): LiDAR points to a scored 2-D voxel grid.
+"""Boxing (docs/algorithms.md#boxing-voxels): LiDAR points to a scored 2-D voxel grid.
 
 Real scans carry outliers (reflections, dust, a beam grazing an edge). Quantising the points
 to a grid and counting how many fall into each cell separates dense wall returns from stray

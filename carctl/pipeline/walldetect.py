@@ -1,4 +1,5 @@
-"""Wall detection (ALGORITHMS.md section 7.3): which voxel clusters are walls, which obstacles.
+"""Wall detection (docs/algorithms.md#wall-detection): which voxel clusters are walls,
+which obstacles.
 
 The car always drives between two walls, so the left wall is the cluster reaching farthest
 left right beside the car (the largest +y among voxels with 0 <= x <= ``wall_search_radius``)

@@ -1,4 +1,4 @@
-"""Wall following 2 (ALGORITHMS.md section 5): the seed's predecessor, kept to beat.
+"""Wall following 2 (docs/algorithms.md#wall-following-2-wf2): the seed's predecessor, kept to beat.
 
 Two circles from a plain largest-gap split, aim at the centre between them at a
 speed-dependent look-ahead, PID on the lateral error, and a heuristic relative speed.

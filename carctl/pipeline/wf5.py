@@ -1,4 +1,4 @@
-"""Wall following 5 (ALGORITHMS.md section 4, seed section 7.3): the main driver.
+"""Wall following 5 (docs/algorithms.md#wall-following-5-wf5): the main driver.
 
 Stateless per scan apart from the steering PID and a pass's side: points, walls, circles,
 curve ahead, predicted point, target, steering, and the physical speed law (corner speed,
@@ -292,7 +292,8 @@ def speed_floor(p: WallFollowingParams, free: float, a: float) -> tuple[float, S
 
 
 def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: float) -> float:
-    """The steering magnitude allowed at ``speed``: the §2 limit, floored, hardware-capped."""
+    """The steering magnitude allowed at ``speed``: the friction limit
+    (docs/algorithms.md#physics), floored, hardware-capped."""
     hardware = min(math.radians(p.max_steering_angle), car.max_steering_angle)
     floor = p.min_possible_steering_angle * hardware
     return min(hardware, max(floor, physics.steering_limit(speed, mu, car.wheelbase)))

@@ -1,8 +1,9 @@
 """One self-contained HTML report for one or more runs: inline CSS and SVG, nothing fetched.
 
-Per run (the seed's §7.6.4): speed over time t and distance d, speed against the driver's
-speed limit over t and d, acceleration raw and smoothed over t and d, steering over t, the
-trajectory when the simulator logged one, and the summary figures. With several runs a
+Per run (as the seed's reports had it, docs/recording.md#reports): speed over time t and
+distance d, speed against the driver's speed limit over t and d, acceleration raw and
+smoothed over t and d, steering over t, the trajectory when the simulator logged one, and
+the summary figures. With several runs a
 comparison table and overlaid plots follow (the seed's appendices O and T).
 """
 

@@ -1,6 +1,6 @@
 """The fault latch: after any fault the car stays braked until the dead-man is re-pressed.
 
-Auto-resume after a fault is forbidden (DESIGN.md "Safety rules" 2): a LiDAR that comes
+Auto-resume after a fault is forbidden (docs/safety.md#the-safety-rules, rule 2): a LiDAR that comes
 back while the operator still holds the button must not start the car. The latch trips on
 any fault and clears only when no fault is active *and* the dead-man is released, so the
 next press is by construction a fresh one.

@@ -1,6 +1,6 @@
 """LiDAR clutter for the simulator: what a real scan has and a ray caster does not.
 
-The seed's car met three kinds of bad returns on real tracks (seed report section 7.2):
+The seed's car met three kinds of bad returns on real tracks (docs/simulator.md#lidar):
 spurious short returns (dust, cables, the beam grazing an edge), dropouts (dark or
 oblique surfaces, no echo), and reflective boards that mirror the beam so the measured
 range is much longer than the wall. The recognition chain exists to survive them; this

@@ -1,6 +1,6 @@
 """Column names and order of a telemetry row, shared by the statistics, the CSV and reports.
 
-The first 28 are the seed's (its report §7.6.3, ALGORITHMS.md §10) with the seed's names;
+The first 28 are the seed's (docs/recording.md#telemetry-csv) with the seed's names;
 units: Angle in degrees, Turn in -1..1, speeds in m/s, Distance in m, times in s. The seed's
 ``.dat`` files spell the same names in lower case, so readers match names case-insensitively.
 """

@@ -2,7 +2,7 @@
 
 Each :meth:`TelemetryStats.update` costs O(1): running sums for the whole-run averages,
 :mod:`carctl.telemetry.windows` for the ``length`` and ``smooth`` windows. Definitions
-follow the seed's report §7.6.3:
+follow the seed's report (docs/recording.md#telemetry-csv):
 
 - Time is seconds since the first frame, TimeDelta the gap to the previous one; every
   ``…Delta`` is the change since the previous sample (0 for the first).

@@ -27,7 +27,7 @@ IMITATION_MODEL = MODELS / "imitation"
 QL_MODEL = MODELS / "ql"
 
 STEER_DELTAS = (-0.15, 0.0, 0.15)
-"""Steering added to WF5's, rad (ALGORITHMS.md section 11)."""
+"""Steering added to WF5's, rad (docs/learning.md#q-learning-hybrid)."""
 SPEED_DELTAS = (0.0, 1.0)
 """Speed added to WF5's, m/s."""
 N_ACTIONS = len(STEER_DELTAS) * len(SPEED_DELTAS)
@@ -134,7 +134,7 @@ class QlDriver:
             self.action = self.policy(extract(scan, state.speed, self.spec))
         self._count += 1
         d_steer, d_speed = decode_action(self.action)
-        # The friction limit binds the sum as it binds WF5 (ALGORITHMS.md section 2): 0.15 rad
+        # The friction limit binds the sum as it binds WF5 (docs/algorithms.md#physics): 0.15 rad
         # more at 8 m/s would ask the tyres for three times the grip they have.
         mu = params.general.dynamic_friction
         limit = steering_bound(
