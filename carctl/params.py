@@ -53,12 +53,16 @@ def param(
     step: float | None = None,
     unit: str = "",
     labels: Mapping[Any, str] | None = None,
+    log: bool = False,
 ) -> Any:
     """A live parameter field; ``step``, ``unit`` and the choices' ``labels`` travel in the
-    JSON schema for the HUD."""
+    JSON schema for the HUD. ``log`` marks a value whose effect scales by ratios (a gain):
+    a search samples it on a log scale."""
     extra: dict[str, Any] = {"unit": unit}
     if step is not None:
         extra["step"] = step
+    if log:
+        extra["log"] = True
     if labels is not None:
         extra["labels"] = {str(k): v for k, v in labels.items()}
     return Field(default, ge=ge, le=le, description=description, json_schema_extra=extra)
@@ -238,9 +242,13 @@ class WallFollowingParams(ParamGroup):
         step=0.01,
         unit="m",
     )
-    pid_p: float = param(1.0, "Steering PID proportional gain", ge=0.0, le=10.0, step=0.01)
-    pid_i: float = param(0.1, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
-    pid_d: float = param(0.005, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    pid_p: float = param(
+        1.0, "Steering PID proportional gain", ge=0.0, le=10.0, step=0.01, log=True
+    )
+    pid_i: float = param(0.1, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01, log=True)
+    pid_d: float = param(
+        0.005, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001, log=True
+    )
     anti_windup: float = param(
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )
@@ -258,9 +266,15 @@ class Wf2Params(ParamGroup):
     wf2_straight_smoothing: float = param(
         1.0, "Extra look-ahead at full relative speed", ge=0.0, le=10.0, step=0.05, unit="m"
     )
-    wf2_pid_p: float = param(4.0, "Steering PID proportional gain", ge=0.0, le=20.0, step=0.01)
-    wf2_pid_i: float = param(0.2, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
-    wf2_pid_d: float = param(0.02, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    wf2_pid_p: float = param(
+        4.0, "Steering PID proportional gain", ge=0.0, le=20.0, step=0.01, log=True
+    )
+    wf2_pid_i: float = param(
+        0.2, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01, log=True
+    )
+    wf2_pid_d: float = param(
+        0.02, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001, log=True
+    )
     wf2_anti_windup: float = param(
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )
@@ -495,6 +509,8 @@ def schema() -> list[dict[str, Any]]:
                 entry["min"] = prop.get("minimum")
                 entry["max"] = prop.get("maximum")
                 entry["step"] = prop.get("step", 1 if ann is int else None)
+                if prop.get("log"):
+                    entry["log"] = True  # a gain: searched on a log scale (carctl tune)
             out.append(entry)
     return out
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from carctl.cli import learn, replay, report, run, sim, tools, track
+from carctl.cli import learn, replay, report, run, sim, tools, track, tune
 from carctl.cli.common import Command
 from carctl.errors import UsageError
 
@@ -24,6 +24,7 @@ COMMANDS: tuple[Command, ...] = (
     learn.COMMAND,
     tools.BENCH,
     tools.CERT,
+    tune.COMMAND,
 )
 
 

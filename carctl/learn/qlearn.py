@@ -38,7 +38,7 @@ import numpy as np
 from carctl.config import Config
 from carctl.learn.episodes import GateClock, Reference, fast_stack, make_pilot, reference_run
 from carctl.messages import FloatArray
-from carctl.pipeline.learned.drivers import N_ACTIONS, NO_DELTA, QlDriver
+from carctl.pipeline.learned.drivers import N_ACTIONS, NO_DELTA, FeatureBox, QlDriver
 from carctl.pipeline.learned.features import FeatureSpec
 from carctl.pipeline.learned.mlp import Adam, Mlp, save_model, train_selected
 from carctl.pipeline.wf5 import Wf5Driver
@@ -159,6 +159,43 @@ class AgentConfig:
     prior: float = 0.5
     margin: float = 0.0
     seed: int = 0
+
+
+class SeenRange:
+    """The least and greatest value of every feature the learner decided on: the box
+    outside which the driver leaves the decision to WF5 (:class:`FeatureBox`)."""
+
+    def __init__(self, size: int) -> None:
+        self.low = np.full(size, np.inf)
+        self.high = np.full(size, -np.inf)
+        self.count = 0
+
+    def add(self, s: FloatArray) -> None:
+        np.minimum(self.low, s, out=self.low)
+        np.maximum(self.high, s, out=self.high)
+        self.count += 1
+
+    def box(self) -> FeatureBox:
+        return FeatureBox(tuple(self.low.tolist()), tuple(self.high.tolist()))
+
+
+def observed_box(
+    track: Track, config: Config, net: Mlp, meta: dict[str, Any], seeds: tuple[int, ...], laps: int
+) -> FeatureBox:
+    """The features a model meets in greedy laps on its training track and seeds: the
+    training range of a model saved before ranges were recorded."""
+    seen = SeenRange(FeatureSpec.from_json(meta["features"]).size)
+    for seed in seeds:
+        driver = QlDriver(config.car, net=net, meta={**meta, "feature_ranges": None})
+
+        def policy(s: FloatArray, greedy: Callable[[FloatArray], int] = driver.greedy) -> int:
+            seen.add(s)
+            return greedy(s)
+
+        driver.policy = policy
+        world = World(track, config, seed=seed)
+        fast_stack(driver, config, world).run(laps, track_name=track.name, stop_on_trip=True)
+    return seen.box()
 
 
 class Agent:
@@ -321,6 +358,7 @@ class Trainer:
         self.best: Mlp | None = None
         self.nets: list[Mlp] = []
         self.refs: dict[int, Reference] = {}
+        self.seen = SeenRange(QL_FEATURES.size)
 
     # -- references -------------------------------------------------------------------
     def references(self) -> None:
@@ -375,6 +413,7 @@ class Trainer:
 
         def decide(s: FloatArray) -> int:
             nonlocal prev
+            self.seen.add(s)
             if prev is not None:
                 sector.append((prev[0], prev[1], s))
                 for _ in range(agent.cfg.updates_per_decision):
@@ -577,6 +616,8 @@ class Trainer:
             "curriculum": asdict(self.curriculum),
             "agent": asdict(self.agent.cfg),
         }
+        if self.seen.count:
+            extra["feature_ranges"] = self.seen.box().to_json()
         save_model(path, self.best, meta_for(self.hold, extra, st.best_margin))
 
 

@@ -7,7 +7,7 @@ and then cost one feature extraction and one small forward pass per scan.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -82,6 +82,42 @@ class ImitationDriver:
         return DriveRequest(speed, steering, scan.stamp, speed, "imitation", {"raw": out.tolist()})
 
 
+@dataclass(frozen=True)
+class FeatureBox:
+    """The range of every feature seen in training, widened by ``slack`` (features are
+    scaled to about 0..1): outside it a learned correction is an extrapolation."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    slack: float = 0.02
+
+    def holds(self, features: FloatArray) -> bool:
+        lo = np.asarray(self.low) - self.slack
+        hi = np.asarray(self.high) + self.slack
+        return bool(np.all((features >= lo) & (features <= hi)))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"low": list(self.low), "high": list(self.high), "slack": self.slack}
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any]) -> FeatureBox | None:
+        """The model's ``feature_ranges``, or None for a model saved without them."""
+        data = meta.get("feature_ranges")
+        if not data:
+            return None
+        return cls(
+            tuple(float(x) for x in data["low"]),
+            tuple(float(x) for x in data["high"]),
+            float(data.get("slack", 0.02)),
+        )
+
+    @classmethod
+    def of(cls, features: FloatArray, slack: float = 0.02) -> FeatureBox:
+        """The box of an (N, size) array of features."""
+        f = np.asarray(features, dtype=np.float64)
+        return cls(tuple(f.min(axis=0).tolist()), tuple(f.max(axis=0).tolist()), slack)
+
+
 class QlDriver:
     """WF5 plus a learned correction: one of 6 (steering, speed) deltas, held for a few scans.
 
@@ -110,8 +146,10 @@ class QlDriver:
         self.hold = int(meta["hold_scans"])
         self.margin = float(meta.get("margin", 0.0))
         self.policy: Policy = policy or self.greedy
+        self.known = FeatureBox.from_meta(meta)
         self.action = 0
         self._count = 0
+        self.fallbacks = 0  # decisions left to WF5 because the scan looked unfamiliar
 
     def greedy(self, features: FloatArray) -> int:
         """The best action, unless it beats "no delta" by no more than the model's margin:
@@ -129,7 +167,14 @@ class QlDriver:
         if req.limited_by == "no walls":
             return req  # WF5 stops the car; no correction may move it
         if self._count % self.hold == 0:
-            self.action = self.policy(extract(scan, state.speed, self.spec))
+            features = extract(scan, state.speed, self.spec)
+            if self.known is not None and not self.known.holds(features):
+                # Inputs outside what training saw (another track's widths, a speed it never
+                # drove): the network's Q values there mean nothing, WF5's request stands.
+                self.action = NO_DELTA
+                self.fallbacks += 1
+            else:
+                self.action = self.policy(features)
         self._count += 1
         d_steer, d_speed = decode_action(self.action)
         # The friction limit binds the sum as it binds WF5 (ALGORITHMS.md section 2): 0.15 rad
