@@ -8,6 +8,8 @@ back to the command is each task's timing, for the progress line and the overhea
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -59,6 +61,7 @@ def optimise(
         for i in range(todo)
     ]
     pending = as_completed(futures)
+    restore = _stop_on_signals()
     try:
         for fut in pending:
             result.records.append(fut.result())
@@ -70,9 +73,28 @@ def optimise(
         stop.set()
         _drain(futures, result)
     finally:
+        restore()
         prog.close()
         result.wall_s = time.perf_counter() - t0
     return result
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop_on_signals() -> Callable[[], None]:
+    """SIGTERM (``kill``, systemd) stops like Ctrl-C, and so does SIGINT even where the
+    shell started the command with it ignored (``nohup … &``)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    saved = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+
+    return restore
 
 
 def _drain(futures: Sequence[Future[Any]], result: SearchResult) -> None:

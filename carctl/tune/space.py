@@ -172,7 +172,7 @@ def build_space(req: SpaceRequest) -> list[Dimension]:
             raise UsageError("--range", name, exc.reason) from None
         ranges[f"{g}.{p}"] = rng
     keys = _selected(req)
-    for key in keys:
+    for key in keys if req.names else ():
         if key in FIXED:
             raise UsageError("--params-only", key, "the driver is chosen with --driver")
     wanted = [k for k in entries if k in set(keys) and k not in FIXED]
