@@ -22,6 +22,7 @@ from carctl.messages import FloatArray
 from carctl.pipeline.learned.drivers import N_ACTIONS, NO_DELTA, decode_action
 from carctl.pipeline.learned.mlp import Mlp, train_selected
 from carctl.sim.track import load_track
+from carctl.tune.cluster import connect
 
 
 def test_reward_values() -> None:
@@ -211,8 +212,9 @@ def test_validation_never_ships_a_network_that_crashes() -> None:
     assert rows == {(10, 0.1, False), (10, 0.2, False), (20, 0.1, True), (20, 0.2, True)}
     assert 15.0 < trainer.state.best_average < 25.0  # one seed-track lap, WF5's pace
     serial = trainer.state.validation
-    assert trainer.validate(seeds=(1,), laps=1, margins=(0.1, 0.2), workers=2)
-    assert trainer.state.validation == serial  # processes share the drives, not the result
+    with connect(2) as client:  # the Dask workers carctl tune uses, on 127.0.0.1
+        assert trainer.validate(seeds=(1,), laps=1, margins=(0.1, 0.2), client=client)
+    assert trainer.state.validation == serial  # workers share the drives, not the result
     # Clean only at the edge (one margin, nothing smaller that survived): not shipped.
     trainer.best = None
     assert not trainer.validate(seeds=(1,), laps=1, margins=(0.1,))

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from carctl.cli.common import Command
+from carctl.cli.tune import find_track
 from carctl.config import load_config
 from carctl.errors import UsageError
 from carctl.pipeline.learned.drivers import IMITATION_MODEL, QL_MODEL
@@ -46,8 +47,14 @@ def configure(learn: argparse.ArgumentParser) -> None:
     )
     ql.add_argument("--validate-laps", type=int, default=10, help="laps per validation seed")
     ql.add_argument(
-        "--workers", type=int, default=2, help="processes driving the validation in parallel"
+        "--tracks",
+        default=None,
+        help="train on several tracks (names or files, comma-separated) instead of --track",
     )
+    ql.add_argument(
+        "--workers", type=int, default=2, help="local Dask workers driving the validation"
+    )
+    ql.add_argument("--cluster", default=None, help="an existing Dask scheduler, tcp://HOST:8786")
     ql.add_argument(
         "--train-seeds", type=_seeds, default=(1, 2, 3), help="seeds of the training episodes"
     )
@@ -104,8 +111,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--sector-episodes", str(cur.total), "need episodes and --hold >= 1")
     if args.validate_laps < 1:
         raise UsageError("--validate-laps", str(args.validate_laps), "must be at least 1")
+    tracks = [track] if not args.tracks else [find_track(t) for t in args.tracks.split(",") if t]
     trainer = Trainer(
-        track,
+        tracks,
         config,
         cur,
         AgentConfig(seed=args.seed),
@@ -124,7 +132,10 @@ def run(args: argparse.Namespace) -> int:
         write_curve(args.curve, st.history)
     t0 = time.perf_counter()
     seeds = args.validate_seeds or VALIDATION_SEEDS
-    ok = trainer.validate(seeds, args.validate_laps, workers=args.workers)
+    from carctl.tune.cluster import connect
+
+    with connect(args.workers, args.cluster) as client:
+        ok = trainer.validate(seeds, args.validate_laps, client=client)
     minutes = (time.perf_counter() - t0) / 60.0
     save_checkpoint(args.checkpoint, trainer)  # keeps the validation table with the rest
     if not ok:

@@ -80,7 +80,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--report", type=Path, default=None, help="write the HTML report here")
 
 
-def _track(spec: str) -> Track:
+def find_track(spec: str) -> Track:
+    """A track by file, built-in name or f1tenth name (``Spielberg``) from the shared set."""
     from carctl.sim.track import load_track
 
     path = Path(spec)
@@ -133,7 +134,7 @@ def build_spec(args: argparse.Namespace, config: Config) -> SearchSpec:
     space = build_space(SpaceRequest(args.driver, args.groups, args.params_only, ranges))
     tracks: dict[str, Track] = {}
     for spec in args.tracks:
-        t = _track(spec)
+        t = find_track(spec)
         if t.name in tracks:
             raise UsageError("--tracks", spec, f"track {t.name!r} named twice")
         tracks[t.name] = t

@@ -26,12 +26,10 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from functools import partial
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Protocol, TextIO
 
 import numpy as np
 
@@ -325,12 +323,20 @@ def meta_for(hold: int, extra: dict[str, Any] | None = None, margin: float = 0.0
     }
 
 
+class DriveClient(Protocol):
+    """What validation needs of a Dask ``distributed.Client`` (the command line makes one)."""
+
+    def map(self, func: Callable[..., Any], *iterables: Any, **kwargs: Any) -> list[Any]: ...
+
+    def gather(self, futures: Any) -> Any: ...
+
+
 class Trainer:
     """Runs the curriculum on the simulator, with checkpoints to resume from."""
 
     def __init__(
         self,
-        track: Track,
+        track: Track | Sequence[Track],
         config: Config,
         curriculum: Curriculum,
         agent_cfg: AgentConfig,
@@ -343,7 +349,10 @@ class Trainer:
         ref_laps: int = 3,
         out: TextIO | None = None,
     ) -> None:
-        self.track = track
+        self.tracks = [track] if isinstance(track, Track) else list(track)
+        if not self.tracks:
+            raise ValueError("a trainer needs at least one track")
+        self.track = self.tracks[0]
         self.config = config
         self.curriculum = curriculum
         self.agent = Agent(QL_FEATURES.size, N_ACTIONS, agent_cfg)
@@ -357,18 +366,19 @@ class Trainer:
         self.state = TrainState()
         self.best: Mlp | None = None
         self.nets: list[Mlp] = []
-        self.refs: dict[int, Reference] = {}
+        self.refs: dict[tuple[int, int], Reference] = {}  # (track index, seed)
         self.seen = SeenRange(QL_FEATURES.size)
 
     # -- references -------------------------------------------------------------------
     def references(self) -> None:
         """WF5's runs (3 laps) on the training seeds: sector times and starting snapshots."""
-        for seed in self.train_seeds:
-            if seed not in self.refs:
-                driver = Wf5Driver(self.config.car)
-                self.refs[seed] = reference_run(
-                    self.track, self.config, driver, seed, self.ref_laps
-                )
+        for ti, track in enumerate(self.tracks):
+            for seed in self.train_seeds:
+                if (ti, seed) not in self.refs:
+                    driver = Wf5Driver(self.config.car)
+                    self.refs[(ti, seed)] = reference_run(
+                        track, self.config, driver, seed, self.ref_laps
+                    )
 
     # -- episodes ---------------------------------------------------------------------
     def _driver(self, policy: Callable[[FloatArray], int], base: Wf5Driver | None) -> QlDriver:
@@ -386,7 +396,10 @@ class Trainer:
         eps = cur.epsilon(episode)
         agent = self.agent
         rng = agent.rng
-        ref = self.refs[self.train_seeds[int(rng.integers(0, len(self.train_seeds)))]]
+        # One track draws nothing for it: single-track runs replay as they always did.
+        ti = int(rng.integers(0, len(self.tracks))) if len(self.tracks) > 1 else 0
+        track = self.tracks[ti]
+        ref = self.refs[(ti, self.train_seeds[int(rng.integers(0, len(self.train_seeds)))])]
         if phase == "sector":
             snap = ref.snapshots[int(rng.integers(0, len(ref.snapshots)))]
             session, clock = copy.deepcopy((snap.session, snap.clock))
@@ -397,12 +410,12 @@ class Trainer:
             assert isinstance(base, Wf5Driver)
             n_sectors = min(cur.sectors_per_episode, len(ref.times) - 1 - snap.index)
         else:
-            world = World(self.track, self.config, seed=ref.seed)
+            world = World(track, self.config, seed=ref.seed)
             base = Wf5Driver(self.config.car)
             pilot = make_pilot(base, self.config, world)
-            clock = GateClock(self.track.gates())
+            clock = GateClock(track.gates())
             n_sectors = len(clock.gates) * (1 if phase == "lap" else 3)
-            session = SimSession(world, pilot, 1, track_name=self.track.name, driver_name="ql")
+            session = SimSession(world, pilot, 1, track_name=track.name, driver_name="ql")
         total = 0.0
         prev: tuple[FloatArray, int] | None = None
         # Transitions of the sector being driven: every decision in it earns that sector's
@@ -456,10 +469,23 @@ class Trainer:
         # that was never driven, so it is not stored (its reward is unknown).
         return EpisodeLog(episode, phase, total, done_sectors, crashed, eps)
 
+    def meta(self, margin: float) -> dict[str, Any]:
+        """The model file's meta as it would be saved now: with the feature box seen so far,
+        so evaluation and validation drive what would be shipped (OOD fallback included)."""
+        extra = {"feature_ranges": self.seen.box().to_json()} if self.seen.count else None
+        return meta_for(self.hold, extra, margin=margin)
+
     def evaluate(self, net: Mlp, seed: int, laps: int, margin: float = 0.0) -> EvalResult:
-        """Greedy laps from the start on ``seed``: what ``--driver ql`` would do."""
-        meta = meta_for(self.hold, margin=margin)
-        return evaluate_ql(self.track, self.config, net, meta, seed, laps)
+        """Greedy laps from the start on ``seed`` on every training track (what ``--driver
+        ql`` would do), one after the other; the first crash or trip ends it."""
+        meta = self.meta(margin)
+        out = EvalResult([], False, "laps")
+        for track in self.tracks:
+            res = evaluate_ql(track, self.config, net, meta, seed, laps)
+            out.laps += res.laps
+            if res.crashed or len(res.laps) < laps:
+                return EvalResult(out.laps, res.crashed, res.ended)
+        return out
 
     # -- the loop ---------------------------------------------------------------------
     def train(
@@ -523,7 +549,7 @@ class Trainer:
             st.evals.append(
                 {"episode": st.episode, "margin": margin, "laps": res.laps, "crashed": res.crashed}
             )
-            if len(res.laps) == self.eval_laps and not res.crashed:
+            if len(res.laps) == self.eval_laps * len(self.tracks) and not res.crashed:
                 fastest = min(fastest, res.average)
             print(
                 f"eval after episode {st.episode} (margin {margin}): "
@@ -547,34 +573,35 @@ class Trainer:
         seeds: tuple[int, ...] = VALIDATION_SEEDS,
         laps: int = 10,
         margins: tuple[float, ...] = VALIDATION_MARGINS,
-        workers: int = 1,
+        client: DriveClient | None = None,
     ) -> bool:
         """Drive every kept network with every margin ``laps`` laps on each of ``seeds``.
         The model is the fastest (network, margin) that laps all of them without a crash
         and whose next smaller margin did too (see ``VALIDATION_MARGINS``); False if none
-        does: a model that crashes is never shipped. ``margins`` must increase. ``workers``
-        processes share the drives; each drive is deterministic, so the choice does not
-        depend on them."""
+        does: a model that crashes is never shipped. ``margins`` must increase. With a Dask
+        ``client`` its workers (the ones ``carctl tune`` uses) share the drives, one task per
+        (network, margin); each drive is deterministic, so the choice does not depend on it.
+        Every training track is driven, each on every seed."""
         if list(margins) != sorted(margins):
             raise ValueError(f"validation margins must increase: {margins}")
         st = self.state
         pairs = [(i, margin) for i in range(len(self.nets)) for margin in margins]
         jobs = [
-            (self.track, self.config, self.nets[i], meta_for(self.hold, margin=margin))
+            (tuple(self.tracks), self.config, self.nets[i], self.meta(margin))
             for i, margin in pairs
         ]
-        run = partial(_validate_one, seeds=seeds, laps=laps)
-        if workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
-                results = list(pool.map(run, jobs))
+        if client is not None and jobs:
+            futures = client.map(_validate_one, jobs, seeds=seeds, laps=laps, pure=False)
+            results: list[list[float]] = client.gather(futures)
         else:
-            results = [run(job) for job in jobs]
+            results = [_validate_one(job, seeds, laps) for job in jobs]
+        expected = len(self.tracks) * len(seeds)  # one average per (track, seed)
         st.validation = []
         best = math.inf
         spare: dict[int, bool] = {}  # network -> did its previous (smaller) margin lap clean
         for (i, margin), averages in zip(pairs, results, strict=True):
             episode = int(st.candidates[i]["episode"])
-            clean = len(averages) == len(seeds)
+            clean = len(averages) == expected
             mean = sum(averages) / len(averages) if clean else math.inf
             headroom = spare.get(i, False)
             spare[i] = clean
@@ -587,7 +614,8 @@ class Trainer:
                     "headroom": headroom,
                 }
             )
-            verdict = f"{mean:.3f} s over seeds {list(seeds)}" if clean else "crash"
+            where = f"seeds {list(seeds)} on {len(self.tracks)} track(s)"
+            verdict = f"{mean:.3f} s over {where}" if clean else "crash"
             if clean and not headroom:
                 verdict += " (no clean smaller margin: not a candidate)"
             print(
@@ -606,7 +634,7 @@ class Trainer:
             raise RuntimeError("no network passed the validation: nothing worth shipping")
         st = self.state
         extra = {
-            "trained_on": self.track.name,
+            "trained_on": ", ".join(t.name for t in self.tracks),
             "episodes": st.episode,
             "best_episode": st.best_episode,
             "validation_average_lap_s": round(st.best_average, 3),
@@ -622,17 +650,18 @@ class Trainer:
 
 
 def _validate_one(
-    job: tuple[Track, Config, Mlp, dict[str, Any]], seeds: tuple[int, ...], laps: int
+    job: tuple[tuple[Track, ...], Config, Mlp, dict[str, Any]], seeds: tuple[int, ...], laps: int
 ) -> list[float]:
-    """Average laps of one (network, margin) on each seed, stopping at the first crash:
-    one crash disqualifies, so the other seeds need not be driven."""
-    track, config, net, meta = job
+    """Average laps of one (network, margin) on each track and seed, stopping at the first
+    crash or trip: one disqualifies, so the rest need not be driven."""
+    tracks, config, net, meta = job
     averages: list[float] = []
-    for seed in seeds:
-        res = evaluate_ql(track, config, net, meta, seed, laps)
-        if res.crashed or len(res.laps) < laps:
-            break
-        averages.append(res.average)
+    for track in tracks:
+        for seed in seeds:
+            res = evaluate_ql(track, config, net, meta, seed, laps)
+            if res.crashed or len(res.laps) < laps:
+                return averages
+            averages.append(res.average)
     return averages
 
 

@@ -59,7 +59,18 @@ class Stopped(Exception):
     """The command was interrupted: the trial under way fails (it did not finish)."""
 
 
+_STORAGES: dict[str, optuna.storages.RDBStorage] = {}
+
+
 def storage(url: str) -> optuna.storages.RDBStorage:
+    """One storage per URL and process: its engine, schema check and trial cache are paid
+    once per worker, not once per trial."""
+    if url not in _STORAGES:
+        _STORAGES[url] = _open_storage(url)
+    return _STORAGES[url]
+
+
+def _open_storage(url: str) -> optuna.storages.RDBStorage:
     try:
         return optuna.storages.RDBStorage(
             url,

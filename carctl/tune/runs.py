@@ -49,6 +49,7 @@ def drive(
     on_lap: LapHook | None = None,
 ) -> RunOutcome:
     """Drive ``spec.laps`` laps; stops at the first crash or e-stop trip."""
+    t0 = time.perf_counter()  # building the world is part of the run's cost
     track = scenario.tracks[spec.track]
     config = scenario.config
     store = ParamStore()
@@ -61,7 +62,6 @@ def drive(
     events = stack.core.events
     next_check = 0.0
     closest = math.inf
-    t0 = time.perf_counter()
     try:
         while not session.done:
             laps_done = session.step()
