@@ -33,6 +33,9 @@ def test_seen_range_is_the_box_of_the_decisions() -> None:
         seen.add(np.array(s))
     box = seen.box()
     assert box.low == (0.1, 0.4) and box.high == (0.3, 0.9) and seen.count == 3
+    data = seen.to_json()
+    assert data is not None and SeenRange.from_json(data).box() == box  # kept in checkpoints
+    assert SeenRange(2).to_json() is None
 
 
 def test_the_shipped_model_knows_its_training_range() -> None:

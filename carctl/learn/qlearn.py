@@ -176,6 +176,19 @@ class SeenRange:
     def box(self) -> FeatureBox:
         return FeatureBox(tuple(self.low.tolist()), tuple(self.high.tolist()))
 
+    def to_json(self) -> dict[str, Any] | None:
+        if not self.count:
+            return None
+        return {"low": self.low.tolist(), "high": self.high.tolist(), "count": self.count}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> SeenRange:
+        seen = cls(len(data["low"]))
+        seen.low[:] = data["low"]
+        seen.high[:] = data["high"]
+        seen.count = int(data["count"])
+        return seen
+
 
 def observed_box(
     track: Track, config: Config, net: Mlp, meta: dict[str, Any], seeds: tuple[int, ...], laps: int
@@ -722,6 +735,7 @@ def save_checkpoint(path: Path, trainer: Trainer) -> None:
         "curriculum": asdict(trainer.curriculum),
         "agent": asdict(agent.cfg),
         "hold": trainer.hold,
+        "seen": trainer.seen.to_json(),
     }
     tmp_json = path / "state.json.tmp"
     tmp_json.write_text(json.dumps(info))
@@ -748,6 +762,8 @@ def load_checkpoint(path: Path, trainer: Trainer) -> None:
     agent.updates = int(info["updates"])
     agent.rng.bit_generator.state = info["rng"]
     trainer.hold = int(info["hold"])
+    if info.get("seen"):
+        trainer.seen = SeenRange.from_json(info["seen"])
     best = info["best_average"]
     trainer.state = TrainState(
         episode=int(info["episode"]),
