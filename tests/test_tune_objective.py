@@ -115,3 +115,30 @@ def test_wall_distance_finds_the_nearest_of_many_and_caps_far_ones() -> None:
     wd = WallDistance(walls, 0.25, 0.15)
     assert wd.at(3.0, 0.0, 0.0) == pytest.approx(0.45)
     assert wd.at(3.0, -30.0, 0.0) == 1.0  # beyond reach
+
+
+def test_the_report_renders_offline_with_or_without_validation() -> None:
+    from carctl.tune.report import CandidateRow, TrialPoint, TuneReport, render
+
+    rep = TuneReport(
+        study="s",
+        command="carctl tune --driver wf5",
+        driver="wf5",
+        space=["wall_following.max_speed in [6, 16] step 0.1"],
+        search_runs="seed; seeds [1]; μ [0.9]; 1 laps each",
+        trials=[TrialPoint(0, "COMPLETE", 20.0), TrialPoint(1, "PRUNED", 80.0)],
+        importances={"wall_following.max_speed": 1.0},
+        defaults={"wall_following.max_speed": 9.0},
+        best={"wall_following.max_speed": 9.0},
+        best_trial=0,
+        default_cost=20.0,
+        best_cost=20.0,
+        validation=[],
+        validation_runs="1 laps on seeds 101..101",
+        written="nothing (interrupted)",
+    )
+    html = render(rep)
+    assert "No validation ran" in html and 'id="history"' in html and "<script" not in html
+    rep.validation = [CandidateRow("defaults", None, 20.0, True, 20.1, [_run()], chosen=True)]
+    html = render(rep)
+    assert "defaults ← written" in html and "passes" in html

@@ -191,6 +191,8 @@ def best_vs_default(rep: TuneReport) -> str:
 
 
 def validation_table(rows: Sequence[CandidateRow]) -> str:
+    if not rows:
+        return '<p class="note">No validation ran (the search was interrupted).</p>'
     head = [
         "candidate",
         "search cost",
