@@ -262,8 +262,8 @@ def _candidates(spec: SearchSpec, study: Any, top: int) -> list[Candidate]:
     for t in engine.finished(study):
         if t.user_attrs.get("defaults"):
             default_cost = t.value
-    for t in engine.ranked(study, top):
-        if t.user_attrs.get("defaults"):
+    for t in engine.ranked(study, top + 1):
+        if t.user_attrs.get("defaults") or len(out) >= top:
             continue
         out.append(
             Candidate(f"trial {t.number}", t.number, engine.trial_changes(spec.space, t), t.value)
