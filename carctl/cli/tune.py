@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from carctl.bench import shared_tracks_dir
 from carctl.cli.common import Command, add_config, add_params, overrides
 from carctl.config import Config, load_config
 from carctl.errors import UsageError
@@ -82,6 +81,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def find_track(spec: str) -> Track:
     """A track by file, built-in name or f1tenth name (``Spielberg``) from the shared set."""
+    # Imported here: `carctl run` builds this parser and must never load the simulator.
+    from carctl.bench import shared_tracks_dir
     from carctl.sim.track import load_track
 
     path = Path(spec)
