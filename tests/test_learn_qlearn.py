@@ -195,6 +195,7 @@ def _constant_net(action: int) -> Mlp:
     return net
 
 
+@pytest.mark.timeout(600)  # a Dask cluster starts, and the drives run twice
 def test_validation_never_ships_a_network_that_crashes() -> None:
     trainer = _sector_trainer()
     crasher, keeper = _constant_net(0), _constant_net(NO_DELTA)  # 0: -0.15 rad, always
