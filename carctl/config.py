@@ -269,6 +269,13 @@ class SafetyConfig(_Section):
     estop_min_speed: float = Field(
         0.3, ge=0.0, le=5.0, description="m/s below which the emergency stop does not trigger"
     )
+    estop_min_beams: int = Field(
+        3,
+        ge=1,
+        le=10,
+        description="adjacent beams that must see an object before it can stop the car; "
+        "1 = any single return",
+    )
     battery_cells: int = Field(0, ge=0, le=12, description="LiPo cells; 0 = detect at start")
     battery_warn_cell: float = Field(3.7, ge=3.0, le=4.2, description="V per cell, HUD warning")
     battery_cutoff_cell: float = Field(

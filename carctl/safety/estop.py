@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from carctl.config import CarConfig, SafetyConfig
 from carctl.messages import FloatArray, Scan
@@ -24,6 +25,29 @@ from carctl.pipeline.points import beam_trig
 
 STRAIGHT = 0.02  # rad: a request this small is driving straight on
 TIGHTER_ARCS = 6  # arcs tried from straight on to the tyres' limit
+AGREE_ABS = 0.1  # m: neighbouring beams on one surface differ by less than this ...
+AGREE_REL = 0.1  # ... plus this share of the range (a wall at a grazing angle, 5 m ahead)
+
+
+def supported_returns(
+    ranges: FloatArray, valid: npt.NDArray[np.bool_], min_beams: int
+) -> npt.NDArray[np.bool_]:
+    """The valid returns that belong to a run of at least ``min_beams`` adjacent beams whose
+    ranges agree: a surface. A lone return (dust, a cable, a reflection; a LiDAR with 2 %
+    spurious beams has one in the corridor in most scans) must not stop the car at speed,
+    while anything the car can hit spans several beams (0.25° apart: 1.3 cm at 3 m)."""
+    if min_beams <= 1:
+        return valid
+    r = np.where(valid, ranges, np.nan)
+    step = np.abs(np.diff(r))
+    tol = AGREE_ABS + AGREE_REL * np.fmin(r[:-1], r[1:])
+    joined = step <= tol  # NaN (a beam without a return) never joins
+    # Runs of joined beams: a run starts where the previous pair is not joined.
+    starts = np.concatenate(([True], ~joined))
+    run = np.cumsum(starts) - 1
+    length = np.bincount(run)
+    keep: npt.NDArray[np.bool_] = valid & (length[run] >= min_beams)
+    return keep
 
 
 def stopping_distance(speed: float, mu: float, margin: float) -> float:
@@ -68,6 +92,7 @@ class EmergencyStop:
         """The valid returns in the car frame (x from the centre of mass), once per scan."""
         if self._points_of is not scan:
             valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
+            valid = supported_returns(scan.ranges, valid, self.config.estop_min_beams)
             r = scan.ranges[valid]
             cos, sin = beam_trig(scan)
             self._points = (r * cos[valid] + self.mount_x, r * sin[valid])
