@@ -6,6 +6,7 @@ from carctl.params import LiveParams, WallDetectionParams
 from carctl.pipeline.points import Points
 from carctl.pipeline.recognition import Recognition, recognise
 from carctl.pipeline.timing import RecordingProbe
+from carctl.pipeline.voxels import empty_voxels
 from carctl.pipeline.walldetect import (
     ROLE_LEFT,
     ROLE_NOISE,
@@ -200,8 +201,7 @@ def test_eps_tiny_and_huge() -> None:
 
 
 def test_detect_walls_on_empty_input() -> None:
-    e = np.empty(0)
-    d = detect_walls(e, e, np.empty(0, dtype=np.int64), WallDetectionParams())
+    d = detect_walls(empty_voxels(0.1), np.empty(0, dtype=np.int64), WallDetectionParams())
     assert d.left.n == 0 and d.right.n == 0 and d.obstacles == () and d.roles.shape == (0,)
 
 

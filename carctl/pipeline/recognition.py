@@ -85,15 +85,6 @@ def recognise(points: Points, params: LiveParams, probe: Probe | None = None) ->
     cp = params.clustering
     clusters = cluster(voxels.xy(), cp.cluster_epsilon, cp.cluster_minimum_points)
     pr.mark(STAGE_CLUSTERS)
-    detection = detect_walls(
-        voxels.x,
-        voxels.y,
-        clusters.labels,
-        params.wall_detection,
-        voxel_size=voxels.size,
-        eps=cp.cluster_epsilon,
-        counts=voxels.counts,
-        min_points=cp.cluster_minimum_points,
-    )
+    detection = detect_walls(voxels, clusters.labels, params.wall_detection, cp)
     pr.mark(STAGE_WALLS)
     return Recognition(voxels, clusters, detection)

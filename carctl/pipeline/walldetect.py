@@ -26,10 +26,10 @@ import numpy as np
 import numpy.typing as npt
 
 from carctl.messages import FloatArray
-from carctl.params import WallDetectionParams
+from carctl.params import ClusteringParams, WallDetectionParams
 from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.clusters import NOISE, dbscan
-from carctl.pipeline.voxels import BoolArray, IntArray
+from carctl.pipeline.voxels import BoolArray, IntArray, Voxels
 
 RoleArray = npt.NDArray[np.int8]
 
@@ -319,44 +319,79 @@ def _order(x: FloatArray, y: FloatArray) -> IntArray:
     return np.arctan2(y, x).argsort(kind="stable")
 
 
+@dataclass
+class _Sides:
+    """The two walls while clusters join them: members, and each wall's plain and trimmed
+    circle (the trimmed one predicts where the wall runs)."""
+
+    member: dict[int, BoolArray]
+    plain: dict[int, Circle]
+    circles: dict[int, Circle]
+
+    def join(self, role: int, mask: BoolArray, x: FloatArray, y: FloatArray) -> None:
+        self.member[role] = self.member[role] | mask
+        m = self.member[role]
+        self.plain[role], self.circles[role] = _trimmed_circle(x[m], y[m])
+
+
 def detect_walls(
-    x: FloatArray,
-    y: FloatArray,
+    voxels: Voxels,
     labels: IntArray,
     params: WallDetectionParams,
-    voxel_size: float = 0.0,
-    eps: float = 0.5,
-    counts: IntArray | None = None,
-    min_points: int = 3,
+    clustering: ClusteringParams | None = None,
 ) -> WallDetection:
-    """Classify the clusters of the voxels (centres ``x``, ``y``, DBSCAN ``labels``).
+    """Classify the clusters of the voxels (DBSCAN ``labels`` of their centres).
 
-    ``voxel_size`` widens obstacle boxes from voxel centres to voxel edges; ``eps`` and
-    ``min_points`` (the clustering's) split voxels cut out of a wall into obstacles;
-    ``counts`` (points per voxel, all equal when None) tells a bump or a small object from
-    spurious returns.
+    The voxel size widens obstacle boxes from voxel centres to voxel edges; the
+    clustering's radius and minimum points split voxels cut out of a wall into obstacles;
+    the points per voxel tell a bump or a small object from spurious returns.
     """
-    density = np.ones(x.shape[0]) if counts is None else counts.astype(np.float64)
+    cp = clustering or ClusteringParams()
+    x, y = voxels.x, voxels.y
     n = int(x.shape[0])
     roles = np.zeros(n, dtype=np.int8)
     if n == 0:
         return WallDetection(NO_WALL, NO_WALL, (), roles)
+    density = voxels.counts.astype(np.float64)
     left, right = _pick_walls(x, y, labels, params.wall_search_radius)
-    member = {ROLE_LEFT: labels == left, ROLE_RIGHT: labels == right}
-    for role, label in ((ROLE_LEFT, left), (ROLE_RIGHT, right)):
-        if label == NOISE:
-            member[role] = np.zeros(n, dtype=np.bool_)
-    # Trimmed circles: an obstacle standing against a wall must not stop the prediction.
-    fits = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
-    plain = {r: f[0] for r, f in fits.items()}
-    circles = {r: f[1] for r, f in fits.items()}
+    sides = _start_sides(x, y, labels, (left, right))
     # DBSCAN numbers its clusters 0..k-1 without gaps: every label in the range is there.
     others = [labels == c for c in range(int(labels.max()) + 1) if c not in (left, right)]
-    link = max(eps, NEIGHBOUR * voxel_size)
+    link = max(cp.cluster_epsilon, NEIGHBOUR * voxels.size)
     others.extend(_small_objects(x, y, labels, density, link, params.small_object_min_returns))
     # Nearest clusters first, so a wall grows outward and each join refines its circle.
     reach = np.hypot(x, y)
     others.sort(key=lambda m: float(reach[m].min()))
+    obstacle_masks = _join_walls(x, y, others, sides, params, roles)
+    walls: dict[int, Wall] = {}
+    for role in (ROLE_LEFT, ROLE_RIGHT):
+        walls[role], bumps = _finish_wall(role, voxels, sides, params, cp)
+        obstacle_masks.extend(_split(bumps, x, y, cp.cluster_epsilon, n))
+        roles[sides.member[role].nonzero()[0]] = role
+    obstacles = _classify(voxels, obstacle_masks, walls, params, roles)
+    return WallDetection(walls[ROLE_LEFT], walls[ROLE_RIGHT], obstacles, roles)
+
+
+def _start_sides(x: FloatArray, y: FloatArray, labels: IntArray, picked: tuple[int, int]) -> _Sides:
+    n = int(x.shape[0])
+    member: dict[int, BoolArray] = {}
+    for role, label in zip((ROLE_LEFT, ROLE_RIGHT), picked, strict=True):
+        member[role] = np.zeros(n, dtype=np.bool_) if label == NOISE else labels == label
+    # Trimmed circles: an obstacle standing against a wall must not stop the prediction.
+    fits = {r: _trimmed_circle(x[m], y[m]) for r, m in member.items()}
+    return _Sides(member, {r: f[0] for r, f in fits.items()}, {r: f[1] for r, f in fits.items()})
+
+
+def _join_walls(
+    x: FloatArray,
+    y: FloatArray,
+    others: list[BoolArray],
+    sides: _Sides,
+    params: WallDetectionParams,
+    roles: RoleArray,
+) -> list[BoolArray]:
+    """Clusters on a wall's circle join it (or are marked as on it); the rest are the
+    obstacle candidates, returned."""
     obstacle_masks: list[BoolArray] = []
     predict = params.use_prediction_for_walls or params.use_prediction_for_obstacles
     thr = params.distance_from_circle_threshold
@@ -364,7 +399,7 @@ def detect_walls(
         side = ROLE_OBSTACLE
         if predict:
             xm, ym = x[m], y[m]
-            on_circle = {r: _count_near(xm, ym, circ, thr) for r, circ in circles.items()}
+            on_circle = {r: _count_near(xm, ym, circ, thr) for r, circ in sides.circles.items()}
             n_left, n_right = on_circle[ROLE_LEFT], on_circle[ROLE_RIGHT]
             confidence = abs(1.0 - (n_left + 1.0) / (n_right + 1.0))
             best = ROLE_LEFT if n_left > n_right else ROLE_RIGHT
@@ -375,28 +410,46 @@ def detect_walls(
         if side == ROLE_OBSTACLE:
             obstacle_masks.append(m)
         elif params.use_prediction_for_walls:
-            member[side] = member[side] | m
-            plain[side], circles[side] = _trimmed_circle(x[member[side]], y[member[side]])
+            sides.join(side, m, x, y)
         else:
             roles[m] = ROLE_ON_WALL
-    walls: dict[int, Wall] = {}
-    for role in (ROLE_LEFT, ROLE_RIGHT):
-        idx = member[role].nonzero()[0]
-        idx = idx[_order(x[idx], y[idx])]
-        wx, wy = x[idx], y[idx]
-        bump = _bumps(wx, wy, density[idx], circles[role], params, min_points)
-        if bool(bump.any()):
-            obstacle_masks.extend(_split(idx[bump], x, y, eps, n))
-            idx = idx[~bump]
-            wx, wy = x[idx], y[idx]
-            plain[role] = fit_circle(wx, wy)
-        roles[idx] = role
-        walls[role] = Wall(wx, wy, plain[role]) if idx.shape[0] else NO_WALL
+    return obstacle_masks
+
+
+def _finish_wall(
+    role: int, voxels: Voxels, sides: _Sides, params: WallDetectionParams, cp: ClusteringParams
+) -> tuple[Wall, IntArray]:
+    """One wall's voxels in bearing order with its bumps cut out: the wall, and the bump
+    voxels (taken out of the wall's members) that become obstacle candidates."""
+    x, y = voxels.x, voxels.y
+    idx = sides.member[role].nonzero()[0]
+    idx = idx[_order(x[idx], y[idx])]
+    density = voxels.counts[idx].astype(np.float64)
+    bump = _bumps(x[idx], y[idx], density, sides.circles[role], params, cp.cluster_minimum_points)
+    plain = sides.plain[role]
+    cut = idx[bump]
+    if bool(bump.any()):
+        idx = idx[~bump]
+        sides.member[role][cut] = False
+        plain = fit_circle(x[idx], y[idx])
+    return (Wall(x[idx], y[idx], plain) if idx.shape[0] else NO_WALL), cut
+
+
+def _classify(
+    voxels: Voxels,
+    obstacle_masks: list[BoolArray],
+    walls: dict[int, Wall],
+    params: WallDetectionParams,
+    roles: RoleArray,
+) -> tuple[Obstacle, ...]:
+    """Obstacle candidates: too big (a piece of wall), behind a wall (off the track), or
+    obstacles, nearest first."""
     obstacles: list[Obstacle] = []
-    half = 0.5 * voxel_size
+    half = 0.5 * voxels.size
+    thr = params.distance_from_circle_threshold
     sights = [_sight(w) for w in walls.values()] if obstacle_masks else []
     for m in obstacle_masks:
-        ob = _obstacle(x[m], y[m], half)
+        ob = _obstacle(voxels.x[m], voxels.y[m], half)
         if ob.size > params.max_obstacle_size:
             roles[m] = ROLE_WALL_PIECE
         elif any(_behind(ob, sight, thr) for sight in sights):
@@ -405,7 +458,7 @@ def detect_walls(
             roles[m] = ROLE_OBSTACLE
             obstacles.append(ob)
     obstacles.sort(key=lambda o: math.hypot(o.cx, o.cy))
-    return WallDetection(walls[ROLE_LEFT], walls[ROLE_RIGHT], tuple(obstacles), roles)
+    return tuple(obstacles)
 
 
 def _small_objects(

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 from carctl.config import Config
 from carctl.telemetry.columns import COLUMNS
@@ -94,6 +95,19 @@ class TelemetryRow:
 _FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in fields(TelemetryRow))
 if len(_FIELD_NAMES) != len(COLUMNS):  # pragma: no cover - a programming error at import
     raise RuntimeError("TelemetryRow fields and COLUMNS disagree")
+
+
+class _Accel(NamedTuple):
+    """One frame's acceleration figures: the value, its change, the smoothed value, the
+    run's extremes and the window's extremes."""
+
+    value: float
+    delta: float
+    smooth: float
+    low: float
+    high: float
+    window_low: float
+    window_high: float
 
 
 class TelemetryStats:
@@ -168,30 +182,7 @@ class TelemetryStats:
             turn_delta = turn - prev.turn
             speed_max = max(prev.speed_max, speed)
             distance = prev.distance
-        if prev is not None and dt > 0:
-            accel = speed_delta / dt
-            accel_delta = accel - prev.acceleration if self._accel_count else 0.0
-            accel_stats = (
-                self._accel_smooth.push(accel),
-                accel if self._accel_count == 0 else min(prev.acceleration_min, accel),
-                accel if self._accel_count == 0 else max(prev.acceleration_max, accel),
-                self._accel_window_min.push(accel),
-                self._accel_window_max.push(accel),
-            )
-            self._accel_count += 1
-        elif prev is not None:
-            accel, accel_delta = prev.acceleration, 0.0
-            accel_stats = (
-                prev.acceleration_smooth,
-                prev.acceleration_min,
-                prev.acceleration_max,
-                prev.acceleration_min_time,
-                prev.acceleration_max_time,
-            )
-        else:
-            accel = accel_delta = 0.0
-            accel_stats = (0.0, 0.0, 0.0, 0.0, 0.0)
-        accel_smooth, accel_min, accel_max, accel_min_time, accel_max_time = accel_stats
+        acc = self._acceleration(prev, dt, speed_delta)
         distance_delta = abs(speed) * max(dt, 0.0)
         row = TelemetryRow(
             datapoint=n - 1,
@@ -210,13 +201,13 @@ class TelemetryStats:
             maxspeed_average=self._maxspeed_sum / n,
             angle=angle,
             angle_delta=angle_delta,
-            acceleration=accel,
-            acceleration_smooth=accel_smooth,
-            acceleration_delta=accel_delta,
-            acceleration_min=accel_min,
-            acceleration_max=accel_max,
-            acceleration_min_time=accel_min_time,
-            acceleration_max_time=accel_max_time,
+            acceleration=acc.value,
+            acceleration_smooth=acc.smooth,
+            acceleration_delta=acc.delta,
+            acceleration_min=acc.low,
+            acceleration_max=acc.high,
+            acceleration_min_time=acc.window_low,
+            acceleration_max_time=acc.window_high,
             distance=distance + distance_delta,
             distance_delta=distance_delta,
             turn=turn,
@@ -236,3 +227,31 @@ class TelemetryStats:
         )
         self._last = row
         return row
+
+    def _acceleration(self, prev: TelemetryRow | None, dt: float, speed_delta: float) -> _Accel:
+        """This frame's acceleration and its statistics. A frame with no time step since the
+        last one (two frames in one tick) repeats the last figures instead of dividing by 0."""
+        if prev is None:
+            return _Accel(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        if dt <= 0:
+            return _Accel(
+                prev.acceleration,
+                0.0,
+                prev.acceleration_smooth,
+                prev.acceleration_min,
+                prev.acceleration_max,
+                prev.acceleration_min_time,
+                prev.acceleration_max_time,
+            )
+        accel = speed_delta / dt
+        first = self._accel_count == 0
+        self._accel_count += 1
+        return _Accel(
+            accel,
+            0.0 if first else accel - prev.acceleration,
+            self._accel_smooth.push(accel),
+            accel if first else min(prev.acceleration_min, accel),
+            accel if first else max(prev.acceleration_max, accel),
+            self._accel_window_min.push(accel),
+            self._accel_window_max.push(accel),
+        )
