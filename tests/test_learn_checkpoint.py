@@ -14,6 +14,7 @@ from carctl.learn.qlearn import (
     Curriculum,
     EpisodeLog,
     Trainer,
+    TrainerOptions,
     load_checkpoint,
     save_checkpoint,
 )
@@ -23,7 +24,9 @@ from carctl.sim.track import load_track
 def _trainer() -> Trainer:
     cur = Curriculum(sector_episodes=4, lap_episodes=0, three_lap_episodes=0, eps_start=0.5)
     cfg = AgentConfig(warmup=8, batch=8, seed=11)
-    return Trainer(load_track(None), Config(), cur, cfg, train_seeds=(1,), ref_laps=1)
+    return Trainer(
+        load_track(None), Config(), cur, cfg, TrainerOptions(train_seeds=(1,), ref_laps=1)
+    )
 
 
 def test_resumed_training_continues_exactly(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pytest
 
 from carctl.config import Config
 from carctl.learn.episodes import fast_stack
-from carctl.learn.qlearn import AgentConfig, Curriculum, SeenRange, Trainer
+from carctl.learn.qlearn import AgentConfig, Curriculum, SeenRange, Trainer, TrainerOptions
 from carctl.pipeline.learned.drivers import N_ACTIONS, NO_DELTA, QL_MODEL, FeatureBox, QlDriver
 from carctl.pipeline.learned.mlp import Mlp
 from carctl.sim.track import load_track
@@ -88,7 +88,11 @@ def test_training_over_two_tracks_references_and_validates_each(tmp_path: object
     oval = load_track(write_oval(Path(str(tmp_path)) / "oval.json"))
     cur = Curriculum(sector_episodes=2, lap_episodes=0, three_lap_episodes=0, eps_start=0.0)
     trainer = Trainer(
-        [load_track("seed"), oval], Config(), cur, AgentConfig(seed=3), train_seeds=(1,), ref_laps=1
+        [load_track("seed"), oval],
+        Config(),
+        cur,
+        AgentConfig(seed=3),
+        TrainerOptions(train_seeds=(1,), ref_laps=1),
     )
     trainer.references()
     assert set(trainer.refs) == {(0, 1), (1, 1)}

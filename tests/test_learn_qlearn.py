@@ -16,6 +16,7 @@ from carctl.learn.qlearn import (
     Curriculum,
     ReplayMemory,
     Trainer,
+    TrainerOptions,
     sector_reward,
 )
 from carctl.messages import FloatArray
@@ -154,7 +155,9 @@ def test_curriculum_order_and_epsilon() -> None:
 def _sector_trainer() -> Trainer:
     cur = Curriculum(sector_episodes=1, lap_episodes=0, three_lap_episodes=0, eps_start=0.0)
     cfg = AgentConfig(warmup=10_000, seed=5)  # no updates: only what is stored is looked at
-    trainer = Trainer(load_track(None), Config(), cur, cfg, train_seeds=(1,), ref_laps=1)
+    trainer = Trainer(
+        load_track(None), Config(), cur, cfg, TrainerOptions(train_seeds=(1,), ref_laps=1)
+    )
     trainer.references()
     return trainer
 

@@ -7,12 +7,16 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from carctl.cli.common import Command
 from carctl.cli.tune import find_track
-from carctl.config import load_config
+from carctl.config import Config, load_config
 from carctl.errors import UsageError
 from carctl.pipeline.learned.drivers import IMITATION_MODEL, QL_MODEL
+
+if TYPE_CHECKING:
+    from carctl.sim.track import Track
 
 
 def configure(learn: argparse.ArgumentParser) -> None:
@@ -81,27 +85,36 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     track = load_track(args.track)
     if args.learn_command == "imitation":
-        from carctl.learn.imitation import ImitationConfig, train_imitation
+        return _imitation(args, track, config)
+    return _qlearn(args, track, config)
 
-        if args.episodes < 2:
-            raise UsageError("--episodes", str(args.episodes), "must be at least 2")
-        cfg = ImitationConfig(
-            episodes=args.episodes,
-            dagger_rounds=args.dagger_rounds,
-            dagger_episodes=args.dagger_episodes,
-            duration=args.duration,
-            eval_laps=args.eval_laps,
-            seed=args.seed,
-        )
-        meta = train_imitation(track, config, cfg, args.out)
-        print(json.dumps({k: meta[k] for k in ("mse_train", "mse_heldout", "closed_loop")}))
-        return 0
+
+def _imitation(args: argparse.Namespace, track: Track, config: Config) -> int:
+    from carctl.learn.imitation import ImitationConfig, train_imitation
+
+    if args.episodes < 2:
+        raise UsageError("--episodes", str(args.episodes), "must be at least 2")
+    cfg = ImitationConfig(
+        episodes=args.episodes,
+        dagger_rounds=args.dagger_rounds,
+        dagger_episodes=args.dagger_episodes,
+        duration=args.duration,
+        eval_laps=args.eval_laps,
+        seed=args.seed,
+    )
+    meta = train_imitation(track, config, cfg, args.out)
+    print(json.dumps({k: meta[k] for k in ("mse_train", "mse_heldout", "closed_loop")}))
+    return 0
+
+
+def _qlearn(args: argparse.Namespace, track: Track, config: Config) -> int:
     from carctl.learn.curve import write_curve
     from carctl.learn.qlearn import (
         VALIDATION_SEEDS,
         AgentConfig,
         Curriculum,
         Trainer,
+        TrainerOptions,
         load_checkpoint,
         save_checkpoint,
     )
@@ -117,10 +130,12 @@ def run(args: argparse.Namespace) -> int:
         config,
         cur,
         AgentConfig(seed=args.seed),
-        hold=args.hold,
-        train_seeds=args.train_seeds,
-        eval_every=args.eval_every,
-        eval_laps=args.eval_laps,
+        TrainerOptions(
+            hold=args.hold,
+            train_seeds=args.train_seeds,
+            eval_every=args.eval_every,
+            eval_laps=args.eval_laps,
+        ),
     )
     if args.resume:
         if not (args.checkpoint / "state.json").exists():

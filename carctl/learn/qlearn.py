@@ -28,6 +28,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any, Protocol, TextIO
 
@@ -257,6 +258,14 @@ class Agent:
             self.target = self.online.copy()
 
 
+class Phase(StrEnum):
+    """The curriculum's stages: single sectors from WF5's snapshots, then a lap, then three."""
+
+    SECTOR = "sector"
+    LAP = "lap"
+    THREE_LAPS = "3laps"
+
+
 @dataclass
 class Curriculum:
     """The seed's order: single sectors, then whole laps, then three laps."""
@@ -272,12 +281,12 @@ class Curriculum:
     def total(self) -> int:
         return self.sector_episodes + self.lap_episodes + self.three_lap_episodes
 
-    def phase(self, episode: int) -> str:
+    def phase(self, episode: int) -> Phase:
         if episode < self.sector_episodes:
-            return "sector"
+            return Phase.SECTOR
         if episode < self.sector_episodes + self.lap_episodes:
-            return "lap"
-        return "3laps"
+            return Phase.LAP
+        return Phase.THREE_LAPS
 
     def epsilon(self, episode: int) -> float:
         """Linear decay over the sector and lap phases, then the floor."""
@@ -344,6 +353,32 @@ class DriveClient(Protocol):
     def gather(self, futures: Any) -> Any: ...
 
 
+@dataclass(frozen=True)
+class _Start:
+    """An episode's starting point: the simulated car, the gates, and how many sectors."""
+
+    world: World
+    pilot: StackPilot
+    clock: GateClock
+    session: SimSession
+    base: Wf5Driver
+    sectors: int
+
+
+@dataclass(frozen=True)
+class TrainerOptions:
+    """How the trainer drives: decisions held for ``hold`` scans, WF5 references of
+    ``ref_laps`` laps on ``train_seeds``, an evaluation of ``eval_laps`` laps on
+    ``eval_seed`` every ``eval_every`` episodes."""
+
+    hold: int = 8
+    train_seeds: tuple[int, ...] = (1, 2, 3)
+    eval_seed: int = 4
+    eval_laps: int = 5
+    eval_every: int = 50
+    ref_laps: int = 3
+
+
 class Trainer:
     """Runs the curriculum on the simulator, with checkpoints to resume from."""
 
@@ -353,15 +388,10 @@ class Trainer:
         config: Config,
         curriculum: Curriculum,
         agent_cfg: AgentConfig,
-        *,
-        hold: int = 8,
-        train_seeds: tuple[int, ...] = (1, 2, 3),
-        eval_seed: int = 4,
-        eval_laps: int = 5,
-        eval_every: int = 50,
-        ref_laps: int = 3,
+        options: TrainerOptions | None = None,
         out: TextIO | None = None,
     ) -> None:
+        opts = options or TrainerOptions()
         self.tracks = [track] if isinstance(track, Track) else list(track)
         if not self.tracks:
             raise ValueError("a trainer needs at least one track")
@@ -369,12 +399,12 @@ class Trainer:
         self.config = config
         self.curriculum = curriculum
         self.agent = Agent(QL_FEATURES.size, N_ACTIONS, agent_cfg)
-        self.hold = hold
-        self.train_seeds = train_seeds
-        self.eval_seed = eval_seed
-        self.eval_laps = eval_laps
-        self.eval_every = eval_every
-        self.ref_laps = ref_laps
+        self.hold = opts.hold
+        self.train_seeds = opts.train_seeds
+        self.eval_seed = opts.eval_seed
+        self.eval_laps = opts.eval_laps
+        self.eval_every = opts.eval_every
+        self.ref_laps = opts.ref_laps
         self.out = sys.stderr if out is None else out  # the stream of now, not of import
         self.state = TrainState()
         self.best: Mlp | None = None
@@ -411,24 +441,10 @@ class Trainer:
         rng = agent.rng
         # One track draws nothing for it: single-track runs replay as they always did.
         ti = int(rng.integers(0, len(self.tracks))) if len(self.tracks) > 1 else 0
-        track = self.tracks[ti]
         ref = self.refs[(ti, self.train_seeds[int(rng.integers(0, len(self.train_seeds)))])]
-        if phase == "sector":
-            snap = ref.snapshots[int(rng.integers(0, len(ref.snapshots)))]
-            session, clock = copy.deepcopy((snap.session, snap.clock))
-            world = session.world
-            pilot = session.pilot
-            assert isinstance(pilot, StackPilot)
-            base = pilot.core.driver
-            assert isinstance(base, Wf5Driver)
-            n_sectors = min(cur.sectors_per_episode, len(ref.times) - 1 - snap.index)
-        else:
-            world = World(track, self.config, seed=ref.seed)
-            base = Wf5Driver(self.config.car)
-            pilot = make_pilot(base, self.config, world)
-            clock = GateClock(track.gates())
-            n_sectors = len(clock.gates) * (1 if phase == "lap" else 3)
-            session = SimSession(world, pilot, 1, track_name=track.name, driver_name="ql")
+        begin = self._start(phase, ti, ref)
+        world, pilot, clock, session = begin.world, begin.pilot, begin.clock, begin.session
+        base, n_sectors = begin.base, begin.sectors
         total = 0.0
         prev: tuple[FloatArray, int] | None = None
         # Transitions of the sector being driven: every decision in it earns that sector's
@@ -481,6 +497,28 @@ class Trainer:
         # A clean episode ends at a gate; the decision then under way belongs to a sector
         # that was never driven, so it is not stored (its reward is unknown).
         return EpisodeLog(episode, phase, total, done_sectors, crashed, eps)
+
+    def _start(self, phase: Phase, ti: int, ref: Reference) -> _Start:
+        """Where an episode begins: a sector episode from one of WF5's snapshots (the car
+        at speed at a gate), a lap episode from the grid."""
+        cur = self.curriculum
+        if phase == Phase.SECTOR:
+            snap = ref.snapshots[int(self.agent.rng.integers(0, len(ref.snapshots)))]
+            session, clock = copy.deepcopy((snap.session, snap.clock))
+            pilot = session.pilot
+            assert isinstance(pilot, StackPilot)
+            base = pilot.core.driver
+            assert isinstance(base, Wf5Driver)
+            n_sectors = min(cur.sectors_per_episode, len(ref.times) - 1 - snap.index)
+            return _Start(session.world, pilot, clock, session, base, n_sectors)
+        track = self.tracks[ti]
+        world = World(track, self.config, seed=ref.seed)
+        base = Wf5Driver(self.config.car)
+        pilot = make_pilot(base, self.config, world)
+        clock = GateClock(track.gates())
+        n_sectors = len(clock.gates) * (1 if phase == Phase.LAP else 3)
+        session = SimSession(world, pilot, 1, track_name=track.name, driver_name="ql")
+        return _Start(world, pilot, clock, session, base, n_sectors)
 
     def meta(self, margin: float) -> dict[str, Any]:
         """The model file's meta as it would be saved now: with the feature box seen so far,
