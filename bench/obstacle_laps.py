@@ -46,9 +46,9 @@ def main() -> None:
     args = ap.parse_args()
     extra = [x for s in args.set for x in ("--set", s)]
     print(f"{args.track}, auto:{args.boxes}, {args.laps} laps, use_obstacle_avoidance")
-    print("| seed | laps done | crashes | avg lap s | v_max m/s | v_avg m/s |")
-    print("|---|---|---|---|---|---|")
-    clean = 0
+    print("| seed | laps done | crashes | safety trips | avg lap s | v_max m/s | v_avg m/s |")
+    print("|---|---|---|---|---|---|---|")
+    clean = tripped = 0
     averages: list[float] = []
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     # Each run is its own process (the simulator is deterministic per seed), so running
@@ -59,16 +59,21 @@ def main() -> None:
             laps = [float(x) for x in r["laps"]]  # type: ignore[attr-defined]
             avg = statistics.fmean(laps) if laps else float("nan")
             crashed = int(r["crashes"])  # type: ignore[call-overload]
+            trips = int(r["safety_trips"]["count"])  # type: ignore[index]
+            tripped += trips
             clean += crashed == 0 and len(laps) == args.laps
             if laps:
                 averages.append(avg)
             print(
-                f"| {seed} | {len(laps)} | {crashed} | {avg:.2f} | {r['v_max']:.2f} | "
+                f"| {seed} | {len(laps)} | {crashed} | {trips} | {avg:.2f} | {r['v_max']:.2f} | "
                 f"{r['v_avg']:.2f} |",
                 flush=True,
             )
     mean = statistics.fmean(averages) if averages else float("nan")
-    print(f"\n{clean}/{args.seeds} placements clean over {args.laps} laps; mean lap {mean:.2f} s")
+    print(
+        f"\n{clean}/{args.seeds} placements without a crash over {args.laps} laps; "
+        f"{tripped} safety trips; mean lap {mean:.2f} s"
+    )
 
 
 if __name__ == "__main__":
