@@ -151,6 +151,32 @@ class TyreConfig(_Section):
     cg_height: float = Field(0.05, ge=0.0, le=0.5, description="m, for load transfer")
 
 
+class PlantConfig(_Section):
+    """Where the simulated car differs from what ``[car]`` says it is: a car whose constants
+    are to be identified (``carctl sysid``). Unset keys are the ``[car]`` values."""
+
+    speed_to_erpm_gain: float | None = Field(
+        None, gt=0.0, description="ERPM per m/s the simulated drivetrain really has"
+    )
+    servo_center: float | None = Field(
+        None, ge=0.0, le=1.0, description="servo position that really steers straight"
+    )
+
+    def car(self, car: CarConfig) -> CarConfig:
+        """``car`` with these overrides: the constants the simulated car obeys."""
+        changes = {k: v for k, v in self.model_dump().items() if v is not None}
+        return car.model_copy(update=changes) if changes else car
+
+
+class MuPatch(_Section):
+    """A round region of the simulated floor with its own friction (a wet patch)."""
+
+    x: float = Field(description="m, centre in track coordinates")
+    y: float = Field(description="m")
+    radius: float = Field(gt=0.0, le=1000.0, description="m")
+    mu: float = Field(gt=0.0, le=2.0, description="friction coefficient inside")
+
+
 class SimConfig(_Section):
     """The built-in simulator's physics and sensors."""
 
@@ -176,6 +202,10 @@ class SimConfig(_Section):
         description="wheel speed the simulated VESC reports per true m/s (1.05 = 5 % over)",
     )
     tyres: TyreConfig = TyreConfig()
+    plant: PlantConfig = PlantConfig()
+    mu_patches: list[MuPatch] = Field(
+        default_factory=list, description="regions with their own μ; the last one that holds wins"
+    )
 
 
 class PathsConfig(_Section):

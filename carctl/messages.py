@@ -54,11 +54,18 @@ class DriveRequest:
     speed_limit: float = float("inf")
     limited_by: str = ""
     debug: dict[str, Any] = field(default_factory=dict)
+    # The calibration drive's tests (carctl.pipeline.calibration); every other driver
+    # leaves them alone. ``brake_current``: hold this brake current (A, capped at the
+    # car's maximum) instead of a speed, to measure the brakes below the tyres' limit.
+    # ``unramped``: skip the acceleration ramp, so the motor's own limit shows.
+    brake_current: float | None = None
+    unramped: bool = False
 
 
 def finite_request(req: DriveRequest) -> bool:
     """A request the motor may be given: a NaN or an infinity is a fault, never a speed."""
-    return math.isfinite(req.speed) and math.isfinite(req.steering)
+    ok = math.isfinite(req.speed) and math.isfinite(req.steering)
+    return ok and (req.brake_current is None or math.isfinite(req.brake_current))
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from carctl.errors import UsageError
 from carctl.files import sweep_temp_files, write_atomically
 
-DriverName = Literal["wf5", "wf2", "disparity", "imitation", "ql", "race"]
+DriverName = Literal["wf5", "wf2", "disparity", "imitation", "ql", "race", "calibrate"]
 DRIVER_LABELS = {
     "wf5": "WF5: wall following 5",
     "wf2": "WF2: wall following 2",
@@ -33,6 +33,7 @@ DRIVER_LABELS = {
     "imitation": "imitation: MLP trained on WF5",
     "ql": "QL hybrid: WF5 + learned deltas",
     "race": "race: map the track, then race the raceline",
+    "calibrate": "calibrate: the scripted calibration drive (open floor only; stops by itself)",
 }
 
 
@@ -497,6 +498,85 @@ class RaceParams(ParamGroup):
     )
 
 
+class GripParams(ParamGroup):
+    """The live grip estimate (docs/sysid.md): the friction the floor gives, from the car's
+    measured yaw rate against what its steering and speed should give."""
+
+    estimate_grip: bool = param(
+        False,
+        "Estimate the floor's grip live (scan matching, a few ms a scan) for the HUD, "
+        "without adapting; adapt_friction estimates it anyway",
+    )
+    adapt_friction: bool = param(
+        False,
+        "Drive with the estimated friction instead of dynamic_friction (bounded, rate-limited; "
+        "never above dynamic_friction unless adapt_friction_above)",
+    )
+    adapt_friction_above: bool = param(
+        False, "Let the adapted friction rise above dynamic_friction (up to grip_max)"
+    )
+    grip_min: float = param(
+        0.3, "Lowest friction the adaptation goes to", ge=0.05, le=1.5, step=0.01
+    )
+    grip_max: float = param(
+        1.2, "Highest friction with adapt_friction_above", ge=0.1, le=1.5, step=0.01
+    )
+    grip_rate_down: float = param(
+        0.5, "Fastest fall of the adapted friction", ge=0.01, le=5.0, step=0.01, unit="1/s"
+    )
+    grip_rate_up: float = param(
+        0.02, "Fastest rise of the adapted friction", ge=0.001, le=1.0, step=0.001, unit="1/s"
+    )
+
+
+class CalibrationParams(ParamGroup):
+    """The calibration drive (``carctl calibrate``, docs/sysid.md): its hard limits and
+    the manoeuvres it drives."""
+
+    calib_max_speed: float = param(
+        4.5,
+        "Hard limit: never asked for; a wheel speed 0.5 m/s above it ends the drive",
+        ge=0.5,
+        le=8.0,
+        step=0.1,
+        unit="m/s",
+    )
+    calib_max_distance: float = param(
+        150.0,
+        "Hard limit: the drive ends when the wheels have gone this far",
+        ge=5.0,
+        le=1000.0,
+        step=5.0,
+        unit="m",
+    )
+    calib_straight_speed: float = param(
+        4.0, "Speed of the straight-line test", ge=0.5, le=8.0, step=0.1, unit="m/s"
+    )
+    calib_brake_current: float = param(
+        6.0, "Brake current of the braking tests", ge=1.0, le=40.0, step=0.5, unit="A"
+    )
+    calib_steering: float = param(
+        0.3, "Steering of the circles", ge=0.05, le=0.5, step=0.01, unit="rad"
+    )
+    calib_first_speed: float = param(
+        1.5, "Speed of the first circle", ge=0.5, le=5.0, step=0.1, unit="m/s"
+    )
+    calib_speed_step: float = param(
+        0.3, "Speed added from one circle to the next", ge=0.05, le=1.0, step=0.05, unit="m/s"
+    )
+    calib_hold: float = param(
+        1.5, "Time on each circle before the next", ge=0.5, le=5.0, step=0.1, unit="s"
+    )
+    calib_free_ahead: float = param(
+        1.5,
+        "Free distance kept ahead beyond the stopping distance; less ends the drive",
+        ge=0.3,
+        le=10.0,
+        step=0.1,
+        unit="m",
+    )
+
+
 class LiveParams(ParamGroup):
     """The whole live parameter set, one field per group."""
 
@@ -508,6 +588,8 @@ class LiveParams(ParamGroup):
     clustering: ClusteringParams = ClusteringParams()
     wall_detection: WallDetectionParams = WallDetectionParams()
     race: RaceParams = RaceParams()
+    grip: GripParams = GripParams()
+    calibration: CalibrationParams = CalibrationParams()
 
 
 class ParamError(UsageError):

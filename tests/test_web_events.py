@@ -57,6 +57,9 @@ class FakeCar:
     def record_switch(self) -> RecordSwitch | None:
         return None
 
+    def grip(self) -> Mapping[str, float | bool | None]:
+        return {"estimate": 0.71, "used": 0.72, "adapting": True}
+
     def safety_events(self) -> Sequence[SafetyEvent]:
         return self.events
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from carctl.cli import learn, map, replay, report, run, sim, tools, track
+from carctl.cli import calibrate, learn, map, replay, report, run, sim, sysid, tools, track
 from carctl.cli.common import Command
 from carctl.errors import UsageError
 
@@ -22,6 +22,8 @@ COMMANDS: tuple[Command, ...] = (
     tools.DOCTOR,
     tools.SERVICE,
     replay.COMMAND,
+    sysid.COMMAND,
+    calibrate.COMMAND,
     learn.COMMAND,
     tools.BENCH,
     tools.CERT,

@@ -13,8 +13,10 @@ import asyncio
 import json
 import sys
 from datetime import datetime
+from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
+from carctl.cli.calibrate import add_calibration_options
 from carctl.cli.common import Command, add_common, build_store, mu_of
 from carctl.config import load_config
 from carctl.daemon.logs import configure_logging
@@ -52,6 +54,20 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
     p.add_argument("--map", default=None, help="race driver on a saved map (name or file)")
+    p.add_argument(
+        "--mu-map",
+        type=Path,
+        default=None,
+        help='patches of their own friction: JSON list of {"x", "y", "radius", "mu"}',
+    )
+    cal = p.add_argument_group("calibration (--calibrate)")
+    cal.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="drive the calibration script (in the open-floor arena unless --track), "
+        "record it and fit the simulator to it",
+    )
+    add_calibration_options(cal)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,6 +80,17 @@ def run(args: argparse.Namespace) -> int:
 
     configure_logging(args.log_level or "warning")
     config = load_config(args.config)
+    if args.mu_map is not None:
+        from carctl.sim.friction import read_mu_map
+
+        patches = read_mu_map(args.mu_map)
+        config = config.model_copy(
+            update={"sim": config.sim.model_copy(update={"mu_patches": patches})}
+        )
+    if args.calibrate:
+        from carctl.cli.calibrate import simulate
+
+        return simulate(args, config)
     if args.record is not None:
         check_record_path(args.record)
     # Tuning from the HUD in the interactive simulator is kept across runs, like on the

@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from carctl.config import CarConfig
 from carctl.pipeline.base import Driver
+from carctl.pipeline.calibration import CalibrationDriver
 from carctl.pipeline.disparity import DisparityDriver
 from carctl.pipeline.learned.drivers import ImitationDriver, QlDriver
 from carctl.pipeline.race.driver import RaceDriver
@@ -19,6 +20,7 @@ DRIVERS: dict[str, Callable[[CarConfig], Driver]] = {
     "imitation": ImitationDriver,
     "ql": QlDriver,
     "race": RaceDriver,
+    "calibrate": CalibrationDriver,
 }
 
 

@@ -27,6 +27,7 @@ class StepOutcome:
     driver: str
     request: DriveRequest | None
     error: str = ""
+    friction: float | None = None  # the adapted dynamic_friction the driver had (grip)
 
 
 class ScanStepper:

@@ -22,7 +22,7 @@ from mcap.stream_reader import StreamReader
 from carctl.errors import UsageError
 from carctl.messages import Scan
 from carctl.record import schemas
-from carctl.record.schemas import RecordedOutput
+from carctl.record.schemas import RecordedCommand, RecordedOutput
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -57,6 +57,8 @@ class Recording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
     control: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
+    commands: list[RecordedCommand] = field(default_factory=list)  # one per control tick
+    vesc: list[tuple[float, dict[str, Any]]] = field(default_factory=list)  # as recorded
     complete: bool = False
     problem: str = ""
 
@@ -157,3 +159,7 @@ def _message(
         rec.events.append(ParamEvent(t, str(data["kind"]), values))
     elif topic == schemas.CONTROL:
         rec.control.append((t, data))
+    elif topic == schemas.COMMAND:
+        rec.commands.append(schemas.decode_command(t, data))
+    elif topic == schemas.VESC:
+        rec.vesc.append((t, data))

@@ -198,7 +198,9 @@ class RunRecorder:
     def _on_step(
         self, rec: McapRecorder, step: int, scan: Scan, est: VehicleEstimate, outcome: StepOutcome
     ) -> None:
-        out = schemas.encode_driver(step, outcome.driver, est, outcome.request, outcome.error)
+        out = schemas.encode_driver(
+            step, outcome.driver, est, outcome.request, outcome.error, outcome.friction
+        )
         rec.put_many(
             ((schemas.SCAN, schemas.encode_scan(scan, step)), (schemas.DRIVER, out)),
             scan.stamp,
@@ -218,6 +220,10 @@ class RunRecorder:
         if vesc is not None and vesc is not self._vesc:
             self._vesc = vesc
             rec.put(schemas.VESC, now, schemas.dumps(_vesc_json(vesc)))
+        cmd = status.command
+        if cmd is not None:
+            payload = schemas.encode_command(cmd.servo, cmd.erpm, cmd.brake_current, status.sent)
+            rec.put(schemas.COMMAND, now, payload)
         key = (status.mode, status.reason)
         if key != self._control:
             self._control = key

@@ -27,6 +27,7 @@ from carctl.config import CarConfig
 from carctl.errors import UsageError
 from carctl.messages import DriveRequest
 from carctl.params import GROUPS, ParamError, ParamStore, resolve
+from carctl.pipeline.grip import with_friction
 from carctl.pipeline.step import ScanStepper
 from carctl.record.reader import ParamEvent, Recording, Step
 
@@ -195,7 +196,10 @@ class Replayer:
             return None
         if self._t0 is None:
             self._t0 = event.time
-        outcome = self.stepper.step(event.scan, self.store.current, out.estimate)
+        params = self.store.current
+        if out.friction is not None and "general.dynamic_friction" not in self.overrides:
+            params = with_friction(params, out.friction)  # what adapt_friction gave it
+        outcome = self.stepper.step(event.scan, params, out.estimate)
         self._compare(event, out.driver, out.request, outcome.driver, outcome.request)
         return outcome.request
 

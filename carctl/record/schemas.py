@@ -26,6 +26,7 @@ PARAMS = "/params"
 CONTROL = "/control/status"
 GAMEPAD = "/gamepad"
 VESC = "/vesc"
+COMMAND = "/control/command"
 
 _NUMBER_OR_TEXT: dict[str, Any] = {
     "type": ["number", "string"],
@@ -119,6 +120,10 @@ DRIVER_SCHEMA = _obj(
         },
         "request": _REQUEST,
         "error": {"type": "string", "description": "why there is no request; empty if none"},
+        "friction": {
+            "type": ["number", "string"],
+            "description": "with adapt_friction: the dynamic_friction the driver had",
+        },
     },
 )
 
@@ -182,6 +187,17 @@ VESC_SCHEMA = _obj(
     },
 )
 
+COMMAND_SCHEMA = _obj(
+    "carctl.MotorCommand",
+    "What one control tick handed to the VESC: an ERPM or a brake current, and the servo",
+    {
+        "servo": {"type": "number", "description": "servo position 0..1"},
+        "erpm": {"type": "number", "description": "speed command (absent when braking)"},
+        "brake": {"type": "number", "description": "brake current, A (absent when driving)"},
+        "sent": {"type": "boolean", "description": "false: the VESC link refused it"},
+    },
+)
+
 SCHEMAS: dict[str, dict[str, Any]] = {
     SCAN: LASER_SCAN_SCHEMA,
     DRIVER: DRIVER_SCHEMA,
@@ -189,6 +205,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     CONTROL: CONTROL_SCHEMA,
     GAMEPAD: GAMEPAD_SCHEMA,
     VESC: VESC_SCHEMA,
+    COMMAND: COMMAND_SCHEMA,
 }
 
 
@@ -311,22 +328,28 @@ def request_json(req: DriveRequest | None) -> dict[str, Any] | None:
 
 
 def encode_driver(
-    step: int, driver: str, est: VehicleEstimate, req: DriveRequest | None, error: str
+    step: int,
+    driver: str,
+    est: VehicleEstimate,
+    req: DriveRequest | None,
+    error: str,
+    friction: float | None = None,
 ) -> bytes:
     measured = None if est.measured_speed is None else num(est.measured_speed)
-    return dumps(
-        {
-            "step": step,
-            "driver": driver,
-            "estimate": {
-                "speed": num(est.speed),
-                "steering": num(est.steering),
-                "measured_speed": measured,
-            },
-            "request": request_json(req),
-            "error": error,
-        }
-    )
+    msg: dict[str, Any] = {
+        "step": step,
+        "driver": driver,
+        "estimate": {
+            "speed": num(est.speed),
+            "steering": num(est.steering),
+            "measured_speed": measured,
+        },
+        "request": request_json(req),
+        "error": error,
+    }
+    if friction is not None:  # adapt_friction: the μ the driver had instead of the set one
+        msg["friction"] = num(friction)
+    return dumps(msg)
 
 
 @dataclass(frozen=True)
@@ -338,6 +361,7 @@ class RecordedOutput:
     estimate: VehicleEstimate
     request: DriveRequest | None
     error: str
+    friction: float | None = None
 
 
 def decode_driver(data: dict[str, Any]) -> RecordedOutput:
@@ -363,6 +387,39 @@ def decode_driver(data: dict[str, Any]) -> RecordedOutput:
         ),
         request=req,
         error=str(data["error"]),
+        friction=None if data.get("friction") is None else unnum(data["friction"]),
+    )
+
+
+def encode_command(servo: float, erpm: float | None, brake: float | None, sent: bool) -> bytes:
+    """One tick's motor command, compact (100 a second): ``repr`` of a finite float is
+    valid JSON and reads back as the same float; the control step never sends others."""
+    drive = f'"erpm":{erpm!r}' if erpm is not None else f'"brake":{brake!r}'
+    tail = "" if sent else ',"sent":false'
+    return f'{{"servo":{servo!r},{drive}{tail}}}'.encode()
+
+
+@dataclass(frozen=True)
+class RecordedCommand:
+    """A decoded ``/control/command`` message, stamped with its tick's time."""
+
+    time: float
+    servo: float
+    erpm: float | None
+    brake: float | None
+    sent: bool
+
+
+def decode_command(t: float, data: dict[str, Any]) -> RecordedCommand:
+    erpm, brake = data.get("erpm"), data.get("brake")
+    if (erpm is None) == (brake is None):
+        raise ValueError("a motor command has exactly one of erpm and brake")
+    return RecordedCommand(
+        time=t,
+        servo=unnum(data["servo"]),
+        erpm=None if erpm is None else unnum(erpm),
+        brake=None if brake is None else unnum(brake),
+        sent=bool(data.get("sent", True)),
     )
 
 

@@ -54,8 +54,14 @@ class Controller:
         steering = max(-limit, min(limit, request.steering))
         top = self.car.top_speed
         target = max(-top, min(top, request.speed))
-        speed = self.accel.step(target, mu, dt)
         servo = self.car.steering_to_servo(steering)
+        if request.brake_current is not None:  # the calibration drive's brake test
+            self.accel.reset()
+            amps = max(0.0, min(self.car.max_brake_current, request.brake_current))
+            return ControlOutput(MotorCommand(servo=servo, brake_current=amps), 0.0, steering)
+        if request.unramped:  # the calibration drive's full-throttle test
+            self.accel.reset(target)
+        speed = self.accel.step(target, mu, dt)
         if abs(target) < STANDSTILL and abs(speed) < STANDSTILL:
             self.accel.reset()
             cmd = MotorCommand(servo=servo, brake_current=self.car.max_brake_current)

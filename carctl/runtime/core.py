@@ -12,15 +12,16 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from carctl.config import Config
 from carctl.hw.gamepad import GamepadState
 from carctl.hw.vesc import VescState
 from carctl.messages import DriveRequest, MotorCommand, Scan
-from carctl.params import ParamStore
+from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.base import Driver, VehicleEstimate
+from carctl.pipeline.grip import GripMonitor, GripReading, with_friction
 from carctl.pipeline.step import ScanStepper, StepOutcome
 from carctl.runtime.control import CONTROL_DT, Controller, ControlOutput
 from carctl.safety import HeartbeatSource, SafetyInputs, Supervisor
@@ -114,6 +115,9 @@ class CarCore:
         self.scan_steps = 0
         self.ticks = 0
         self.status = ControlStatus(DriveMode.LOCKED, "starting", 0.0, 0.0, False)
+        self.grip: GripMonitor | None = None  # made when the grip is first estimated
+        self.grip_reading: GripReading | None = None
+        self._friction: float | None = None  # the adapted μ, while adapting
 
     @property
     def events(self) -> SafetyEventLog:
@@ -141,7 +145,10 @@ class CarCore:
         ``est`` replaces the core's own estimate (a replay passes the recorded one)."""
         if est is None:
             est = self.estimate(vesc, scan.stamp)
-        outcome = self.stepper.step(scan, self.store.current, est)
+        params = self._grip(scan, est, self.store.current)
+        outcome = self.stepper.step(scan, params, est)
+        if self._friction is not None:
+            outcome = replace(outcome, friction=self._friction)
         self.scan_steps += 1
         for obs in self.observers:
             obs.on_step(self.scan_steps, scan, est, outcome)
@@ -152,6 +159,26 @@ class CarCore:
         else:
             self.request = outcome.request
         return outcome
+
+    def _grip(self, scan: Scan, est: VehicleEstimate, params: LiveParams) -> LiveParams:
+        """The live grip estimate, and with ``adapt_friction`` the parameters with the
+        adapted friction in place of the configured one (the store keeps what was set)."""
+        g = params.grip
+        if not (g.adapt_friction or g.estimate_grip):
+            self.grip_reading = None
+            self._friction = None
+            return params
+        if self.grip is None:
+            sim = self.config.sim  # the car's fitted tyres and delay (carctl sysid)
+            self.grip = GripMonitor(self.config.car, sim.tyres, sim.actuation_delay + 0.02)
+        configured = params.general.dynamic_friction
+        reading = self.grip.update(scan, est.steering, configured, g)
+        self.grip_reading = reading
+        if not g.adapt_friction:
+            self._friction = None
+            return params
+        self._friction = reading.used
+        return with_friction(params, reading.used)
 
     def tick(self, readings: Readings, send: MotorSink) -> MotorCommand:
         """One control tick: the supervisor decides, the control step ramps, ``send``
@@ -168,7 +195,7 @@ class CarCore:
         sent = send(cmd)
         braking = cmd.brake_current is not None
         self.status = ControlStatus(
-            mode, reason, out.speed, out.steering, sent, braking, readings.now, filters
+            mode, reason, out.speed, out.steering, sent, braking, readings.now, filters, cmd
         )
         self.ticks += 1
         for obs in self.observers:
@@ -177,6 +204,8 @@ class CarCore:
 
     def _decide(self, r: Readings) -> tuple[ControlOutput, DriveMode, str, dict[str, str]]:
         mu = self.store.current.general.dynamic_friction
+        if self._friction is not None:  # adapting: never less careful than configured
+            mu = min(mu, self._friction)
         decision = self.supervisor.step(self._inputs(r, mu))
         self.watch.observe(r.now, self.supervisor, decision)
         req = decision.request
@@ -208,7 +237,7 @@ class CarCore:
         out = self.controller.brake()
         sent = send(out.command)
         self.status = ControlStatus(
-            DriveMode.LOCKED, reason, 0.0, 0.0, sent, True, now, self.status.filters
+            DriveMode.LOCKED, reason, 0.0, 0.0, sent, True, now, self.status.filters, out.command
         )
         return out.command
 

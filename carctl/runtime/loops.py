@@ -134,6 +134,12 @@ class Runtime:
     def safety_events(self) -> Sequence[SafetyEvent]:
         return self.core.events
 
+    def grip(self) -> Mapping[str, float | bool | None]:
+        r = self.core.grip_reading
+        if r is None:
+            return {"estimate": None, "used": None, "adapting": False}
+        return {"estimate": r.estimate, "used": r.used, "adapting": r.adapting}
+
     # --- life cycle --------------------------------------------------------------------------
 
     async def start(self) -> None:

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+from carctl.messages import MotorCommand
+
 
 class DriveMode(StrEnum):
     """Who may move the car this tick. A ``StrEnum`` so logs, CSVs and recordings keep the
@@ -32,3 +34,4 @@ class ControlStatus:
     braking: bool = True
     time: float = 0.0
     filters: dict[str, str] = field(default_factory=dict)  # each safety filter's state
+    command: MotorCommand | None = None  # what this tick handed to the VESC

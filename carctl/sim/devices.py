@@ -46,7 +46,7 @@ class VehiclePlant:
         s = self.world.state
         cfg = self.world.config
         # The wheel speed the VESC reads, with the configured odometry scale error.
-        erpm = s.vx * cfg.car.speed_to_erpm_gain * cfg.sim.odometry_scale
+        erpm = s.vx * self.world.plant.speed_to_erpm_gain * cfg.sim.odometry_scale
         # Motor current from the force it delivers (same amperes-to-force as braking).
         current = s.ax / cfg.sim.brake_decel_per_amp if abs(s.vx) > 0.05 else 0.0
         return PlantReadings(erpm=erpm, motor_current=current)

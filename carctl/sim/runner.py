@@ -79,9 +79,13 @@ class Referee:
         track_name: str,
         driver_name: str,
         max_sim_time: float | None = None,
+        watch_progress: bool = True,
     ) -> None:
+        """``watch_progress``: end a run that makes no progress along the track (``stuck``,
+        ``wrong way``); off for drives that go nowhere on purpose (the calibration)."""
         self.world = world
         self.laps = laps
+        self.watch_progress = watch_progress
         self.track_name = track_name
         self.driver_name = driver_name
         self.cap = max_sim_time if max_sim_time is not None else 60.0 + laps * world.track.length
@@ -105,7 +109,7 @@ class Referee:
             self.ended = "crash"
         elif world.time >= self.cap:
             self.ended = "time limit"
-        elif world.time - self._progress_t >= 1.0:
+        elif self.watch_progress and world.time - self._progress_t >= 1.0:
             self._check_progress()
 
     def _check_progress(self) -> None:
@@ -159,6 +163,7 @@ class SimSession:
         driver_name: str,
         max_sim_time: float | None = None,
         observer: Callable[[World], None] | None = None,
+        watch_progress: bool = True,
     ) -> None:
         self.world = world
         self.pilot = pilot
@@ -169,6 +174,7 @@ class SimSession:
             track_name=track_name,
             driver_name=driver_name,
             max_sim_time=max_sim_time,
+            watch_progress=watch_progress,
         )
         self._scan_dt = 1.0 / world.config.sim.lidar_rate
         self._next_scan = world.time

@@ -22,7 +22,11 @@ from carctl.messages import FloatArray
 from carctl.sim import geometry as geo
 from carctl.sim.collision import ClearanceField, SegmentGrid
 
-BUILTIN_TRACKS = {"seed": "seed-racetrack.json", "seed-racetrack": "seed-racetrack.json"}
+BUILTIN_TRACKS = {
+    "seed": "seed-racetrack.json",
+    "seed-racetrack": "seed-racetrack.json",
+    "arena": "arena.json",
+}
 SAMPLE_SPACING = 0.05  # m, resolution of the internal centerline
 N_CHECKPOINTS = 8
 WALL_SPACING = 0.2  # m, vertex spacing of walls generated from a centerline

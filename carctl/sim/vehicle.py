@@ -70,14 +70,17 @@ class Vehicle:
         self._drive = MotorDemand("brake", 0.0)
         self._servo = self.car.servo_center
 
-    def command(self, cmd: MotorCommand) -> None:
-        """Queue carctl's command (motor and servo); it acts after the actuation delay."""
+    def command(self, cmd: MotorCommand, issued: float | None = None) -> None:
+        """Queue carctl's command (motor and servo); it acts after the actuation delay.
+        ``issued``: when it was sent, if not now (a replay starting mid-drive, which has
+        commands in flight)."""
         drive = (
             MotorDemand("rpm", cmd.erpm)
             if cmd.erpm is not None
             else MotorDemand("brake", cmd.brake_current or 0.0)
         )
-        self._pending.append((self.time + self.sim.actuation_delay, drive, cmd.servo))
+        sent = self.time if issued is None else issued
+        self._pending.append((sent + self.sim.actuation_delay, drive, cmd.servo))
 
     def set_drive(self, drive: MotorDemand) -> None:
         """Queue a motor demand alone, as a VESC receives it from any controller."""

@@ -15,6 +15,7 @@ from carctl.config import Config
 from carctl.messages import FloatArray, MotorCommand, Scan
 from carctl.sim.clutter import Clutter
 from carctl.sim.collision import FootprintChecker
+from carctl.sim.friction import MuMap
 from carctl.sim.laptimer import LapEvent, LapTimer
 from carctl.sim.lidar import LidarNoise, RayCaster
 from carctl.sim.obstacles import Box
@@ -81,7 +82,10 @@ class World:
         self._beam_angles: FloatArray = np.asarray(
             g.angle_min + g.angle_increment * np.arange(g.n_beams), dtype=np.float64
         )
-        self.vehicle = Vehicle(config.car, sim, mu)
+        # The car as it really is: [car], with [sim.plant]'s differences (a car to identify).
+        self.plant = sim.plant.car(config.car)
+        self.vehicle = Vehicle(self.plant, sim, mu)
+        self.mu_map = MuMap(self.vehicle.mu, sim.mu_patches) if sim.mu_patches else None
         self.timer = LapTimer(track.gates())
         self.time = 0.0
         self.distance = 0.0
@@ -106,6 +110,8 @@ class World:
         n = max(1, round(dt / self.config.sim.physics_dt))
         h = dt / n
         x0, y0 = v.state.x, v.state.y
+        if self.mu_map is not None:
+            v.mu = self.mu_map.at(x0, y0)
         v.advance(n, h)
         self.time += dt
         s = v.state

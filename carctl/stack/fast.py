@@ -115,6 +115,7 @@ class FastStack:
         *,
         track_name: str,
         max_sim_time: float | None = None,
+        watch_progress: bool = True,
     ) -> SimSession:
         return SimSession(
             self.world,
@@ -123,6 +124,7 @@ class FastStack:
             track_name=track_name,
             driver_name=self.core.driver.name,
             max_sim_time=max_sim_time,
+            watch_progress=watch_progress,
         )
 
     def run(

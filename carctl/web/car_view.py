@@ -75,3 +75,8 @@ class CarView(DeadmanSink, Protocol):
         """Every safety event so far, oldest first; append-only (the HUD remembers how
         many it has shown and publishes only the newer ones)."""
         ...
+
+    def grip(self) -> Mapping[str, float | bool | None]:
+        """The live grip estimate: ``estimate`` (μ the floor seems to give), ``used`` (μ
+        the driver is given) and ``adapting``; the values are None while not estimated."""
+        ...

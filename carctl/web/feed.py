@@ -22,12 +22,21 @@ from carctl.web.hub import HudHub
 MAX_EVENTS_PER_TURN = 20
 
 
-def hud_row(frame_row: dict[str, Any], filters: Mapping[str, str]) -> dict[str, Any]:
-    """A telemetry row plus what the HUD shows beside it: the dead-man and each filter."""
+def hud_row(
+    frame_row: dict[str, Any],
+    filters: Mapping[str, str],
+    grip: Mapping[str, float | bool | None] | None = None,
+) -> dict[str, Any]:
+    """A telemetry row plus what the HUD shows beside it: the dead-man, each filter and
+    the grip estimate."""
     row = dict(frame_row)
     row["Deadman"] = filters.get("deadman", "")
     for name, state in filters.items():
         row[f"Filter.{name}"] = state
+    if grip is not None:
+        row["GripEstimate"] = grip.get("estimate")
+        row["FrictionUsed"] = grip.get("used")
+        row["GripAdapting"] = bool(grip.get("adapting"))
     return row
 
 
@@ -68,7 +77,7 @@ async def feed(
         if events.origin is None:
             events.origin = current.time
         row = stats.update(current).as_dict()
-        hub.publish_telemetry(hud_row(row, car.safety_filters()))
+        hub.publish_telemetry(hud_row(row, car.safety_filters(), car.grip()))
         scan, request = car.latest_scan(), car.latest_request()
         if scan is not None and (last is None or last[0] is not scan or last[1] is not request):
             last = (scan, request)  # a scan already sent is not thinned and sent again

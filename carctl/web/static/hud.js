@@ -185,6 +185,7 @@
     const charge = typeof r.Charge === "number" ? " · " + Math.round(r.Charge) + "%" : "";
     setPill("battery", (typeof v === "number" ? v.toFixed(1) : "—") + " V" + charge,
       typeof v === "number" && v < 10.8 ? "bad" : "");
+    showGrip(r);
     const laps = m.laps || {};
     setText("lapcount", String(laps.count || 0));
     setText("lap-last", clock(laps.last));
@@ -193,6 +194,18 @@
     addSample(r);
     const now = performance.now();
     if (now - state.lastDebug > DEBUG_MS) { state.lastDebug = now; renderDebug(r); }
+  }
+
+  function showGrip(r) {
+    // Shown only while the car estimates the grip: what the driver uses, then the estimate.
+    const el = $("grip");
+    const est = r.GripEstimate, used = r.FrictionUsed;
+    const on = typeof est === "number" && typeof used === "number";
+    if (el.hidden === on) el.hidden = !on;
+    if (!on) return;
+    const text = "μ " + used.toFixed(2) + (r.GripAdapting ? " adapted" : " set") +
+      " · grip " + est.toFixed(2);
+    setPill("grip", text, r.GripAdapting ? "warn" : "");
   }
 
   const EVENT_NAMES = {

@@ -1,0 +1,1 @@
+"""System identification: the simulator's car constants fitted to recorded drives."""

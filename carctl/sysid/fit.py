@@ -1,0 +1,350 @@
+"""Least squares over simulated rollouts of recorded segments.
+
+Unknowns: the constants of :data:`~carctl.sysid.model.PARAMS` (shared by every segment)
+and, per segment, the car's speed, sideways speed and yaw rate at its first scan (only
+guessed from the data). Residuals, each divided by what the measurement is good for:
+the model's LiDAR pose against the scan-matched one at every scan (1 cm, 0.004 rad), and
+its wheel speed against the VESC's (0.03 m/s). ``scipy.optimize.least_squares`` (trust
+region, a soft-L1 loss against the odd bad match, finite differences with the Jacobian's
+sparsity: a segment's own unknowns touch only its rows).
+
+The uncertainty of each constant is from the Jacobian at the solution: the covariance
+s²(JᵀJ)⁻¹ with s² the residuals' variance; a constant the drive does not show (its
+uncertainty as large as itself) keeps its configured value and is reported as such.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from carctl.config import CarConfig, SimConfig
+from carctl.messages import FloatArray
+from carctl.pipeline.race import se2
+from carctl.sysid.model import PARAMS, Param, configs, current_values, rollout
+from carctl.sysid.motion import Segment
+
+SIGMA_POS = 0.01  # m
+SIGMA_YAW = 0.004  # rad
+SIGMA_SPEED = 0.03  # m/s
+UNIDENTIFIED = 0.5  # relative uncertainty beyond which a constant is not identified
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    max_nfev: int = 60  # least-squares iterations (function evaluations of the trust region)
+    workers: int = 1  # processes computing the Jacobian's columns (1: this one)
+
+
+@dataclass
+class FitResult:
+    values: dict[str, float]  # fitted (or kept) constants, the delay included
+    start: dict[str, float]  # what the fit started from (the configuration)
+    sigma: dict[str, float]  # one standard deviation
+    identified: dict[str, bool]
+    cost: float
+    residual_rms: dict[str, float]  # per kind: position (m), yaw (rad), speed (m/s)
+    segments: int
+    nfev: int
+    notes: list[str] = field(default_factory=list)
+
+
+class Problem:
+    """The stacked residuals of many segments for one set of free constants."""
+
+    def __init__(
+        self,
+        segments: Sequence[Segment],
+        car: CarConfig,
+        sim: SimConfig,
+        mount_x: float,
+        free: Sequence[Param],
+        fixed: dict[str, float],
+    ) -> None:
+        self.segments = list(segments)
+        self.car, self.sim, self.mount_x = car, sim, mount_x
+        self.free = list(free)
+        self.fixed = dict(fixed)
+        self.n_global = len(self.free)
+        sizes = [3 * (len(s.scan_t) - 1) + len(s.vesc_t) for s in self.segments]
+        self.rows = np.concatenate(([0], np.cumsum(sizes))).astype(int)
+
+    # ---- packing ----------------------------------------------------------------------
+
+    def pack(self, values: dict[str, float], states: FloatArray) -> FloatArray:
+        g = [values[p.name] / p.scale for p in self.free]
+        return np.concatenate((np.asarray(g, dtype=np.float64), states.ravel()))
+
+    def unpack(self, z: FloatArray) -> tuple[dict[str, float], FloatArray]:
+        values = dict(self.fixed)
+        for p, x in zip(self.free, z[: self.n_global], strict=True):
+            values[p.name] = float(x) * p.scale
+        return values, z[self.n_global :].reshape(-1, 3)
+
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        lo = [p.lo / p.scale for p in self.free] + [-20.0, -5.0, -20.0] * len(self.segments)
+        hi = [p.hi / p.scale for p in self.free] + [20.0, 5.0, 20.0] * len(self.segments)
+        return np.array(lo), np.array(hi)
+
+    def diff_steps(self) -> FloatArray:
+        """Relative finite-difference steps: the delay's is 0.2 ms, so a difference
+        spans more than the rounding of a sub-step to the commands' moments."""
+        steps = np.full(self.n_global + 3 * len(self.segments), 1e-6)
+        for i, p in enumerate(self.free):
+            if p.name == "actuation_delay":
+                steps[i] = 0.01
+        return steps
+
+    # ---- residuals --------------------------------------------------------------------
+
+    def residuals(self, z: FloatArray) -> FloatArray:
+        values, states = self.unpack(z)
+        car, sim = configs(self.car, self.sim, values)
+        parts = [
+            segment_residuals(seg, car, sim, tuple(states[i]), self.mount_x)
+            for i, seg in enumerate(self.segments)
+        ]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def segment_residuals(
+    seg: Segment,
+    car: CarConfig,
+    sim: SimConfig,
+    start: tuple[float, ...],
+    mount_x: float,
+) -> FloatArray:
+    """Pose errors at every scan after the first (x, y, yaw interleaved), then the wheel
+    speed errors, each in units of its measurement's uncertainty."""
+    r = rollout(seg, car, sim, (start[0], start[1], start[2]), mount_x)
+    n = len(seg.scan_t) - 1
+    pose = np.empty((n, 3))
+    got = r.lidar[1:]
+    if len(got) < n:  # the rollout ended early (never happens with complete data)
+        got = np.vstack((got, np.repeat(got[-1:], n - len(got), axis=0)))
+    pose[:, :2] = (got[:, :2] - seg.lidar[1:, :2]) / SIGMA_POS
+    pose[:, 2] = _wrap(got[:, 2] - seg.lidar[1:, 2]) / SIGMA_YAW
+    speed = (r.erpm - seg.vesc_erpm) / (SIGMA_SPEED * car.speed_to_erpm_gain)
+    return np.concatenate((pose.ravel(), speed))
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    out: FloatArray = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return out
+
+
+def initial_states(segments: Sequence[Segment]) -> FloatArray:
+    return np.array([[s.vx0, s.vy0, s.r0] for s in segments], dtype=np.float64)
+
+
+def erpm_gain_guess(segments: Sequence[Segment], fallback: float) -> float:
+    """ERPM per m/s from the wheel speeds against the scan-matched forward speed."""
+    num = den = 0.0
+    for seg in segments:
+        dt = np.diff(seg.scan_t)
+        fwd = np.array(
+            [se2.between(seg.lidar[i], seg.lidar[i + 1])[0] for i in range(len(dt))]
+        ) / np.maximum(dt, 1e-6)
+        mid = 0.5 * (seg.scan_t[1:] + seg.scan_t[:-1])
+        erpm = np.interp(mid, seg.vesc_t, seg.vesc_erpm)
+        num += float(np.dot(erpm, fwd))
+        den += float(np.dot(fwd, fwd))
+    return num / den if den > 1e-6 else fallback
+
+
+class Jacobian:
+    """Forward differences of :meth:`Problem.residuals`, one column per constant and one
+    per kind of segment state (a segment's state touches only its own rows, so all
+    segments' speeds are stepped at once): 3 + the constants' evaluations, each in its
+    own process when there are workers."""
+
+    def __init__(self, problem: Problem, workers: int) -> None:
+        self.problem = problem
+        self.steps = problem.diff_steps()
+        self._cache: tuple[bytes, FloatArray] | None = None
+        self._pool: ProcessPoolExecutor | None = None
+        if workers > 1:
+            self._pool = ProcessPoolExecutor(
+                workers, mp_context=get_context("spawn"), initializer=_adopt, initargs=(problem,)
+            )
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def residuals(self, z: FloatArray) -> FloatArray:
+        key = z.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        r = self.problem.residuals(z)
+        self._cache = (key, r)
+        return r
+
+    def __call__(self, z: FloatArray) -> FloatArray:
+        p = self.problem
+        f0 = self.residuals(z)
+        ng = p.n_global
+        probes: list[FloatArray] = []
+        hs: list[FloatArray] = []
+        for i in range(ng):
+            h = np.zeros_like(z)
+            h[i] = self.steps[i] * max(1.0, abs(z[i]))
+            probes.append(z + h)
+            hs.append(h)
+        for k in range(3):
+            h = np.zeros_like(z)
+            idx = ng + k + 3 * np.arange(len(p.segments))
+            h[idx] = self.steps[idx] * np.maximum(1.0, np.abs(z[idx]))
+            probes.append(z + h)
+            hs.append(h)
+        if self._pool is not None:
+            values = list(self._pool.map(_evaluate, probes))
+        else:
+            values = [p.residuals(x) for x in probes]
+        jac = np.zeros((len(f0), len(z)))
+        for i in range(ng):
+            jac[:, i] = (values[i] - f0) / hs[i][i]
+        for k in range(3):
+            diff = values[ng + k] - f0
+            for s in range(len(p.segments)):
+                a, b = int(p.rows[s]), int(p.rows[s + 1])
+                c = ng + 3 * s + k
+                jac[a:b, c] = diff[a:b] / hs[ng + k][c]
+        return jac
+
+
+_WORKER: Problem | None = None
+
+
+def _adopt(problem: Problem) -> None:
+    global _WORKER
+    _WORKER = problem
+
+
+def _evaluate(z: FloatArray) -> FloatArray:
+    assert _WORKER is not None
+    return _WORKER.residuals(z)
+
+
+def _solve(
+    problem: Problem, z0: FloatArray, opts: FitOptions
+) -> tuple[FloatArray, float, FloatArray, int]:
+    lo, hi = problem.bounds()
+    z0 = np.clip(z0, lo + 1e-9, hi - 1e-9)
+    jacobian = Jacobian(problem, opts.workers)
+    try:
+        res = least_squares(
+            jacobian.residuals,
+            z0,
+            jac=jacobian,
+            bounds=(lo, hi),
+            method="trf",
+            loss="soft_l1",
+            f_scale=3.0,
+            x_scale="jac",
+            max_nfev=opts.max_nfev,
+            xtol=1e-10,
+            ftol=1e-10,
+        )
+    finally:
+        jacobian.close()
+    return res.x, float(np.sum(res.fun**2)), np.asarray(res.jac), int(res.nfev)
+
+
+def _sigmas(problem: Problem, z: FloatArray, jac: FloatArray) -> dict[str, float]:
+    """One standard deviation of each free constant from s²(JᵀJ)⁻¹ (the segments' own
+    unknowns included, so their correlation with the constants counts)."""
+    r = problem.residuals(z)
+    m, n = jac.shape
+    s2 = float(np.sum(r**2)) / max(1, m - n)
+    jtj = jac.T @ jac
+    try:
+        cov = np.linalg.pinv(jtj) * s2
+    except np.linalg.LinAlgError:
+        return {p.name: math.inf for p in problem.free}
+    out = {}
+    for i, p in enumerate(problem.free):
+        var = float(cov[i, i])
+        out[p.name] = math.sqrt(var) * p.scale if var > 0 else math.inf
+    return out
+
+
+def fit(
+    segments: Sequence[Segment],
+    car: CarConfig,
+    sim: SimConfig,
+    mount_x: float,
+    opts: FitOptions | None = None,
+) -> FitResult:
+    """Fit the constants to ``segments``, starting from ``car`` and ``sim``."""
+    opts = opts or FitOptions()
+    if not segments:
+        raise ValueError("no segments to fit")
+    start = current_values(car, sim)
+    values = dict(start)
+    values["speed_to_erpm_gain"] = erpm_gain_guess(segments, car.speed_to_erpm_gain)
+    free = list(PARAMS)
+    notes: list[str] = []
+    states = initial_states(segments)
+    problem = Problem(segments, car, sim, mount_x, free, {})
+    z, _, jac, nfev = _solve(problem, problem.pack(values, states), opts)
+    sigma = _sigmas(problem, z, jac)
+    fitted, states = problem.unpack(z)
+    identified = {
+        p.name: math.isfinite(sigma[p.name])
+        and sigma[p.name] < UNIDENTIFIED * max(abs(fitted[p.name]), 0.1 * p.scale)
+        for p in free
+    }
+    lost = [p for p in free if not identified[p.name]]
+    if lost:
+        notes.append(
+            "not shown by these drives, kept as configured: " + ", ".join(p.label for p in lost)
+        )
+        keep = [p for p in free if identified[p.name]]
+        fixed = {p.name: start[p.name] for p in lost}
+        problem2 = Problem(segments, car, sim, mount_x, keep, fixed)
+        z2, _, jac, n = _solve(problem2, problem2.pack(fitted, states), opts)
+        nfev += n
+        sig2 = _sigmas(problem2, z2, jac)
+        sigma.update(sig2)
+        fitted, states = problem2.unpack(z2)
+        problem, z = problem2, z2
+    r = problem.residuals(z)
+    return FitResult(
+        values=fitted,
+        start=start,
+        sigma=sigma,
+        identified=identified,
+        cost=float(np.sum(r**2)),
+        residual_rms=residual_rms(problem, z),
+        segments=len(segments),
+        nfev=nfev,
+        notes=notes,
+    )
+
+
+def residual_rms(problem: Problem, z: FloatArray) -> dict[str, float]:
+    """RMS of the unweighted errors: position (m), yaw (rad), wheel speed (m/s)."""
+    values, states = problem.unpack(z)
+    car, sim = configs(problem.car, problem.sim, values)
+    pos, yaw, spd = [], [], []
+    for i, seg in enumerate(problem.segments):
+        res = segment_residuals(seg, car, sim, tuple(states[i]), problem.mount_x)
+        n = 3 * (len(seg.scan_t) - 1)
+        p = res[:n].reshape(-1, 3)
+        pos.append(np.hypot(p[:, 0], p[:, 1]) * SIGMA_POS)
+        yaw.append(p[:, 2] * SIGMA_YAW)
+        spd.append(res[n:] * SIGMA_SPEED)
+    cat = np.concatenate
+    return {
+        "position_m": float(np.sqrt(np.mean(cat(pos) ** 2))) if pos else math.nan,
+        "yaw_rad": float(np.sqrt(np.mean(cat(yaw) ** 2))) if yaw else math.nan,
+        "speed_mps": float(np.sqrt(np.mean(cat(spd) ** 2))) if spd else math.nan,
+    }

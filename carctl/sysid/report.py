@@ -1,0 +1,201 @@
+"""The fit's report: one HTML file (inline CSS and SVG, nothing fetched, opens offline).
+
+What was fitted (each constant as configured and as fitted, with its uncertainty), how
+well the fit replays the segments it was fitted to and those held out, and the held-out
+segments themselves: speed, yaw rate and path of the recording beside the fitted
+simulator's replay (and the configured one's, to show what the fit changed).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from html import escape
+from pathlib import Path
+
+import numpy as np
+
+from carctl.messages import FloatArray
+from carctl.report.svg import PALETTE, Series, line_plot
+from carctl.sysid.evaluate import Replay
+from carctl.sysid.fit import FitResult
+from carctl.sysid.model import PARAMS
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;color:#222}
+h1{font-size:1.5em}h2{margin-top:2em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:.5em 0}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f4f4f4}
+td.name,th.name{text-align:left}
+svg.plot{display:block;margin:.8em 0;font-size:11px;background:#fff}
+svg .title{font-size:13px;font-weight:600}svg .frame{fill:none;stroke:#888}
+svg .grid{stroke:#e4e4e4}svg text{fill:#333}
+.note{color:#666;font-size:.9em}.kept{color:#a60}
+"""
+
+RECORDED, FITTED, CONFIGURED = PALETTE[0], PALETTE[1], PALETTE[2]
+
+
+def _fmt(value: float, sigma: float = math.nan) -> str:
+    if not math.isfinite(value):
+        return "–"
+    if math.isfinite(sigma) and sigma > 0:
+        digits = max(0, min(8, 1 - math.floor(math.log10(sigma))))
+        return f"{value:.{digits}f} ± {sigma:.{min(digits, 8)}f}"
+    return f"{value:.6g}"
+
+
+def _table(result: FitResult) -> str:
+    rows = [
+        '<tr><th class="name">constant</th><th class="name">key</th><th>configured</th>'
+        "<th>fitted ± 1σ</th><th>change</th></tr>"
+    ]
+    for p in PARAMS:
+        start = result.start[p.name]
+        value = result.values[p.name]
+        ok = result.identified.get(p.name, False)
+        change = (value - start) / start * 100.0 if start else math.nan
+        fitted = _fmt(value, result.sigma.get(p.name, math.nan)) if ok else "kept (not shown)"
+        cls = "" if ok else ' class="kept"'
+        rows.append(
+            f"<tr{cls}><td class=name>{escape(p.label)}</td><td class=name><code>"
+            f"[{p.section}] {p.name}</code></td><td>{_fmt(start)}</td><td>{escape(fitted)}</td>"
+            f"<td>{change:+.1f} %</td></tr>"
+        )
+    return "<table>" + "".join(rows) + "</table>"
+
+
+def _gapped(parts: Sequence[tuple[FloatArray, FloatArray]]) -> tuple[FloatArray, FloatArray]:
+    """Series of several segments joined with NaN, so the plot breaks between them."""
+    xs: list[FloatArray] = []
+    ys: list[FloatArray] = []
+    for x, y in parts:
+        xs += [x, np.array([math.nan])]
+        ys += [y, np.array([math.nan])]
+    if not xs:
+        return np.zeros(0), np.zeros(0)
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def _plots(replays: Sequence[Replay], configured: Sequence[Replay] | None, prefix: str) -> str:
+    if not replays:
+        return '<p class="note">No segments.</p>'
+
+    def series(pick_rec: str, pick_model: str) -> list[Series]:
+        out = [
+            Series(
+                "recording (scan matching)",
+                *_gapped([(r.t, getattr(r, pick_rec)) for r in replays]),
+                RECORDED,
+                1.6,
+            ),
+            Series(
+                "fitted simulator",
+                *_gapped([(r.t, getattr(r, pick_model)) for r in replays]),
+                FITTED,
+            ),
+        ]
+        if configured:
+            out.append(
+                Series(
+                    "configured simulator",
+                    *_gapped([(r.t, getattr(r, pick_model)) for r in configured]),
+                    CONFIGURED,
+                    1.0,
+                    0.7,
+                )
+            )
+        return out
+
+    paths = [
+        Series(
+            "recording (scan matching)",
+            *_gapped([(r.path[:, 0], r.path[:, 1]) for r in replays]),
+            RECORDED,
+            1.6,
+        ),
+        Series(
+            "fitted simulator",
+            *_gapped([(r.model_path[:, 0], r.model_path[:, 1]) for r in replays]),
+            FITTED,
+        ),
+    ]
+    if configured:
+        paths.append(
+            Series(
+                "configured simulator",
+                *_gapped([(r.model_path[:, 0], r.model_path[:, 1]) for r in configured]),
+                CONFIGURED,
+                1.0,
+                0.7,
+            )
+        )
+    return "".join(
+        (
+            line_plot(
+                f"{prefix}-speed", "Speed", "time (s)", "m/s", series("speed", "model_speed")
+            ),
+            line_plot(
+                f"{prefix}-yaw",
+                "Yaw rate",
+                "time (s)",
+                "rad/s",
+                series("yaw_rate", "model_yaw_rate"),
+            ),
+            line_plot(
+                f"{prefix}-path",
+                "Path (each segment from where the recording has it)",
+                "x (m)",
+                "y (m)",
+                paths,
+                height=520,
+                equal_aspect=True,
+            ),
+        )
+    )
+
+
+def _metrics(title: str, figures: dict[str, float], count: int) -> str:
+    return (
+        f"<tr><td class=name>{escape(title)}</td><td>{count}</td>"
+        f"<td>{figures['speed_rms']:.3f}</td><td>{figures['yaw_rate_rms']:.3f}</td>"
+        f"<td>{figures['path_rms'] * 100:.1f}</td></tr>"
+    )
+
+
+def render_report(
+    result: FitResult,
+    sources: Sequence[Path],
+    held: Sequence[Replay],
+    held_configured: Sequence[Replay],
+    fitted_figures: dict[str, float],
+    held_figures: dict[str, float],
+    generated: datetime | None = None,
+) -> str:
+    stamp = (generated or datetime.now(UTC)).strftime("%Y-%m-%d %H:%M:%S %Z")
+    title = "carctl sysid: " + ", ".join(p.name for p in sources)
+    notes = "".join(f"<li>{escape(n)}</li>" for n in result.notes)
+    table = (
+        '<table><tr><th class="name">segments</th><th>count</th><th>speed RMS (m/s)</th>'
+        "<th>yaw rate RMS (rad/s)</th><th>path RMS (cm)</th></tr>"
+        + _metrics("fitted to", fitted_figures, result.segments)
+        + _metrics("held out", held_figures, len(held))
+        + "</table>"
+    )
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{escape(title)}</title><style>{_CSS}</style></head><body>"
+        f"<h1>{escape(title)}</h1>"
+        f'<p class="note">Generated {escape(stamp)} by carctl sysid from '
+        f"{escape(', '.join(str(s) for s in sources))}. Segments are replayed open-loop "
+        "from the state their first scans show, with the recorded commands.</p>"
+        f"<h2>Constants</h2>{_table(result)}"
+        + (f"<ul class=note>{notes}</ul>" if notes else "")
+        + f"<h2>Replay</h2>{table}"
+        "<h2>Held-out segments</h2>"
+        '<p class="note">Not used by the fit: the recording beside the fitted simulator '
+        "and the simulator as configured before.</p>"
+        + _plots(held, held_configured, "held")
+        + "</body></html>\n"
+    )
