@@ -3,6 +3,7 @@ how the car's core hands the adapted friction to the driver without touching the
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -49,10 +50,8 @@ def test_a_slide_lowers_the_friction_at_the_rate_limit_and_not_below_the_floor()
     assert est.used == pytest.approx(0.9)
     # Turning 40 % less than asked at 4 m/s on a 0.3 rad lock: the front slides at the
     # lateral acceleration it reaches, which is the floor's friction (×g).
-    trace = _drive(
-        est, 3.0, speed=4.0, steering=0.3, yaw_share=0.6, configured=0.9, p=p, t0=1.0
-    )
-    steps = [b[1] - a[1] for a, b in zip(trace, trace[1:], strict=False)]
+    trace = _drive(est, 3.0, speed=4.0, steering=0.3, yaw_share=0.6, configured=0.9, p=p, t0=1.0)
+    steps = [b[1] - a[1] for a, b in itertools.pairwise(trace)]
     assert min(steps) >= -0.5 * DT - 1e-12  # never faster than grip_rate_down
     reached = 0.6 * 4.0 * est.predicted_yaw_rate(4.0, 0.3) / G
     assert est.estimate == pytest.approx(max(reached, 0.45), abs=0.02)
@@ -69,7 +68,7 @@ def test_the_friction_never_rises_above_the_configured_one_unless_allowed() -> N
         p = GripParams(adapt_friction=True, adapt_friction_above=above, grip_max=1.2)
         trace = _drive(est, 60.0, speed=speed, steering=steer, yaw_share=1.0, configured=0.9, p=p)
         assert max(u for _, u in trace) <= cap + 1e-12
-        steps = [b[1] - a[1] for a, b in zip(trace, trace[1:], strict=False)]
+        steps = [b[1] - a[1] for a, b in itertools.pairwise(trace)]
         assert max(steps) <= p.grip_rate_up * DT + 1e-12  # rises no faster than allowed
         if above:
             # It proved more than 0.9 g of grip, so the driver gets more, slowly.

@@ -9,7 +9,19 @@ from __future__ import annotations
 import argparse
 import sys
 
-from carctl.cli import calibrate, learn, map, replay, report, run, sim, sysid, tools, track
+from carctl.cli import (
+    calibrate,
+    learn,
+    map,
+    replay,
+    report,
+    run,
+    sim,
+    sysid,
+    tools,
+    track,
+    tune,
+)
 from carctl.cli.common import Command
 from carctl.errors import UsageError
 
@@ -27,6 +39,7 @@ COMMANDS: tuple[Command, ...] = (
     learn.COMMAND,
     tools.BENCH,
     tools.CERT,
+    tune.COMMAND,
 )
 
 

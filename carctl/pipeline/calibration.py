@@ -28,7 +28,7 @@ from enum import StrEnum
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedLimit
 from carctl.params import CalibrationParams, LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.scanodometry import RateWindow, ScanOdometry
@@ -411,7 +411,7 @@ class CalibrationDriver:
             steering - self.status.trim,
             now,
             speed_limit=limit,
-            limited_by=f"calibration: {self.status.phase}",
+            limited_by=SpeedLimit.CALIBRATION,
             brake_current=brake,
             unramped=unramped,
         )

@@ -7,7 +7,7 @@ and then cost one feature extraction and one small forward pass per scan.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedAdjust, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.learned.features import FeatureSpec, extract
@@ -27,7 +27,7 @@ IMITATION_MODEL = MODELS / "imitation"
 QL_MODEL = MODELS / "ql"
 
 STEER_DELTAS = (-0.15, 0.0, 0.15)
-"""Steering added to WF5's, rad (ALGORITHMS.md section 11)."""
+"""Steering added to WF5's, rad (docs/learning.md#q-learning-hybrid)."""
 SPEED_DELTAS = (0.0, 1.0)
 """Speed added to WF5's, m/s."""
 N_ACTIONS = len(STEER_DELTAS) * len(SPEED_DELTAS)
@@ -79,7 +79,45 @@ class ImitationDriver:
         steering = max(-limit, min(limit, float(out[0])))
         top = params.wall_following.max_speed
         speed = max(0.0, min(top, float(out[1])))
-        return DriveRequest(speed, steering, scan.stamp, speed, "imitation", {"raw": out.tolist()})
+        return DriveRequest(
+            speed, steering, scan.stamp, speed, SpeedLimit.LEARNED, {"raw": out.tolist()}
+        )
+
+
+@dataclass(frozen=True)
+class FeatureBox:
+    """The range of every feature seen in training, widened by ``slack`` (features are
+    scaled to about 0..1): outside it a learned correction is an extrapolation."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    slack: float = 0.02
+
+    def holds(self, features: FloatArray) -> bool:
+        lo = np.asarray(self.low) - self.slack
+        hi = np.asarray(self.high) + self.slack
+        return bool(np.all((features >= lo) & (features <= hi)))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"low": list(self.low), "high": list(self.high), "slack": self.slack}
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any]) -> FeatureBox | None:
+        """The model's ``feature_ranges``, or None for a model saved without them."""
+        data = meta.get("feature_ranges")
+        if not data:
+            return None
+        return cls(
+            tuple(float(x) for x in data["low"]),
+            tuple(float(x) for x in data["high"]),
+            float(data.get("slack", 0.02)),
+        )
+
+    @classmethod
+    def of(cls, features: FloatArray, slack: float = 0.02) -> FeatureBox:
+        """The box of an (N, size) array of features."""
+        f = np.asarray(features, dtype=np.float64)
+        return cls(tuple(f.min(axis=0).tolist()), tuple(f.max(axis=0).tolist()), slack)
 
 
 class QlDriver:
@@ -110,8 +148,10 @@ class QlDriver:
         self.hold = int(meta["hold_scans"])
         self.margin = float(meta.get("margin", 0.0))
         self.policy: Policy = policy or self.greedy
+        self.known = FeatureBox.from_meta(meta)
         self.action = 0
         self._count = 0
+        self.fallbacks = 0  # decisions left to WF5 because the scan looked unfamiliar
 
     def greedy(self, features: FloatArray) -> int:
         """The best action, unless it beats "no delta" by no more than the model's margin:
@@ -126,13 +166,20 @@ class QlDriver:
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         req = self.base.step(scan, params, state)
-        if req.limited_by == "no walls":
+        if req.limited_by is SpeedLimit.NO_WALLS:
             return req  # WF5 stops the car; no correction may move it
         if self._count % self.hold == 0:
-            self.action = self.policy(extract(scan, state.speed, self.spec))
+            features = extract(scan, state.speed, self.spec)
+            if self.known is not None and not self.known.holds(features):
+                # Inputs outside what training saw (another track's widths, a speed it never
+                # drove): the network's Q values there mean nothing, WF5's request stands.
+                self.action = NO_DELTA
+                self.fallbacks += 1
+            else:
+                self.action = self.policy(features)
         self._count += 1
         d_steer, d_speed = decode_action(self.action)
-        # The friction limit binds the sum as it binds WF5 (ALGORITHMS.md section 2): 0.15 rad
+        # The friction limit binds the sum as it binds WF5 (docs/algorithms.md#physics): 0.15 rad
         # more at 8 m/s would ask the tyres for three times the grip they have.
         mu = params.general.dynamic_friction
         limit = steering_bound(
@@ -140,8 +187,8 @@ class QlDriver:
         )
         steering = max(-limit, min(limit, req.steering + d_steer))
         speed = req.speed + d_speed
-        why = req.limited_by + "+ql" if d_speed > 0.0 else req.limited_by
+        adjusted = req.adjusted | SpeedAdjust.QL if d_speed > 0.0 else req.adjusted
         debug = {**req.debug, "ql_action": self.action}
         return replace(
-            req, speed=speed, steering=steering, speed_limit=speed, limited_by=why, debug=debug
+            req, speed=speed, steering=steering, speed_limit=speed, adjusted=adjusted, debug=debug
         )
