@@ -171,7 +171,6 @@ class CalibrationDriver:
         self._window = RateWindow(RATE_WINDOW)
         self._rate: tuple[float, float] | None = None  # scan speed, yaw rate
         self._over_since: float | None = None
-        self._abort = ""
 
     # ---- the Driver protocol ----------------------------------------------------------
 
@@ -180,9 +179,12 @@ class CalibrationDriver:
         self.abort("the driver was reset after a fault")
 
     def abort(self, reason: str) -> None:
-        """End the drive from outside (a released dead-man, a safety trip, Ctrl-C)."""
-        if not self.status.finished and not self._abort:
-            self._abort = reason
+        """End the drive from outside (a released dead-man, a safety trip, Ctrl-C): over
+        at once, so the next scan's request is already to stand (the supervisor brakes
+        this tick)."""
+        st = self.status
+        if not st.finished:
+            st.finished, st.outcome, st.phase = True, reason, Phase.DONE
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         p = params.calibration
@@ -210,8 +212,6 @@ class CalibrationDriver:
     # ---- limits -----------------------------------------------------------------------
 
     def _limit(self, now: float, speed: float, scan: Scan, p: CalibrationParams) -> str:
-        if self._abort:
-            return self._abort
         if speed > p.calib_max_speed + OVER_SPEED:
             if self._over_since is None:
                 self._over_since = now

@@ -10,6 +10,8 @@ operator starts it again. Nothing here loads the simulator: the car uses it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from carctl.hw.gamepad import GamepadState
 from carctl.hw.vesc import VescState
 from carctl.messages import Scan
@@ -25,9 +27,17 @@ class CalibrationWatch:
     """A :class:`~carctl.runtime.core.CoreObserver` that aborts the script when the
     supervisor brakes it: the dead-man let go, a fault, an emergency stop."""
 
-    def __init__(self, driver: CalibrationDriver, events: SafetyEventLog) -> None:
+    def __init__(
+        self,
+        driver: CalibrationDriver,
+        events: SafetyEventLog,
+        forget: Callable[[], None] = lambda: None,
+    ) -> None:
+        """``forget``: drop the script's last request, so a dead-man pressed again before
+        the next scan finds nothing to drive with."""
         self.driver = driver
         self.events = events
+        self.forget = forget
         self.armed = False  # once the script drove: braking before it is only waiting
         self.ticks = 0
         self.stopped_at_tick: int | None = None  # the tick the abort happened at
@@ -51,11 +61,16 @@ class CalibrationWatch:
             return
         why = new[0].reason if new else status.reason
         self.driver.abort(f"stopped by the supervisor ({status.mode}: {why})")
+        self.forget()
         self.stopped_at_tick = self.ticks
 
 
 def watch(core: CarCore, driver: CalibrationDriver) -> CalibrationWatch:
     """Watch the script ``core`` drives with."""
-    w = CalibrationWatch(driver, core.events)
+
+    def forget() -> None:
+        core.request = None
+
+    w = CalibrationWatch(driver, core.events, forget)
     core.observers.append(w)
     return w

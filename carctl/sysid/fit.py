@@ -40,6 +40,9 @@ UNIDENTIFIED = 0.5  # relative uncertainty beyond which a constant is not identi
 class FitOptions:
     max_nfev: int = 60  # least-squares iterations (function evaluations of the trust region)
     workers: int = 1  # processes computing the Jacobian's columns (1: this one)
+    # Constants to fit (names of PARAMS); None: all. The rest keep the configured value
+    # (a car whose brakes are known, or a test that fits one part at a time).
+    free: tuple[str, ...] | None = None
 
 
 @dataclass
@@ -290,10 +293,14 @@ def fit(
     start = current_values(car, sim)
     values = dict(start)
     values["speed_to_erpm_gain"] = erpm_gain_guess(segments, car.speed_to_erpm_gain)
-    free = list(PARAMS)
+    unknown = set(opts.free) - {p.name for p in PARAMS} if opts.free is not None else set()
+    if unknown:
+        raise ValueError(f"not a fitted constant: {', '.join(sorted(unknown))}")
+    free = [p for p in PARAMS if opts.free is None or p.name in opts.free]
+    held = {p.name: start[p.name] for p in PARAMS if p not in free}
     notes: list[str] = []
     states = initial_states(segments)
-    problem = Problem(segments, car, sim, mount_x, free, {})
+    problem = Problem(segments, car, sim, mount_x, free, held)
     z, _, jac, nfev = _solve(problem, problem.pack(values, states), opts)
     sigma = _sigmas(problem, z, jac)
     fitted, states = problem.unpack(z)
@@ -308,7 +315,7 @@ def fit(
             "not shown by these drives, kept as configured: " + ", ".join(p.label for p in lost)
         )
         keep = [p for p in free if identified[p.name]]
-        fixed = {p.name: start[p.name] for p in lost}
+        fixed = {**held, **{p.name: start[p.name] for p in lost}}
         problem2 = Problem(segments, car, sim, mount_x, keep, fixed)
         z2, _, jac, n = _solve(problem2, problem2.pack(fitted, states), opts)
         nfev += n

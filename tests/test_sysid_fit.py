@@ -1,0 +1,105 @@
+"""The identification on constructed data with known answers: segments whose measurements
+are the simulator's own rollout with constants drawn at random within ±30 % of the
+defaults; the fit, started from the defaults, must find them. Fitted a part at a time
+(the straight-line constants from straight segments, the tyres and steering from
+circles) so each fit takes seconds; bench/sysid_figures.py fits everything at once from
+a whole simulated calibration drive."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carctl.config import Config
+from carctl.sysid.fit import FitOptions, fit
+from carctl.sysid.model import PARAMS, configs, current_values
+from tests.sysid_data import MOUNT_X, constructed
+
+CFG = Config()
+DEFAULTS = current_values(CFG.car, CFG.sim)
+LONGITUDINAL = (
+    "motor_accel_max",
+    "drag",
+    "rolling_resistance",
+    "brake_decel_per_amp",
+    "speed_loop_gain",
+    "speed_to_erpm_gain",
+)
+LATERAL = (
+    "mu",
+    "cornering_stiffness_front",
+    "cornering_stiffness_rear",
+    "servo_rate",
+    "servo_center",
+    "actuation_delay",
+)
+
+
+def draw(rng: np.random.Generator) -> dict[str, float]:
+    """Every constant within ±30 % of its default (the servo centre: a steering offset
+    within ±0.05 rad)."""
+    out = {}
+    for p in PARAMS:
+        if p.name == "servo_center":
+            out[p.name] = DEFAULTS[p.name] + CFG.car.servo_gain * rng.uniform(-0.05, 0.05)
+        else:
+            out[p.name] = DEFAULTS[p.name] * rng.uniform(0.7, 1.3)
+    return out
+
+
+def _check(truth: dict[str, float], got: dict[str, float], names: tuple[str, ...]) -> None:
+    for name in names:
+        t, g = truth[name], got[name]
+        if name == "mu":
+            assert abs(g - t) <= 0.03, (name, t, g)
+        elif name == "servo_center":
+            assert abs(g - t) / abs(CFG.car.servo_gain) <= 0.005, (name, t, g)  # rad
+        else:
+            assert abs(g - t) <= 0.05 * abs(t), (name, t, g)
+
+
+@pytest.mark.parametrize("seed", [11])
+def test_straight_line_constants_drawn_at_random_are_found(seed: int) -> None:
+    truth = draw(np.random.default_rng(seed))
+    segments = constructed(CFG.car, CFG.sim, truth)[:3]  # throttle, brakes, speed steps
+    # The tyres and steering are not what these segments show: known, at their truth.
+    car, sim = configs(CFG.car, CFG.sim, {k: truth[k] for k in LATERAL})
+    r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=40, free=LONGITUDINAL))
+    _check(truth, r.values, LONGITUDINAL)
+    for name in LONGITUDINAL:
+        assert r.identified[name] and 0.0 < r.sigma[name] < 0.05 * abs(truth[name])
+
+
+@pytest.mark.parametrize("seed", [21])
+def test_tyre_and_steering_constants_drawn_at_random_are_found(seed: int) -> None:
+    truth = draw(np.random.default_rng(seed))
+    every = constructed(CFG.car, CFG.sim, truth)
+    # A circle below the limit with a steering step, one beyond it, one to the right.
+    segments = [every[3], every[5], every[7]]
+    # The rear's grip shows only when the rear slides, which these short circles need not
+    # make it do (the calibration drive brakes in the turn for it): known here.
+    known = {k: truth[k] for k in (*LONGITUDINAL, "rear_grip")}
+    car, sim = configs(CFG.car, CFG.sim, known)
+    r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=30, free=LATERAL))
+    _check(truth, r.values, LATERAL)
+    assert all(math.isfinite(r.sigma[n]) for n in LATERAL)
+    assert r.residual_rms["position_m"] < 0.005
+
+
+def test_a_constant_the_data_does_not_show_is_kept_and_said_so() -> None:
+    truth = dict(DEFAULTS)
+    segments = constructed(CFG.car, CFG.sim, truth)[2:3]  # speed steps only, no brake
+    r = fit(
+        segments, CFG.car, CFG.sim, MOUNT_X, FitOptions(max_nfev=15, free=("brake_decel_per_amp",))
+    )
+    assert not r.identified["brake_decel_per_amp"]
+    assert r.values["brake_decel_per_amp"] == DEFAULTS["brake_decel_per_amp"]
+    assert any("brake deceleration" in n for n in r.notes)
+
+
+def test_an_unknown_constant_is_refused() -> None:
+    segments = constructed(CFG.car, CFG.sim, dict(DEFAULTS))[:1]
+    with pytest.raises(ValueError, match="not a fitted constant: grip"):
+        fit(segments, CFG.car, CFG.sim, MOUNT_X, FitOptions(free=("grip",)))
