@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from carctl.config import Config
 from carctl.params import LiveParams, ParamStore
@@ -134,14 +133,28 @@ def drive_lap(config: Config, seed: int, record: Path | None) -> Trace:
     return Trace(np.array(xy), np.array(speed), laps[0] if laps else None, world.crash is not None)
 
 
+def _travelled(xy: np.ndarray) -> np.ndarray:
+    return np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))
+
+
 def compare(ref: Trace, other: Trace) -> dict[str, float]:
-    """RMS of the distance from each of ``other``'s positions to ``ref``'s path, and of the
-    speed difference to ``ref`` at the nearest point of its path."""
-    tree = cKDTree(ref.xy)
-    d, i = tree.query(other.xy)
+    """``other`` against ``ref`` at the same distance travelled (the lap starts and ends at
+    the same place, so the nearest point alone would pair the start with the finish):
+    RMS of the speed difference there, and of the distance from ``other``'s position to
+    ``ref``'s path within 2 m either side of it."""
+    d_ref, d_other = _travelled(ref.xy), _travelled(other.xy)
+    keep = d_other <= d_ref[-1]
+    d_other, xy, speed = d_other[keep], other.xy[keep], other.speed[keep]
+    ref_speed = np.interp(d_other, d_ref, ref.speed)
+    lo = np.searchsorted(d_ref, d_other - 2.0)
+    hi = np.searchsorted(d_ref, d_other + 2.0)
+    gaps = np.empty(len(xy))
+    for k in range(len(xy)):
+        near = ref.xy[lo[k] : max(hi[k], lo[k] + 1)]
+        gaps[k] = float(np.min(np.hypot(*(near - xy[k]).T)))
     return {
-        "path_rms": float(np.sqrt(np.mean(d**2))),
-        "speed_rms": float(np.sqrt(np.mean((other.speed - ref.speed[i]) ** 2))),
+        "path_rms": float(np.sqrt(np.mean(gaps**2))),
+        "speed_rms": float(np.sqrt(np.mean((speed - ref_speed) ** 2))),
     }
 
 
@@ -202,6 +215,7 @@ def one(
             "crashed": [true_lap.crashed, lap_fit.crashed, lap_def.crashed],
         },
         "seconds": {"drive": round(t_drive, 1), "fit": round(t_fit, 1)},
+        "nfev": ident.result.nfev,
     }
 
 

@@ -110,3 +110,15 @@ def test_with_friction_leaves_the_store_alone() -> None:
     assert adapted.general.dynamic_friction == 0.55
     assert store.current.general.dynamic_friction == 0.9
     assert adapted.wall_following == store.current.wall_following
+
+
+def test_a_yaw_rate_off_the_steering_at_low_lateral_acceleration_is_no_slide() -> None:
+    # Straightening out of a turn while accelerating: the yaw rate lags the steering's by
+    # half, but at 1.5 m/s² no tyre is near its limit; the estimate must not fall.
+    est = _estimator()
+    p = GripParams(adapt_friction=True)
+    speed = 5.0
+    steer = math.atan(4.0 / speed**2 * CFG.car.wheelbase)  # asks for 4 m/s²
+    _drive(est, 1.0, speed=speed, steering=steer, yaw_share=0.375, configured=0.9, p=p)
+    assert est.used == pytest.approx(0.9)
+    assert est.estimate == pytest.approx(0.9)

@@ -5,8 +5,8 @@ needed) gives the car's speed and yaw rate over the last 0.2 s; the commanded st
 over the same window (shifted by the actuation delay) and the car's understeer gradient
 say what the yaw rate should have been. When the car asks for real lateral acceleration
 and turns 15 % less than asked (the front slides) or 15 % more (the rear does), the tyres
-are at their limit: the friction they give is the acceleration reached, lateral and
-longitudinal combined, over g. When they turn as asked, that acceleration is a lower
+are at their limit: the friction they give is the most acceleration the slide reached,
+lateral and longitudinal combined, over g (its turn-in and unwinding show less). When they turn as asked, that acceleration is a lower
 bound. With nothing to go on for a while, the estimate creeps back up (the floor may
 have dried), and the next slide corrects it.
 
@@ -34,7 +34,7 @@ MIN_SPEED = 0.8  # m/s
 SLIDE = 0.15  # yaw rate off the steering's by this share: the tyres slide
 FALL_TIME = 0.25  # s: how fast the estimate follows a slide
 QUIET = 3.0  # s without a slide before the estimate creeps back up
-STEADY = 0.05  # rad (+ 20 % of the angle): steering steadier than this over the window
+STEADY = 0.01  # rad (+ 10 % of the angle): steering steadier than this over the window
 PERSIST = 3  # scans in a row off the steering before it counts as a slide
 
 
@@ -76,6 +76,7 @@ class GripEstimator:
         self._last: float | None = None
         self._last_slide = -math.inf
         self._off = 0  # scans in a row with the yaw rate off the steering's
+        self._peak = 0.0  # the most the car reached (in g) over those scans
 
     def predicted_yaw_rate(self, speed: float, steering: float) -> float:
         """Yaw rate the steering asks at ``speed`` (linear single track, steady state)."""
@@ -90,7 +91,7 @@ class GripEstimator:
         if not values:
             return None
         mean = sum(values) / len(values)
-        if max(values) - min(values) > STEADY + 0.2 * abs(mean):
+        if max(values) - min(values) > STEADY + 0.1 * abs(mean):
             return None
         return mean
 
@@ -130,18 +131,26 @@ class GripEstimator:
                 ratio = yaw_rate / predicted
                 along = min(abs(self._longitudinal()), configured * G)
                 reached = math.hypot(lateral, along) / G
-                self._off = self._off + 1 if abs(ratio - 1.0) > SLIDE else 0
+                # Off the steering's yaw rate at a lateral acceleration no tyre is near its
+                # limit at is the prediction's error (a transient), not a slide.
+                off = abs(ratio - 1.0) > SLIDE and lateral >= MIN_LATERAL
+                self._off = self._off + 1 if off else 0
+                # The most a slide has reached so far: the tyres gave at least that, and
+                # its start or end (the car turning in or unwinding) shows less.
+                self._peak = max(self._peak, reached) if self._off else 0.0
                 if self._off >= PERSIST:
                     evidence = "slide"
                     self._last_slide = now
-                    estimate += (reached - estimate) * min(1.0, dt / FALL_TIME)
+                    estimate += (self._peak - estimate) * min(1.0, dt / FALL_TIME)
                 elif self._off == 0:
                     evidence = "grip"
                     estimate = max(estimate, reached)
             else:
                 self._off = 0
+                self._peak = 0.0
         else:
             self._off = 0
+            self._peak = 0.0
         cap = p.grip_max if p.adapt_friction_above else configured
         if evidence != "slide" and now - self._last_slide >= QUIET:
             estimate = min(max(estimate, cap), estimate + p.grip_rate_up * dt)

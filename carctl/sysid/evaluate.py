@@ -1,23 +1,31 @@
 """How well a set of constants replays segments it was not fitted to.
 
-A held-out segment is rolled out from the state its first scans show (nothing of it was
-fitted), with the recorded commands; the replay is compared with what the LiDAR saw:
-forward speed and yaw rate from the scan-matched poses, and the path.
+A held-out segment is rolled out with the recorded commands from the state its first
+scans show: the car's speed, sideways speed and yaw rate at its first scan are fitted to
+its first ``START_FIT`` seconds with the constants held (differences of scan-matched poses
+are too noisy a start: 1 cm over 25 ms is 0.4 m/s). The replay after that window is
+compared with what the LiDAR saw: forward speed and yaw rate over ``RATE_SPAN`` scan
+intervals of the scan-matched poses (the model's taken the same way), and the path.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from carctl.config import CarConfig, SimConfig
 from carctl.messages import FloatArray
 from carctl.pipeline.race import se2
+from carctl.sysid.fit import segment_residuals
 from carctl.sysid.model import configs, rollout
 from carctl.sysid.motion import Segment
+
+START_FIT = 0.3  # s at a held-out segment's start its initial state is fitted to
+RATE_SPAN = 4  # scan intervals a speed or yaw rate is taken over (0.1 s at 40 Hz)
 
 
 @dataclass(frozen=True)
@@ -47,12 +55,37 @@ class Replay:
         return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
-def measured_rates(seg: Segment) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Mid-times, forward speed and yaw rate between consecutive scans."""
-    dt = np.diff(seg.scan_t)
-    rel = np.array([se2.between(seg.lidar[i], seg.lidar[i + 1]) for i in range(len(dt))])
-    dt = np.maximum(dt, 1e-6)
-    return 0.5 * (seg.scan_t[1:] + seg.scan_t[:-1]), rel[:, 0] / dt, rel[:, 2] / dt
+def rates(t: FloatArray, lidar: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Mid-times, forward speed and yaw rate over ``RATE_SPAN`` scan intervals."""
+    k = min(RATE_SPAN, len(t) - 1)
+    dt = np.maximum(t[k:] - t[:-k], 1e-6)
+    rel = np.array([se2.between(lidar[i], lidar[i + k]) for i in range(len(dt))])
+    return 0.5 * (t[k:] + t[:-k]), np.hypot(rel[:, 0], rel[:, 1]) / dt, rel[:, 2] / dt
+
+
+def start_state(
+    seg: Segment, car: CarConfig, sim: SimConfig, guess: tuple[float, float, float], mount_x: float
+) -> tuple[float, float, float]:
+    """The state at the segment's first scan that best replays its first START_FIT s."""
+    n = int(np.searchsorted(seg.scan_t, seg.t0 + START_FIT)) + 1
+    m = int(np.searchsorted(seg.vesc_t, seg.t0 + START_FIT))
+    if n < 4:
+        return guess
+    head = replace(
+        seg,
+        t1=float(seg.scan_t[n - 1]),
+        scan_t=seg.scan_t[:n],
+        lidar=seg.lidar[:n],
+        events=seg.events[seg.events <= seg.scan_t[n - 1] + 1e-9],
+        vesc_t=seg.vesc_t[:m],
+        vesc_erpm=seg.vesc_erpm[:m],
+    )
+
+    def f(x: FloatArray) -> FloatArray:
+        return segment_residuals(head, car, sim, (x[0], x[1], x[2]), mount_x)
+
+    res = least_squares(f, np.array(guess), method="lm", max_nfev=60)
+    return float(res.x[0]), float(res.x[1]), float(res.x[2])
 
 
 def replay(
@@ -62,25 +95,27 @@ def replay(
     values: dict[str, float],
     mount_x: float,
 ) -> Replay:
-    """Roll ``seg`` out with ``values`` from the state its scans and wheel speed show."""
+    """Roll ``seg`` out with ``values`` from the state its first scans show; the
+    comparison starts after the window that state was fitted to."""
     c, s = configs(car, sim, values)
-    start = (seg.vx0 * car.speed_to_erpm_gain / c.speed_to_erpm_gain, seg.vy0, seg.r0)
+    guess = (seg.vx0 * car.speed_to_erpm_gain / c.speed_to_erpm_gain, seg.vy0, seg.r0)
+    start = start_state(seg, c, s, guess, mount_x)
     r = rollout(seg, c, s, start, mount_x)
-    t, speed, yaw_rate = measured_rates(seg)
     n = min(len(r.lidar), len(seg.lidar))
-    model_rel = r.lidar[:n]
-    m_dt = np.maximum(np.diff(seg.scan_t[:n]), 1e-6)
-    m_rel = np.array([se2.between(model_rel[i], model_rel[i + 1]) for i in range(n - 1)])
+    t, speed, yaw_rate = rates(seg.scan_t[:n], seg.lidar[:n])
+    _, m_speed, m_yaw = rates(seg.scan_t[:n], r.lidar[:n])
+    keep = t >= seg.t0 + START_FIT
+    first = int(np.searchsorted(seg.scan_t[:n], seg.t0 + START_FIT))
     origin = seg.origin
     return Replay(
         segment=seg,
-        t=t[: n - 1],
-        speed=speed[: n - 1],
-        yaw_rate=yaw_rate[: n - 1],
-        model_speed=m_rel[:, 0] / m_dt,
-        model_yaw_rate=m_rel[:, 2] / m_dt,
-        path=_place(origin, seg.lidar[:n]),
-        model_path=_place(origin, model_rel),
+        t=t[keep],
+        speed=speed[keep],
+        yaw_rate=yaw_rate[keep],
+        model_speed=m_speed[keep],
+        model_yaw_rate=m_yaw[keep],
+        path=_place(origin, seg.lidar[first:n]),
+        model_path=_place(origin, r.lidar[first:n]),
     )
 
 
