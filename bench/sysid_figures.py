@@ -31,6 +31,7 @@ import numpy as np
 
 from carctl.config import Config
 from carctl.params import LiveParams, ParamStore
+from carctl.pipeline.race import se2
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 from carctl.stack.calibrate_sim import simulate_calibration
@@ -38,8 +39,8 @@ from carctl.stack.fast import FastOptions, FastStack
 from carctl.sysid.data import load_drive
 from carctl.sysid.evaluate import replay, summary
 from carctl.sysid.fit import FitOptions
-from carctl.sysid.model import PARAMS, configs, current_values
-from carctl.sysid.motion import cut_segments, track_motion
+from carctl.sysid.model import PARAMS, configs, current_values, rollout
+from carctl.sysid.motion import Segment, cut_segments, track_motion
 from carctl.sysid.session import SysidOptions, identify
 
 SPREAD = 0.3  # ±30 % of the default
@@ -110,6 +111,8 @@ class Trace:
     speed: np.ndarray
     lap: float | None
     crashed: bool
+    t: np.ndarray  # the true state at every step: time, x, y, yaw, vx, vy, yaw rate
+    state: np.ndarray
 
 
 def drive_lap(config: Config, seed: int, record: Path | None) -> Trace:
@@ -120,17 +123,51 @@ def drive_lap(config: Config, seed: int, record: Path | None) -> Trace:
     store.update({"general.driver": "wf5"}, "bench")
     stack = FastStack(world, config, store, options=FastOptions(record=record))
     session = stack.session(1, track_name=track.name)
-    xy, speed = [], []
+    xy, speed, t, state = [], [], [], []
     try:
         while not session.done:
             session.step()
             s = world.state
             xy.append((s.x, s.y))
             speed.append(s.vx)
+            t.append(world.time)
+            state.append((s.x, s.y, s.yaw, s.vx, s.vy, s.yaw_rate))
     finally:
         stack.close()
     laps = world.timer.laps
-    return Trace(np.array(xy), np.array(speed), laps[0] if laps else None, world.crash is not None)
+    return Trace(
+        np.array(xy),
+        np.array(speed),
+        laps[0] if laps else None,
+        world.crash is not None,
+        np.array(t),
+        np.array(state),
+    )
+
+
+def truth_replay(
+    truth: Trace, segments: list[Segment], base: Config, values: dict[str, float]
+) -> dict[str, float]:
+    """The model with ``values`` driven by each segment's recorded commands from the true
+    state at its start: its speed and LiDAR path against the true car's (no scan matching
+    in the comparison, so it shows the model alone)."""
+    car, sim = configs(base.car, base.sim, values)
+    mount = base.lidar.mount_x
+    speed_err, path_err = [], []
+    for seg in segments:
+        st = np.array([np.interp(seg.scan_t, truth.t, truth.state[:, k]) for k in range(6)]).T
+        x, y, yaw = st[:, 0], st[:, 1], np.unwrap(st[:, 2])
+        lidar = np.column_stack((x + mount * np.cos(yaw), y + mount * np.sin(yaw), yaw))
+        rel = np.array([se2.between(lidar[0], q) for q in lidar])
+        r = rollout(seg, car, sim, (st[0, 3], st[0, 4], st[0, 5]), mount)
+        n = min(len(r.lidar), len(rel))
+        path_err.append(np.hypot(*(r.lidar[:n, :2] - rel[:n, :2]).T))
+        speed_err.append(r.speed - np.interp(r.speed_t, truth.t, truth.state[:, 3]))
+    cat = np.concatenate
+    return {
+        "speed_rms": float(np.sqrt(np.mean(cat(speed_err) ** 2))),
+        "path_rms": float(np.sqrt(np.mean(cat(path_err) ** 2))),
+    }
 
 
 def _travelled(xy: np.ndarray) -> np.ndarray:
@@ -186,6 +223,8 @@ def one(
     seg_cfg = summary(
         [replay(s, base.car, base.sim, current_values(base.car, base.sim), mount) for s in segs]
     )
+    model_fit = truth_replay(true_lap, segs, base, ident.result.values)
+    model_def = truth_replay(true_lap, segs, base, current_values(base.car, base.sim))
     fitted = fitted_config(base, ident.result.values, args.noise, args.dropout)
     defaults = fitted_config(base, current_values(base.car, base.sim), args.noise, args.dropout)
     lap_fit = drive_lap(fitted, seed + 1, None)
@@ -206,6 +245,7 @@ def one(
         "all_within": all(within(n, e, args.scale) for n, e in err.items()),
         "outside": [n for n, e in err.items() if not within(n, e, args.scale)],
         "held_segments": {"n": len(segs), "fitted": seg_fit, "defaults": seg_cfg},
+        "held_segments_truth": {"fitted": model_fit, "defaults": model_def},
         "held_lap": {
             "true_lap_s": true_lap.lap,
             "fitted_lap_s": lap_fit.lap,
@@ -231,6 +271,7 @@ def show(r: dict[str, object], scale: float) -> None:
     print(f"draw {r['draw']}: drive {r['drive']}", file=sys.stderr)
     print("  " + ", ".join(parts), file=sys.stderr)
     print(f"  held segments {r['held_segments']}", file=sys.stderr)
+    print(f"  from the truth {r['held_segments_truth']}", file=sys.stderr)
     print(f"  held lap {r['held_lap']}  ({r['seconds']})", file=sys.stderr)
 
 
@@ -266,6 +307,14 @@ def main() -> int:
         "draws_all_within": sum(bool(r["all_within"]) for r in results),
         "lap_speed_rms_max": max(h["fitted"]["speed_rms"] for h in held),  # type: ignore[index]
         "lap_path_rms_max": max(h["fitted"]["path_rms"] for h in held),  # type: ignore[index]
+        "model_speed_rms_max": max(
+            r["held_segments_truth"]["fitted"]["speed_rms"]  # type: ignore[index]
+            for r in results
+        ),
+        "model_path_rms_max": max(
+            r["held_segments_truth"]["fitted"]["path_rms"]  # type: ignore[index]
+            for r in results
+        ),
         "segment_speed_rms_max": max(s["fitted"]["speed_rms"] for s in segs),  # type: ignore[index]
         "segment_path_rms_max": max(s["fitted"]["path_rms"] for s in segs),  # type: ignore[index]
     }

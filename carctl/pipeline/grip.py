@@ -6,9 +6,11 @@ over the same window (shifted by the actuation delay) and the car's understeer g
 say what the yaw rate should have been. When the car asks for real lateral acceleration
 and turns 15 % less than asked (the front slides) or 15 % more (the rear does), the tyres
 are at their limit: the friction they give is the most acceleration the slide reached,
-lateral and longitudinal combined, over g (its turn-in and unwinding show less). When they turn as asked, that acceleration is a lower
-bound. With nothing to go on for a while, the estimate creeps back up (the floor may
-have dried), and the next slide corrects it.
+lateral and longitudinal combined, over g (its turn-in and unwinding show less); a yaw
+rate off the steering's at a lateral acceleration below 2 m/s² is the prediction's error,
+not a slide. When they turn as asked, that acceleration is a lower bound. With nothing to
+go on for a while, the estimate creeps back up (the floor may have dried), and the next
+slide corrects it.
 
 With ``adapt_friction`` the driver's ``dynamic_friction`` is replaced by the estimate —
 bounded by ``grip_min`` and by the configured value (``grip_max`` with
