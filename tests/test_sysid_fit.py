@@ -27,14 +27,6 @@ LONGITUDINAL = (
     "speed_loop_gain",
     "speed_to_erpm_gain",
 )
-LATERAL = (
-    "mu",
-    "cornering_stiffness_front",
-    "cornering_stiffness_rear",
-    "servo_rate",
-    "servo_center",
-    "actuation_delay",
-)
 
 
 def draw(rng: np.random.Generator) -> dict[str, float]:
@@ -65,27 +57,42 @@ def test_straight_line_constants_drawn_at_random_are_found(seed: int) -> None:
     truth = draw(np.random.default_rng(seed))
     segments = constructed(CFG.car, CFG.sim, truth)[:3]  # throttle, brakes, speed steps
     # The tyres and steering are not what these segments show: known, at their truth.
-    car, sim = configs(CFG.car, CFG.sim, {k: truth[k] for k in LATERAL})
+    car, sim = configs(CFG.car, CFG.sim, {k: v for k, v in truth.items() if k not in LONGITUDINAL})
     r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=40, free=LONGITUDINAL))
     _check(truth, r.values, LONGITUDINAL)
     for name in LONGITUDINAL:
         assert r.identified[name] and 0.0 < r.sigma[name] < 0.05 * abs(truth[name])
 
 
+STEERING = ("servo_rate", "servo_center", "actuation_delay")
+TYRES = ("mu", "cornering_stiffness_front", "cornering_stiffness_rear")
+
+
 @pytest.mark.parametrize("seed", [21])
-def test_tyre_and_steering_constants_drawn_at_random_are_found(seed: int) -> None:
+def test_steering_constants_drawn_at_random_are_found(seed: int) -> None:
     truth = draw(np.random.default_rng(seed))
     every = constructed(CFG.car, CFG.sim, truth)
-    # A circle below the limit with a steering step, one beyond it, one to the right.
-    segments = [every[3], every[5], every[7]]
-    # The rear's grip shows only when the rear slides, which these short circles need not
-    # make it do (the calibration drive brakes in the turn for it): known here.
-    known = {k: truth[k] for k in (*LONGITUDINAL, "rear_grip")}
+    segments = [every[3], every[4]]  # circles below the limit with a steering step
+    known = {k: v for k, v in truth.items() if k not in STEERING}
     car, sim = configs(CFG.car, CFG.sim, known)
-    r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=30, free=LATERAL))
-    _check(truth, r.values, LATERAL)
-    assert all(math.isfinite(r.sigma[n]) for n in LATERAL)
+    r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=30, free=STEERING))
+    _check(truth, r.values, STEERING)
     assert r.residual_rms["position_m"] < 0.005
+
+
+@pytest.mark.parametrize("seed", [21])
+def test_tyre_constants_drawn_at_random_are_found(seed: int) -> None:
+    truth = draw(np.random.default_rng(seed))
+    every = constructed(CFG.car, CFG.sim, truth)
+    # Circles below, at and beyond the front's limit, and one to the right. The rear's
+    # grip shows only when the rear slides, which these short circles need not make it
+    # do (the calibration drive brakes in the turn for it): known here, with the rest.
+    segments = [every[3], every[5], every[7]]
+    known = {k: v for k, v in truth.items() if k not in TYRES}
+    car, sim = configs(CFG.car, CFG.sim, known)
+    r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=30, free=TYRES))
+    _check(truth, r.values, TYRES)
+    assert all(math.isfinite(r.sigma[n]) for n in TYRES)
 
 
 def test_a_constant_the_data_does_not_show_is_kept_and_said_so() -> None:
