@@ -120,12 +120,12 @@ def rollout(
 
     Each command acts from a fixed time after its tick: the model is advanced to that
     moment and the command applied there, so the delay is a continuous unknown (a
-    derivative exists). That time is ``actuation_delay`` less half a sub-step: the
-    simulator applies a command from the start of the sub-step it falls due in, on
-    average half a sub-step early. So the fitted delay is the one to configure for the
-    simulator to act like the car. (Less a whole sub-step, as first written, fitted the
-    simulated cars' delays ~1 ms, 5-7 %, too long.)"""
-    delay = sim.actuation_delay - 0.5 * sim.physics_dt
+    derivative exists). That time is ``actuation_delay`` less one sub-step: the simulator
+    applies a command from the start of the sub-step it falls due in, which is up to one
+    sub-step early; the fitted delay therefore differs from a simulated car's configured
+    one by up to a sub-step (2 ms). (Half a sub-step, tried, fitted worse: the fit fell
+    into other minima, servo rate +30 %, delay +23 %.)"""
+    delay = sim.actuation_delay - sim.physics_dt
     v = Vehicle(car, sim.model_copy(update={"actuation_delay": 0.0}))
     t0 = seg.t0
     effect = seg.cmd_t + delay
