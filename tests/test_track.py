@@ -130,5 +130,5 @@ def test_bad_track_files_are_rejected_clearly(
 
 
 def test_missing_track_lists_builtins(tmp_path: Path) -> None:
-    with pytest.raises(TrackError, match="built-in tracks: seed"):
+    with pytest.raises(TrackError, match="built-in tracks: arena, seed"):
         load_track(tmp_path / "nope.json")
