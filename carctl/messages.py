@@ -72,6 +72,7 @@ class SpeedLimit(StrEnum):
     THROTTLE = "throttle"  # teleop
     REVERSE = "reverse"
     BRAKE_TRIGGER = "brake trigger"
+    CALIBRATION = "calibration"  # the scripted calibration drive
 
 
 class SpeedAdjust(Flag):
@@ -93,6 +94,12 @@ class DriveRequest:
     limited_by: SpeedLimit = SpeedLimit.NONE
     debug: dict[str, Any] = field(default_factory=dict)
     adjusted: SpeedAdjust = SpeedAdjust.NONE
+    # The calibration drive's tests (carctl.pipeline.calibration); every other driver
+    # leaves them alone. ``brake_current``: hold this brake current (A, capped at the
+    # car's maximum) instead of a speed, to measure the brakes below the tyres' limit.
+    # ``unramped``: skip the acceleration ramp, so the motor's own limit shows.
+    brake_current: float | None = None
+    unramped: bool = False
 
     @property
     def limit_label(self) -> str:
@@ -121,7 +128,8 @@ def parse_limit(label: str) -> tuple[SpeedLimit, SpeedAdjust]:
 
 def finite_request(req: DriveRequest) -> bool:
     """A request the motor may be given: a NaN or an infinity is a fault, never a speed."""
-    return math.isfinite(req.speed) and math.isfinite(req.steering)
+    ok = math.isfinite(req.speed) and math.isfinite(req.steering)
+    return ok and (req.brake_current is None or math.isfinite(req.brake_current))
 
 
 @dataclass(frozen=True)
