@@ -24,6 +24,12 @@ MAX_TRACK_GAP = 6.0
 MIN_EDGE = 0.2
 """How far (m) a gap must exceed its neighbours to count as an edge between walls."""
 
+MIN_EDGE_AHEAD = 0.25
+"""m ahead of the LiDAR at least one end of a candidate edge must lie. An edge beside or
+behind the car is the far side of a divider's end seen round it, just after a U round a
+thin divider (``hairpin:R`` tracks): split there, the divider joined the right wall and
+the far leg's wall behind became the left one, and WF5 steered into the divider."""
+
 
 @dataclass(frozen=True)
 class Walls:
@@ -46,7 +52,8 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     half = math.radians(detection_range_deg) / 2.0
     gaps = np.hypot(np.diff(points.x), np.diff(points.y))
     inside = (np.abs(points.angles[:-1]) <= half) & (np.abs(points.angles[1:]) <= half)
-    candidate = inside & (gaps <= MAX_TRACK_GAP)
+    ahead = (points.x[:-1] > MIN_EDGE_AHEAD) | (points.x[1:] > MIN_EDGE_AHEAD)
+    candidate = inside & ahead & (gaps <= MAX_TRACK_GAP)
     if not candidate.any():
         return _one_side(points)
     neighbour = np.zeros_like(gaps)

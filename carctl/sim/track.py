@@ -294,7 +294,12 @@ def track_from_centerline(
 
 
 def load_track(spec: str | Path | None) -> Track:
-    """Load a built-in track by name, or a ``.json`` wall file / ``.csv`` centerline file."""
+    """Load a built-in track by name, a constructed hairpin (``hairpin:R[:W]``), or a
+    ``.json`` wall file / ``.csv`` centerline file."""
+    if isinstance(spec, str) and spec.startswith("hairpin:"):
+        from carctl.sim.hairpin import hairpin_track, parse_hairpin  # it builds on this module
+
+        return hairpin_track(parse_hairpin(spec), spec)
     if spec is None or str(spec) in BUILTIN_TRACKS:
         fname = BUILTIN_TRACKS[str(spec) if spec is not None else "seed"]
         text = resources.files("carctl.sim").joinpath("data", fname).read_text("utf-8")
@@ -303,7 +308,7 @@ def load_track(spec: str | Path | None) -> Track:
     source = str(path)
     if not path.exists():
         known = ", ".join(sorted(BUILTIN_TRACKS))
-        raise TrackError(source, "", f"no such file (built-in tracks: {known})")
+        raise TrackError(source, "", f"no such file (built-in tracks: {known}, hairpin:R[:W])")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:

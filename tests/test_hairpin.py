@@ -1,0 +1,76 @@
+"""Hairpins: the constructed tracks, the wall split round a divider's end, and WF5 lapping
+hairpins of 0.4–1.0 m centre radius cleanly in fast mode with the supervisor in the loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carctl.config import Config
+from carctl.messages import Scan
+from carctl.params import ParamStore
+from carctl.pipeline import geometry as geo
+from carctl.pipeline.points import scan_to_points
+from carctl.pipeline.walls import split_walls
+from carctl.sim.hairpin import HairpinSpec, hairpin_centerline, parse_hairpin
+from carctl.sim.track import TrackError, load_track
+from carctl.sim.world import World
+from carctl.stack.fast import FastStack
+
+CFG = Config()
+
+
+def test_the_centre_line_has_the_hairpin_radius_and_closes() -> None:
+    spec = HairpinSpec(0.5)
+    c = hairpin_centerline(spec)
+    assert math.dist(c[0], c[-1]) < 0.06  # closed: the last point is one sample short
+    kappa = geo.curvature(geo.resample_loop(c, 0.05))
+    assert 1.0 / float(np.max(kappa)) == pytest.approx(0.5, rel=0.1)
+    track = load_track("hairpin:0.5")
+    assert float(np.median(track.width)) == pytest.approx(2.2, abs=0.05)
+    # tighter than the car turns: the point of the construction
+    turning = CFG.car.wheelbase / math.tan(CFG.car.max_steering_angle)
+    assert turning > 0.5
+
+
+@pytest.mark.parametrize(
+    ("spec", "why"),
+    [
+        ("hairpin:", "numbers"),
+        ("hairpin:x", "numbers"),
+        ("hairpin:0.5:2.2:0.3:10:1", "expected"),
+        ("hairpin:nan", "finite"),
+        ("hairpin:2.0", "radius"),
+        ("hairpin:0.5:9", "width"),
+    ],
+)
+def test_a_bad_hairpin_is_refused_with_the_reason(spec: str, why: str) -> None:
+    with pytest.raises(TrackError, match=why):
+        load_track(spec)
+    assert parse_hairpin("hairpin:0.4:2.0:0.2:6") == HairpinSpec(0.4, 2.0, 0.2, 6.0)
+
+
+def test_the_split_ignores_the_edge_seen_round_a_divider_end() -> None:
+    """Just after the U round the divider's end (the pose where WF5 steered into the
+    divider): the divider runs ahead on the left and the far leg's outer wall shows behind
+    its end. The left wall must include the divider ahead, not only that wall behind."""
+    world = World(load_track("hairpin:0.6"), CFG, seed=0)
+    geometry = world.lidar.geometry
+    ranges = world.lidar.cast(-0.21, -0.47, 1.28)
+    scan = Scan(ranges, geometry.angle_min, geometry.angle_increment, 0.0)
+    walls = split_walls(scan_to_points(scan, 240.0, 30.0), 200.0)
+    assert float(walls.left_x.max()) > 5.0  # the divider's face, far ahead
+    assert float(np.hypot(walls.left_x, walls.left_y).min()) < 1.2  # its near face too
+
+
+@pytest.mark.parametrize("radius", [0.4, 0.6, 0.8, 1.0])
+def test_wf5_laps_a_hairpin_cleanly(radius: float) -> None:
+    """Fast mode, the car's own supervisor and e-stop on every tick: no crash, no trip."""
+    track = load_track(f"hairpin:{radius}")
+    store = ParamStore()
+    store.set("general.driver", "wf5")
+    result = FastStack(World(track, CFG, seed=0), CFG, store).run(2, track_name=track.name)
+    assert result.completed == 2 and result.crashes == 0, result.to_json()
+    assert result.safety_trips["count"] == 0, result.safety_trips
