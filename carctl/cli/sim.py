@@ -31,7 +31,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_common(p, log_default="warning")
     p.add_argument("--headless", action="store_true", help="fast mode: stepped clock, no HUD")
     p.add_argument("--laps", type=int, default=None, help="laps to drive (headless: 10)")
-    p.add_argument("--track", default=None, help="built-in track name, hairpin:R[:W] or a .json/.csv file")
+    p.add_argument(
+        "--track", default=None, help="built-in track name, hairpin:R[:W] or a .json/.csv file"
+    )
     p.add_argument("--driver", choices=sorted(DRIVERS), help="driver (live parameter)")
     p.add_argument("--mu", type=float, default=None, help="simulated friction coefficient")
     p.add_argument("--obstacles", default=None, help="boxes: JSON file or auto:N[:SEED]")
