@@ -14,10 +14,12 @@ import asyncio
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from carctl.messages import DriveRequest, Scan
 from carctl.telemetry import TelemetryFrame
 from carctl.telemetry.stats import TelemetryStats
 from carctl.web.car_view import CarView
 from carctl.web.hub import HudHub
+from carctl.web.raceview import RacePlanSource, race_cells, race_debug
 
 MAX_EVENTS_PER_TURN = 20
 
@@ -52,6 +54,33 @@ class EventRelay:
         return len(fresh)
 
 
+class RaceRelay:
+    """The race view's share of a feed turn: the pose cells into the row, the map and
+    raceline when the race driver has new ones (compared by identity, O(1)), the lap table.
+
+    The driver is read as ``car.driver`` when the car has one (the runtime's car does);
+    any other driver, or a car without one, adds nothing."""
+
+    def __init__(self, hub: HudHub, car: CarView) -> None:
+        self.hub, self.car = hub, car
+        self.plan: tuple[object, object] = (None, None)
+
+    def relay(self, row: dict[str, Any], scan: Scan | None, request: DriveRequest | None) -> None:
+        race = race_debug(request)
+        row.update(race_cells(race))
+        source = getattr(self.car, "driver", None)
+        if isinstance(source, RacePlanSource):
+            plan = (source.race_map, source.raceline)
+            if plan[0] is not self.plan[0] or plan[1] is not self.plan[1]:
+                self.plan = plan
+                self.hub.publish_race_plan(*plan)
+        before = self.hub.race_laps.version
+        if race:
+            self.hub.race_laps.update(row, race, scan)
+        if self.hub.race_laps.version != before:
+            self.hub.publish_race_laps()
+
+
 async def feed(
     hub: HudHub,
     car: CarView,
@@ -63,13 +92,15 @@ async def feed(
     make_frame = frame or car.telemetry_frame
     events = EventRelay(hub, car)
     last: tuple[object, object] | None = None
+    race = RaceRelay(hub, car)
     while True:
         current = make_frame()
         if events.origin is None:
             events.origin = current.time
-        row = stats.update(current).as_dict()
-        hub.publish_telemetry(hud_row(row, car.safety_filters()))
+        row = hud_row(stats.update(current).as_dict(), car.safety_filters())
         scan, request = car.latest_scan(), car.latest_request()
+        race.relay(row, scan, request)
+        hub.publish_telemetry(row)
         if scan is not None and (last is None or last[0] is not scan or last[1] is not request):
             last = (scan, request)  # a scan already sent is not thinned and sent again
             hub.publish_scan(scan, request)

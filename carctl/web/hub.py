@@ -23,6 +23,12 @@ from typing import Any
 
 from carctl.messages import DriveRequest, Scan
 from carctl.safety.events import SafetyEvent
+from carctl.web.raceview import (
+    RaceLapTable,
+    RacelineLike,
+    RaceMapLike,
+    race_map_message,
+)
 from carctl.web.scanview import scan_frame
 
 
@@ -128,6 +134,9 @@ class HudHub:
         self.laps = LapBook()
         self.events: deque[dict[str, Any]] = deque(maxlen=max_events)
         self.events_version = 0
+        self._race_plan: tuple[RaceMapLike | None, RacelineLike | None] = (None, None)
+        self.race_map_version = 0
+        self.race_laps = RaceLapTable()
 
     @property
     def version(self) -> int:
@@ -160,6 +169,31 @@ class HudHub:
         self.scan_version += 1
         self.counters.scans_published += 1
         self._notify()
+
+    def publish_race_plan(self, race_map: RaceMapLike | None, line: RacelineLike | None) -> None:
+        """A new race map or raceline (references): thinned and serialised only when sent."""
+        self._race_plan = (race_map, line)
+        self.race_map_version += 1
+        self._notify()
+
+    def publish_race_laps(self) -> None:
+        """The lap table changed (the feed updated ``race_laps``)."""
+        self._notify()
+
+    def race_map_text(self) -> str | None:
+        """The map and raceline as JSON, built once per change; None before any."""
+        if self.race_map_version == 0:
+            return None
+
+        def build() -> dict[str, Any]:
+            msg = race_map_message(*self._race_plan)
+            msg["seq"] = self.race_map_version
+            return msg
+
+        return self._cached("racemap", self.race_map_version, build)
+
+    def race_laps_text(self) -> str:
+        return self._cached("racelaps", self.race_laps.version, self.race_laps.message) or "{}"
 
     def publish_event(self, event: SafetyEvent, time: float | None = None) -> None:
         """A safety event (a fault, an emergency stop, ...); ``time`` is where it falls on

@@ -72,6 +72,10 @@ class Session:
         )
 
 
+RACE_MAP_INTERVAL = 1.0
+"""s: the shortest time between two race maps to one client (a map is up to ~60 kB)."""
+
+
 class _Sender:
     """One client's view of the hub: which versions it has sent, when its caps lift."""
 
@@ -79,6 +83,8 @@ class _Sender:
         self.ws, self.hub, self.settings = ws, hub, settings
         self.sent_tel = self.sent_scan = self.sent_params = self.sent_events = -1
         self.next_tel = self.next_scan = 0.0
+        self.sent_map = self.sent_laps = 0  # version 0: nothing published yet
+        self.next_map = 0.0
 
     async def run(self) -> None:
         """Newest of each kind, rate-capped; versions already sent are never sent again."""
@@ -118,12 +124,29 @@ class _Sender:
                 self.sent_scan = hub.scan_version
                 self.next_scan = now + 1.0 / settings.scan_hz
                 await self.ws.send_str(frame)
+        await self._race_round(now)
         waits = []
         if hub.telemetry_version != self.sent_tel:
             waits.append(self.next_tel)
         if hub.scan_version != self.sent_scan:
             waits.append(self.next_scan)
+        if hub.race_map_version != self.sent_map:
+            waits.append(self.next_map)
         return min(waits) if waits else None
+
+    async def _race_round(self, now: float) -> None:
+        """The race map once per change, at most every ``RACE_MAP_INTERVAL`` s per client,
+        and the lap table when it changes (docs/hud.md#race-view)."""
+        hub = self.hub
+        if hub.race_map_version != self.sent_map and now >= self.next_map:
+            text = hub.race_map_text()
+            self.sent_map = hub.race_map_version
+            self.next_map = now + RACE_MAP_INTERVAL
+            if text is not None:
+                await self.ws.send_str(text)
+        if hub.race_laps.version != self.sent_laps:
+            self.sent_laps = hub.race_laps.version
+            await self.ws.send_str(hub.race_laps_text())
 
 
 class _ParamWorker:

@@ -31,6 +31,9 @@
     pending: new Map(), sendTimer: 0, editing: new Set(),
   };
   window.carctlHud = state; // for the browser tests and for poking at it in a console
+  // Panels in their own modules (raceview.js, …) see every message through this.
+  const listeners = [];
+  state.onMessage = (fn) => { listeners.push(fn); };
 
   // ---- token --------------------------------------------------------------------------
   function readToken() {
@@ -92,6 +95,9 @@
       try { msg = JSON.parse(ev.data); } catch (e) { return; }
       const h = handlers[msg.type];
       if (h) h(msg);
+      for (const fn of listeners) {
+        try { fn(msg); } catch (e) { console.error(e); }
+      }
     };
   }
   function reconnect() {
