@@ -52,17 +52,26 @@ def test_a_bad_hairpin_is_refused_with_the_reason(spec: str, why: str) -> None:
     assert parse_hairpin("hairpin:0.4:2.0:0.2:6") == HairpinSpec(0.4, 2.0, 0.2, 6.0)
 
 
-def test_the_split_ignores_the_edge_seen_round_a_divider_end() -> None:
-    """Just after the U round the divider's end (the pose where WF5 steered into the
-    divider): the divider runs ahead on the left and the far leg's outer wall shows behind
-    its end. The left wall must include the divider ahead, not only that wall behind."""
-    world = World(load_track("hairpin:0.6"), CFG, seed=0)
+@pytest.mark.parametrize(
+    ("spec", "pose"),
+    [
+        ("hairpin:0.6", (-0.21, -0.47, 1.28)),  # after the U round the round end
+        ("hairpin:0.4:2.2:0.05:20", (-0.06, -0.35, 1.54)),  # the same, heading up the leg
+        ("hairpin:0.4:2.2:0.05:20", (-2.42, 19.85, -1.73)),  # out of the 0.4 m hairpin
+    ],
+)
+def test_the_split_ignores_the_edge_seen_round_a_divider_end(
+    spec: str, pose: tuple[float, float, float]
+) -> None:
+    """Where WF5 steered into the divider: just past the divider's end the far leg's wall
+    shows beyond it. The left wall must be the divider along the car, not that far wall."""
+    world = World(load_track(spec), CFG, seed=0)
     geometry = world.lidar.geometry
-    ranges = world.lidar.cast(-0.21, -0.47, 1.28)
+    ranges = world.lidar.cast(*pose)
     scan = Scan(ranges, geometry.angle_min, geometry.angle_increment, 0.0)
     walls = split_walls(scan_to_points(scan, 240.0, 30.0), 200.0)
     assert float(walls.left_x.max()) > 5.0  # the divider's face, far ahead
-    assert float(np.hypot(walls.left_x, walls.left_y).min()) < 1.2  # its near face too
+    assert float(np.hypot(walls.left_x, walls.left_y).min()) < 1.5  # and beside the car
 
 
 @pytest.mark.parametrize("radius", [0.4, 0.6, 0.8, 1.0])

@@ -41,6 +41,17 @@ class Walls:
     right_y: FloatArray
 
 
+WRONG_SIDE_ANGLE = math.radians(40.0)
+"""Bearing beyond which an edge's near end lies on the other wall's side: the right wall's
+corner more than 40° to the left of the heading (a car heading into the right wall), or
+mirrored. Just past a divider's end it is 47–83°; a 0.3 m margin across the axis instead
+cut chicanes wrongly (Budapest crashed)."""
+
+WRONG_SIDE_RANGE = 2.5
+"""m: only a near end this close counts as on the wrong side (past a divider's end it is
+1.2–1.4 m away); farther corners at such bearings are seen across a bend and split well."""
+
+
 def split_index(points: Points, detection_range_deg: float) -> int:
     """Index of the first left-wall point: points before it form the right wall.
 
@@ -53,7 +64,17 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     gaps = np.hypot(np.diff(points.x), np.diff(points.y))
     inside = (np.abs(points.angles[:-1]) <= half) & (np.abs(points.angles[1:]) <= half)
     ahead = (points.x[:-1] > MIN_EDGE_AHEAD) | (points.x[1:] > MIN_EDGE_AHEAD)
-    candidate = inside & ahead & (gaps <= MAX_TRACK_GAP)
+    # The near end of an edge between the walls is a corner of the wall on its own side:
+    # of the right wall when it comes first in the sweep, of the left one when it comes
+    # last. A near end first in the sweep but well off to the car's left is the left
+    # wall's end hiding what lies beyond it (a divider's end, the other leg behind it),
+    # and mirrored.
+    near_first = points.ranges[:-1] < points.ranges[1:]
+    a_near = np.where(near_first, points.angles[:-1], points.angles[1:])
+    r_near = np.minimum(points.ranges[:-1], points.ranges[1:])
+    wrong = np.where(near_first, a_near > WRONG_SIDE_ANGLE, a_near < -WRONG_SIDE_ANGLE)
+    own_side = ~(wrong & (r_near < WRONG_SIDE_RANGE))
+    candidate = inside & ahead & own_side & (gaps <= MAX_TRACK_GAP)
     if not candidate.any():
         return _one_side(points)
     neighbour = np.zeros_like(gaps)
