@@ -74,10 +74,11 @@ def test_the_split_ignores_the_edge_seen_round_a_divider_end(
     assert float(np.hypot(walls.left_x, walls.left_y).min()) < 1.5  # and beside the car
 
 
-@pytest.mark.parametrize("radius", [0.4, 0.6, 0.8, 1.0])
-def test_wf5_laps_a_hairpin_cleanly(radius: float) -> None:
-    """Fast mode, the car's own supervisor and e-stop on every tick: no crash, no trip."""
-    track = load_track(f"hairpin:{radius}")
+@pytest.mark.parametrize("spec", ["0.4", "0.6", "0.8", "1.0", "0.4:2.2:0.05:20"])
+def test_wf5_laps_a_hairpin_cleanly(spec: str) -> None:
+    """Fast mode, the car's own supervisor and e-stop on every tick: no crash, no trip.
+    Centre radius 0.4–1.0 m; the last one with 20 m legs, so the car arrives faster."""
+    track = load_track(f"hairpin:{spec}")
     store = ParamStore()
     store.set("general.driver", "wf5")
     result = FastStack(World(track, CFG, seed=0), CFG, store).run(2, track_name=track.name)
