@@ -8,7 +8,8 @@ hairpin tighter than the car's turning circle still has the room a careful drive
 the outer corners are ``radius`` + half the width round, the divider's end is square.
 The far end is the turn WF5 first failed on here: a U round a thin divider's round end,
 entered from a long leg.
-``--track hairpin:R[:W]`` loads one (docs/simulator.md#constructed-hairpins).
+``--track hairpin:R[:W[:DIVIDER[:LEG]]]`` loads one through ``carctl.sim.track.load_track``
+(docs/simulator.md#constructed-hairpins).
 """
 
 from __future__ import annotations
@@ -18,10 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from carctl.errors import UsageError
 from carctl.messages import FloatArray
-from carctl.sim.track import SAMPLE_SPACING, Track, TrackError, track_from_centerline
 
 PREFIX = "hairpin:"
+SAMPLE_SPACING = 0.05
+"""m between the centre line's points (the track resamples it on its own grid)."""
 DEFAULT_WIDTH = 2.2
 """m, the width of the f1tenth tracks, and of the untuned circuit whose hairpin WF5 hit."""
 
@@ -44,12 +47,12 @@ class HairpinSpec:
     def check(self, source: str) -> None:
         """Refuse a shape that cannot make a track, with the reason."""
         if not 0.5 <= self.width <= 4.0:
-            raise TrackError(source, "width", "must be within 0.5–4 m")
+            raise UsageError(source, "width", "must be within 0.5–4 m")
         if not 0.1 <= self.radius <= self.separation / 2.0:
             half = self.separation / 2.0
-            raise TrackError(source, "radius", f"must be within 0.1–{half:g} m at this width")
+            raise UsageError(source, "radius", f"must be within 0.1–{half:g} m at this width")
         if not 0.05 <= self.divider <= 5.0 or not 1.0 <= self.leg <= 100.0:
-            raise TrackError(source, "divider", "divider within 0.05–5 m, leg within 1–100 m")
+            raise UsageError(source, "divider", "divider within 0.05–5 m, leg within 1–100 m")
 
 
 def hairpin_centerline(spec: HairpinSpec) -> FloatArray:
@@ -95,25 +98,27 @@ class _Turtle:
         self.x, self.y = cx + abs(radius) * math.cos(phi), cy + abs(radius) * math.sin(phi)
 
 
-def hairpin_track(spec: HairpinSpec, source: str = "") -> Track:
-    """The track of ``spec`` (walls by offsetting, folds inside the tight corners cut out)."""
-    source = source or f"{PREFIX}{spec.radius:g}:{spec.width:g}"
-    spec.check(source)
-    center = hairpin_centerline(spec)
-    half = np.full(len(center), spec.width / 2.0)
-    name = f"hairpin-r{spec.radius:g}-w{spec.width:g}-d{spec.divider:g}-l{spec.leg:g}"
-    return track_from_centerline(center, half, half.copy(), name, source)
+def hairpin_widths(spec: HairpinSpec, n: int) -> tuple[FloatArray, FloatArray]:
+    """Half the width to each side of each of ``n`` centre-line points."""
+    half = np.full(n, spec.width / 2.0)
+    return half, half.copy()
+
+
+def hairpin_name(spec: HairpinSpec) -> str:
+    return f"hairpin-r{spec.radius:g}-w{spec.width:g}-d{spec.divider:g}-l{spec.leg:g}"
 
 
 def parse_hairpin(text: str) -> HairpinSpec:
     """``hairpin:R[:W[:DIVIDER[:LEG]]]`` (centre radius, width, divider, leg length, m)."""
     fields = text.removeprefix(PREFIX).split(":")
     if not 1 <= len(fields) <= 4:
-        raise TrackError(text, "", "expected hairpin:RADIUS[:WIDTH[:DIVIDER[:LEG]]] (m)")
+        raise UsageError(text, "", "expected hairpin:RADIUS[:WIDTH[:DIVIDER[:LEG]]] (m)")
     try:
         values = [float(f) for f in fields]
     except ValueError:
-        raise TrackError(text, "", "radius, width, divider and leg must be numbers (m)") from None
+        raise UsageError(text, "", "radius, width, divider and leg must be numbers (m)") from None
     if not all(math.isfinite(v) for v in values):
-        raise TrackError(text, "", "radius, width, divider and leg must be finite")
-    return HairpinSpec(*values)
+        raise UsageError(text, "", "radius, width, divider and leg must be finite")
+    spec = HairpinSpec(*values)
+    spec.check(text)
+    return spec

@@ -20,6 +20,7 @@ import numpy as np
 from carctl.errors import UsageError
 from carctl.messages import FloatArray
 from carctl.sim import geometry as geo
+from carctl.sim import hairpin
 from carctl.sim.collision import ClearanceField, SegmentGrid
 
 BUILTIN_TRACKS = {"seed": "seed-racetrack.json", "seed-racetrack": "seed-racetrack.json"}
@@ -293,13 +294,22 @@ def track_from_centerline(
     )
 
 
+def hairpin_track(text: str) -> Track:
+    """A constructed hairpin track (``hairpin:R[:W[:DIVIDER[:LEG]]]``, carctl/sim/hairpin.py)."""
+    try:
+        spec = hairpin.parse_hairpin(text)
+    except UsageError as exc:
+        raise TrackError(exc.source, exc.key, exc.reason) from None
+    center = hairpin.hairpin_centerline(spec)
+    left, right = hairpin.hairpin_widths(spec, len(center))
+    return track_from_centerline(center, left, right, hairpin.hairpin_name(spec), text)
+
+
 def load_track(spec: str | Path | None) -> Track:
     """Load a built-in track by name, a constructed hairpin (``hairpin:R[:W]``), or a
     ``.json`` wall file / ``.csv`` centerline file."""
-    if isinstance(spec, str) and spec.startswith("hairpin:"):
-        from carctl.sim.hairpin import hairpin_track, parse_hairpin  # it builds on this module
-
-        return hairpin_track(parse_hairpin(spec), spec)
+    if isinstance(spec, str) and spec.startswith(hairpin.PREFIX):
+        return hairpin_track(spec)
     if spec is None or str(spec) in BUILTIN_TRACKS:
         fname = BUILTIN_TRACKS[str(spec) if spec is not None else "seed"]
         text = resources.files("carctl.sim").joinpath("data", fname).read_text("utf-8")

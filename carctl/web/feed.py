@@ -19,7 +19,13 @@ from carctl.telemetry import TelemetryFrame
 from carctl.telemetry.stats import TelemetryStats
 from carctl.web.car_view import CarView
 from carctl.web.hub import HudHub
-from carctl.web.raceview import RacePlanSource, race_cells, race_debug
+from carctl.web.raceview import (
+    RacelineLike,
+    RaceMapLike,
+    RacePlanSource,
+    race_cells,
+    race_debug,
+)
 
 MAX_EVENTS_PER_TURN = 20
 
@@ -54,6 +60,9 @@ class EventRelay:
         return len(fresh)
 
 
+Plan = tuple[RaceMapLike | None, RacelineLike | None]
+
+
 class RaceRelay:
     """The race view's share of a feed turn: the pose cells into the row, the map and
     raceline when the race driver has new ones (compared by identity, O(1)), the lap table.
@@ -63,17 +72,18 @@ class RaceRelay:
 
     def __init__(self, hub: HudHub, car: CarView) -> None:
         self.hub, self.car = hub, car
-        self.plan: tuple[object, object] = (None, None)
+        self.plan: Plan = (None, None)
 
     def relay(self, row: dict[str, Any], scan: Scan | None, request: DriveRequest | None) -> None:
         race = race_debug(request)
         row.update(race_cells(race))
         source = getattr(self.car, "driver", None)
+        plan: Plan = (None, None)
         if isinstance(source, RacePlanSource):
             plan = (source.race_map, source.raceline)
-            if plan[0] is not self.plan[0] or plan[1] is not self.plan[1]:
-                self.plan = plan
-                self.hub.publish_race_plan(*plan)
+        if plan[0] is not self.plan[0] or plan[1] is not self.plan[1]:
+            self.plan = plan  # a new map or line, or another driver: no map any more
+            self.hub.publish_race_plan(*plan)
         before = self.hub.race_laps.version
         if race:
             self.hub.race_laps.update(row, race, scan)

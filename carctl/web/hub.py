@@ -108,6 +108,12 @@ class LapBook:
         }
 
 
+def _race_map_json(plan: tuple[RaceMapLike | None, RacelineLike | None], version: int) -> str:
+    msg = race_map_message(*plan)
+    msg["seq"] = version
+    return dumps(msg)
+
+
 class HudHub:
     """The runtime-facing side of the HUD: newest telemetry, newest scan, safety events."""
 
@@ -136,6 +142,7 @@ class HudHub:
         self.events_version = 0
         self._race_plan: tuple[RaceMapLike | None, RacelineLike | None] = (None, None)
         self.race_map_version = 0
+        self._race_build: tuple[int, asyncio.Future[str]] | None = None
         self.race_laps = RaceLapTable()
 
     @property
@@ -180,17 +187,25 @@ class HudHub:
         """The lap table changed (the feed updated ``race_laps``)."""
         self._notify()
 
-    def race_map_text(self) -> str | None:
-        """The map and raceline as JSON, built once per change; None before any."""
-        if self.race_map_version == 0:
+    async def race_map_text(self) -> str | None:
+        """The map and raceline as JSON, None before any. Built once per change in a worker
+        thread (about 10 ms for the seed track's map: not on the loop), shared by every
+        client that asks while it is built."""
+        version = self.race_map_version
+        if version == 0:
             return None
-
-        def build() -> dict[str, Any]:
-            msg = race_map_message(*self._race_plan)
-            msg["seq"] = self.race_map_version
-            return msg
-
-        return self._cached("racemap", self.race_map_version, build)
+        hit = self._text_cache.get("racemap")
+        if hit is not None and hit[0] == version:
+            return hit[1]
+        build = self._race_build
+        if build is None or build[0] != version:
+            plan = self._race_plan
+            task = asyncio.ensure_future(asyncio.to_thread(_race_map_json, plan, version))
+            self._race_build = build = (version, task)
+        text = await asyncio.shield(build[1])
+        if self._text_cache.get("racemap", (-1, ""))[0] < version:
+            self._text_cache["racemap"] = (version, text)
+        return text
 
     def race_laps_text(self) -> str:
         return self._cached("racelaps", self.race_laps.version, self.race_laps.message) or "{}"

@@ -139,7 +139,7 @@ class _Sender:
         and the lap table when it changes (docs/hud.md#race-view)."""
         hub = self.hub
         if hub.race_map_version != self.sent_map and now >= self.next_map:
-            text = hub.race_map_text()
+            text = await hub.race_map_text()
             self.sent_map = hub.race_map_version
             self.next_map = now + RACE_MAP_INTERVAL
             if text is not None:
