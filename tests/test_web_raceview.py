@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -247,6 +248,9 @@ async def test_the_race_view_draws_and_the_lap_table_fills_during_a_race(tmp_pat
                 assert racing[2] == "best" or racing[2].startswith("+")
                 assert 0.0 <= float(racing[5]) <= float(racing[4]) < 50.0  # cm off the line
                 assert all(float(r[3]) > 0.1 for r in table)  # min wall distance, clean laps
+                shot = os.environ.get("CARCTL_RACEVIEW_SHOT")  # docs/hud-raceview-phone.png
+                if shot:
+                    await section.screenshot(path=shot)
         finally:
             stop.set()
             feeder.cancel()
