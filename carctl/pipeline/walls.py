@@ -41,6 +41,12 @@ class Walls:
     right_y: FloatArray
 
 
+FAR_SIDE_GAP = 1.5
+"""m: the rules below judge only gaps wider than this. Past a divider's end the gap to
+the other leg's wall is 2 m and more; the one between a box and the wall behind it is
+narrower, and the obstacle scenes (their recorded crashes, the recovery's three tries)
+keep the split they had."""
+
 WRONG_SIDE_ANGLE = math.radians(40.0)
 """Bearing beyond which an edge's near end lies on the other wall's side: the right wall's
 corner more than 40° to the left of the heading (a car heading into the right wall), or
@@ -63,7 +69,10 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     half = math.radians(detection_range_deg) / 2.0
     gaps = np.hypot(np.diff(points.x), np.diff(points.y))
     inside = (np.abs(points.angles[:-1]) <= half) & (np.abs(points.angles[1:]) <= half)
-    ahead = (points.x[:-1] > MIN_EDGE_AHEAD) | (points.x[1:] > MIN_EDGE_AHEAD)
+    # A gap this wide opens onto another part of the track (the other leg past a divider's
+    # end), not onto a wall just behind a box: only such a gap is judged by the two rules.
+    open_gap = gaps > FAR_SIDE_GAP
+    ahead = (points.x[:-1] > MIN_EDGE_AHEAD) | (points.x[1:] > MIN_EDGE_AHEAD) | ~open_gap
     # The near end of an edge between the walls is a corner of the wall on its own side:
     # of the right wall when it comes first in the sweep, of the left one when it comes
     # last. A near end first in the sweep but well off to the car's left is the left
@@ -73,7 +82,7 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     a_near = np.where(near_first, points.angles[:-1], points.angles[1:])
     r_near = np.minimum(points.ranges[:-1], points.ranges[1:])
     wrong = np.where(near_first, a_near > WRONG_SIDE_ANGLE, a_near < -WRONG_SIDE_ANGLE)
-    own_side = ~(wrong & (r_near < WRONG_SIDE_RANGE))
+    own_side = ~(wrong & (r_near < WRONG_SIDE_RANGE) & open_gap)
     candidate = inside & ahead & own_side & (gaps <= MAX_TRACK_GAP)
     if not candidate.any():
         return _one_side(points)
