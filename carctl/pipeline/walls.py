@@ -24,6 +24,12 @@ MAX_TRACK_GAP = 6.0
 MIN_EDGE = 0.2
 """How far (m) a gap must exceed its neighbours to count as an edge between walls."""
 
+MIN_EDGE_AHEAD = 0.25
+"""m ahead of the LiDAR at least one end of a candidate edge must lie. An edge beside or
+behind the car is the far side of a divider's end seen round it, just after a U round a
+thin divider (``hairpin:R`` tracks): split there, the divider joined the right wall and
+the far leg's wall behind became the left one, and WF5 steered into the divider."""
+
 
 @dataclass(frozen=True)
 class Walls:
@@ -33,6 +39,23 @@ class Walls:
     left_y: FloatArray
     right_x: FloatArray
     right_y: FloatArray
+
+
+FAR_SIDE_GAP = 1.5
+"""m: the rules below judge only gaps wider than this. Past a divider's end the gap to
+the other leg's wall is 2 m and more; the one between a box and the wall behind it is
+narrower, and the obstacle scenes (their recorded crashes, the recovery's three tries)
+keep the split they had."""
+
+WRONG_SIDE_ANGLE = math.radians(40.0)
+"""Bearing beyond which an edge's near end lies on the other wall's side: the right wall's
+corner more than 40° to the left of the heading (a car heading into the right wall), or
+mirrored. Just past a divider's end it is 47–83°; a 0.3 m margin across the axis instead
+cut chicanes wrongly (Budapest crashed)."""
+
+WRONG_SIDE_RANGE = 2.5
+"""m: only a near end this close counts as on the wrong side (past a divider's end it is
+1.2–1.4 m away); farther corners at such bearings are seen across a bend and split well."""
 
 
 def split_index(points: Points, detection_range_deg: float) -> int:
@@ -46,7 +69,21 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     half = math.radians(detection_range_deg) / 2.0
     gaps = np.hypot(np.diff(points.x), np.diff(points.y))
     inside = (np.abs(points.angles[:-1]) <= half) & (np.abs(points.angles[1:]) <= half)
-    candidate = inside & (gaps <= MAX_TRACK_GAP)
+    # A gap this wide opens onto another part of the track (the other leg past a divider's
+    # end), not onto a wall just behind a box: only such a gap is judged by the two rules.
+    open_gap = gaps > FAR_SIDE_GAP
+    ahead = (points.x[:-1] > MIN_EDGE_AHEAD) | (points.x[1:] > MIN_EDGE_AHEAD) | ~open_gap
+    # The near end of an edge between the walls is a corner of the wall on its own side:
+    # of the right wall when it comes first in the sweep, of the left one when it comes
+    # last. A near end first in the sweep but well off to the car's left is the left
+    # wall's end hiding what lies beyond it (a divider's end, the other leg behind it),
+    # and mirrored.
+    near_first = points.ranges[:-1] < points.ranges[1:]
+    a_near = np.where(near_first, points.angles[:-1], points.angles[1:])
+    r_near = np.minimum(points.ranges[:-1], points.ranges[1:])
+    wrong = np.where(near_first, a_near > WRONG_SIDE_ANGLE, a_near < -WRONG_SIDE_ANGLE)
+    own_side = ~(wrong & (r_near < WRONG_SIDE_RANGE) & open_gap)
+    candidate = inside & ahead & own_side & (gaps <= MAX_TRACK_GAP)
     if not candidate.any():
         return _one_side(points)
     neighbour = np.zeros_like(gaps)

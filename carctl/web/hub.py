@@ -23,6 +23,12 @@ from typing import Any
 
 from carctl.messages import DriveRequest, Scan
 from carctl.safety.events import SafetyEvent
+from carctl.web.raceview import (
+    RaceLapTable,
+    RacelineLike,
+    RaceMapLike,
+    race_map_message,
+)
 from carctl.web.scanview import scan_frame
 
 
@@ -102,6 +108,12 @@ class LapBook:
         }
 
 
+def _race_map_json(plan: tuple[RaceMapLike | None, RacelineLike | None], version: int) -> str:
+    msg = race_map_message(*plan)
+    msg["seq"] = version
+    return dumps(msg)
+
+
 class HudHub:
     """The runtime-facing side of the HUD: newest telemetry, newest scan, safety events."""
 
@@ -128,6 +140,10 @@ class HudHub:
         self.laps = LapBook()
         self.events: deque[dict[str, Any]] = deque(maxlen=max_events)
         self.events_version = 0
+        self._race_plan: tuple[RaceMapLike | None, RacelineLike | None] = (None, None)
+        self.race_map_version = 0
+        self._race_build: tuple[int, asyncio.Future[str]] | None = None
+        self.race_laps = RaceLapTable()
 
     @property
     def version(self) -> int:
@@ -160,6 +176,39 @@ class HudHub:
         self.scan_version += 1
         self.counters.scans_published += 1
         self._notify()
+
+    def publish_race_plan(self, race_map: RaceMapLike | None, line: RacelineLike | None) -> None:
+        """A new race map or raceline (references): thinned and serialised only when sent."""
+        self._race_plan = (race_map, line)
+        self.race_map_version += 1
+        self._notify()
+
+    def publish_race_laps(self) -> None:
+        """The lap table changed (the feed updated ``race_laps``)."""
+        self._notify()
+
+    async def race_map_text(self) -> str | None:
+        """The map and raceline as JSON, None before any. Built once per change in a worker
+        thread (about 10 ms for the seed track's map: not on the loop), shared by every
+        client that asks while it is built."""
+        version = self.race_map_version
+        if version == 0:
+            return None
+        hit = self._text_cache.get("racemap")
+        if hit is not None and hit[0] == version:
+            return hit[1]
+        build = self._race_build
+        if build is None or build[0] != version:
+            plan = self._race_plan
+            task = asyncio.ensure_future(asyncio.to_thread(_race_map_json, plan, version))
+            self._race_build = build = (version, task)
+        text = await asyncio.shield(build[1])
+        if self._text_cache.get("racemap", (-1, ""))[0] < version:
+            self._text_cache["racemap"] = (version, text)
+        return text
+
+    def race_laps_text(self) -> str:
+        return self._cached("racelaps", self.race_laps.version, self.race_laps.message) or "{}"
 
     def publish_event(self, event: SafetyEvent, time: float | None = None) -> None:
         """A safety event (a fault, an emergency stop, ...); ``time`` is where it falls on
