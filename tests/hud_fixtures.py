@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from aiohttp.test_utils import TestClient, TestServer
 
-from carctl.messages import DriveRequest, Scan
+from carctl.messages import DriveRequest, Scan, SpeedLimit
 from carctl.params import ParamStore
 from carctl.web import HudHub, create_app
 from carctl.web.auth import OriginRule, Tokens
@@ -144,7 +144,7 @@ def fake_scan(stamp: float) -> tuple[Scan, DriveRequest]:
         "limited_by": "max_speed",
         "speed_terms": {"ignored": 1.0},
     }
-    return scan, DriveRequest(2.0, 0.1, stamp, 4.0, "max_speed", debug)
+    return scan, DriveRequest(2.0, 0.1, stamp, 4.0, SpeedLimit.MAX_SPEED, debug)
 
 
 async def publish_forever(hub: HudHub, hz: float = 50.0) -> None:

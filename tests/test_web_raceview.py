@@ -194,6 +194,12 @@ class FastCar:
     def release_deadman(self, client: str) -> None:
         return None
 
+    def grip(self) -> Mapping[str, float | bool | None]:
+        r = self.stack.core.grip_reading
+        if r is None:
+            return {"estimate": None, "used": None, "adapting": False}
+        return {"estimate": r.estimate, "used": r.used, "adapting": r.adapting}
+
 
 async def drive(session: Any, stop: asyncio.Event) -> None:
     """Step the fast simulator, yielding to the loop every simulated 20 ms."""
