@@ -52,6 +52,20 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
     p.add_argument("--map", default=None, help="race driver on a saved map (name or file)")
+    p.add_argument(
+        "--opponents",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="another car on the track, DRIVER[:NAME=VALUE,...] (live parameters, gap=M, "
+        "name=N); repeat for more",
+    )
+    p.add_argument(
+        "--start-gap",
+        type=float,
+        default=5.0,
+        help="m between cars on the grid (opponent k starts k gaps ahead unless gap= says)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from carctl.sim.track import load_track
     from carctl.sim.world import World
     from carctl.stack.fast import FastOptions, FastStack
+    from carctl.stack.field import FieldStack, parse_opponent, plan_grid
 
     configure_logging(args.log_level or "warning")
     config = load_config(args.config)
@@ -88,6 +103,19 @@ def run(args: argparse.Namespace) -> int:
 
         store.set("general.driver", "race", "--map")
         driver = loaded_driver(args.map, config)
+    opponents = [parse_opponent(text) for text in args.opponents]
+    if args.headless and not args.protocol and opponents:
+        plan = plan_grid(opponents, args.start_gap, track, config.car.length)
+        options = FastOptions(telemetry=args.telemetry, record=args.record)
+        field = FieldStack(
+            track, config, store, plan, obstacles=obstacles, mu=mu, seed=args.seed,
+            driver=driver, options=options,
+        )  # fmt: skip
+        result = field.run(
+            laps, track_name=track.name, on_lap=lambda line: print(line, file=out, flush=True)
+        )
+        report(result, args.json, out)
+        return 0
     if args.headless and not args.protocol:
         options = FastOptions(telemetry=args.telemetry, record=args.record)
         stack = FastStack(world, config, store, driver=driver, options=options)

@@ -129,9 +129,21 @@ class RayCaster:
 
     def cast(self, x: float, y: float, yaw: float) -> FloatArray:
         """Exact ranges (no noise) from a sensor at (x, y) facing ``yaw``; ``inf`` = no hit."""
+        return self._cast(self._candidates(x, y), x, y, yaw)
+
+    def cast_moving(self, segments: FloatArray, x: float, y: float, yaw: float) -> FloatArray:
+        """Ranges against a few segments that move (other cars' bodies), without the cell
+        index: they change every scan, and there are only four per car."""
+        seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        p1, p2 = seg[:, :2], seg[:, 2:]
+        mid = 0.5 * (p1 + p2)
+        half = 0.5 * np.hypot(*(p2 - p1).T)
+        cand = _Candidates(np.vstack((p1, p2)), mid[:, 0].copy(), mid[:, 1].copy(), half)
+        return self._cast(cand, x, y, yaw)
+
+    def _cast(self, cand: _Candidates, x: float, y: float, yaw: float) -> FloatArray:
         g = self.geometry
         ranges = np.full(self._n, np.inf)
-        cand = self._candidates(x, y)
         # Cull the candidates that cannot come within range from here.
         reach = np.hypot(cand.mid_x - x, cand.mid_y - y) - cand.half
         near = reach < g.range_max

@@ -41,7 +41,8 @@ def lap_line(event: LapEvent, laps: list[float]) -> str:
 @dataclass
 class RunResult:
     """The headless contract's JSON, plus why the run ended and the supervisor's trips
-    (``safety_trips``: their count and the first few with time, position and reason)."""
+    (``safety_trips``: their count and the first few with time, position and reason), and
+    with other cars on the track the field's figures (``field`` in the JSON)."""
 
     track: str
     driver: str
@@ -54,11 +55,17 @@ class RunResult:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     ended: str = ""
-    crash: dict[str, float] | None = None
+    crash: dict[str, Any] | None = None
     safety_trips: dict[str, Any] = field(default_factory=lambda: {"count": 0, "first": []})
+    # With other cars on the track (``--opponents``): the field's figures, see
+    # :meth:`carctl.sim.field.Scoreboard.to_json`; a car alone has no such key.
+    field_figures: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
+        figures = out.pop("field_figures")
+        if figures is not None:
+            out["field"] = figures
         for key in ("distance_m", "v_max", "v_avg", "sim_time_s", "wall_time_s"):
             out[key] = round(out[key], 3)
         out["laps"] = [round(x, 3) for x in self.laps]
@@ -138,7 +145,7 @@ class Referee:
             sim_time_s=world.time,
             wall_time_s=time.perf_counter() - self._wall0,
             ended=self.ended,
-            crash=None if crash is None else {k: round(v, 3) for k, v in asdict(crash).items()},
+            crash=None if crash is None else crash.to_json(),
         )
 
 

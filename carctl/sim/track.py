@@ -112,8 +112,15 @@ class Track:
         return self.centerline[i], self.tangents[i].copy()
 
     def start_pose(self) -> Pose:
-        p, t = self.point_at(-START_BEFORE_LINE)
-        return Pose(float(p[0]), float(p[1]), math.atan2(float(t[1]), float(t[0])))
+        return self.pose_at(-START_BEFORE_LINE)
+
+    def pose_at(self, s: float, lateral: float = 0.0) -> Pose:
+        """The pose ``lateral`` m left of the centre line at arc length ``s``, facing along
+        it (a car on the grid: the start pose, or ahead of it)."""
+        p, t = self.point_at(s)
+        x = float(p[0]) - lateral * float(t[1])
+        y = float(p[1]) + lateral * float(t[0])
+        return Pose(x, y, math.atan2(float(t[1]), float(t[0])))
 
     def gates(self, n_checkpoints: int = N_CHECKPOINTS) -> list[Gate]:
         """Start/finish line (index 0) then ``n_checkpoints`` checkpoints in driving order."""

@@ -1,13 +1,17 @@
-"""The simulated world: one car on one track with static obstacles.
+"""The simulated world of one car: its track, static obstacles, vehicle, LiDAR and referee.
 
 It owns the vehicle, the LiDAR and the referee (collisions, laps). Time moves only through
-``advance``, so the same world runs stepped in fast mode and paced in real time.
+``advance``, so the same world runs stepped in fast mode and paced in real time. Several
+cars on one track are several worlds joined by :class:`carctl.sim.field.Field`, which
+shows each car's LiDAR the others' bodies and finds their contacts.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -24,13 +28,41 @@ from carctl.sim.vehicle import Vehicle, VehicleState
 
 @dataclass(frozen=True)
 class Crash:
+    """Where and how fast a car was when it touched something. A contact with another car
+    names it (``other``), says whether this car was the one that ran into it
+    (``striker``) and the speed at which the two closed in on each other."""
+
     time: float
     x: float
     y: float
     speed: float
+    other: str = ""
+    striker: bool = False
+    closing_speed: float = 0.0
 
     def describe(self) -> str:
-        return f"crash at t={self.time:.2f} s, x={self.x:.2f} y={self.y:.2f}, {self.speed:.2f} m/s"
+        text = f"crash at t={self.time:.2f} s, x={self.x:.2f} y={self.y:.2f}, {self.speed:.2f} m/s"
+        if self.other:
+            verb = "ran into" if self.striker else "was hit by"
+            text += f"; {verb} {self.other}, closing at {self.closing_speed:.2f} m/s"
+        return text
+
+    def to_json(self) -> dict[str, Any]:
+        """Time, position and speed; for a contact also the other car, who struck and the
+        closing speed (a crash into a wall keeps the four keys it always had)."""
+        out: dict[str, Any] = {
+            "time": round(self.time, 3),
+            "x": round(self.x, 3),
+            "y": round(self.y, 3),
+            "speed": round(self.speed, 3),
+        }
+        if self.other:
+            out.update(
+                other=self.other,
+                striker=self.striker,
+                closing_speed=round(self.closing_speed, 3),
+            )
+        return out
 
 
 def world_segments(track: Track, obstacles: list[Box]) -> FloatArray:
@@ -87,9 +119,19 @@ class World:
         self.distance = 0.0
         self.crash: Crash | None = None
         self.v_max = 0.0
+        # The bodies of the other cars on the track (segments, four per car) at the time
+        # asked; set by a :class:`carctl.sim.field.Field`, None for a car alone.
+        self.others: Callable[[], FloatArray] | None = None
         pose = track.start_pose()
         self.vehicle.reset(pose.x, pose.y, pose.yaw)
         self.timer.update(pose.x, pose.y, 0.0)
+
+    def place(self, x: float, y: float, yaw: float) -> None:
+        """Start the car at rest at another pose (a car placed ahead on the grid): its lap
+        timer starts there too."""
+        self.vehicle.reset(x, y, yaw)
+        self.timer = LapTimer(self.track.gates())
+        self.timer.update(x, y, self.time)
 
     @property
     def state(self) -> VehicleState:
@@ -133,7 +175,12 @@ class World:
         lost ones), all drawn from the world's generator."""
         pose = self.lidar_pose()
         x, y, yaw = pose
-        ranges = self.noise.apply(self.lidar.cast(x, y, yaw), self.lidar.geometry)
+        exact = self.lidar.cast(x, y, yaw)
+        if self.others is not None:
+            bodies = self.others()
+            if len(bodies):
+                exact = np.minimum(exact, self.lidar.cast_moving(bodies, x, y, yaw))
+        ranges = self.noise.apply(exact, self.lidar.geometry)
         c = self.clutter
         if c.spurious > 0.0 or c.dropout > 0.0 or c.reflective:
             ranges = c.apply(ranges, self._beam_angles, pose)
