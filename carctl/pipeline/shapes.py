@@ -30,6 +30,8 @@ class SegmentConfig:
     min_points: int = 3
     max_extent: float = 0.9  # m: longer runs are walls
     max_range: float = 12.0  # m: farther objects are too sparse to fit
+    lone_gap: float = 0.08  # m: an end return farther than this from its neighbour …
+    lone_ratio: float = 2.5  # … and than this many times the run's median spacing is dropped
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,25 @@ def complete_box(
     return Detection(float(c[0]), float(c[1]), yaw, l_out, w_out, det.points)
 
 
+def trim_lone_ends(
+    x: FloatArray, y: FloatArray, cfg: SegmentConfig
+) -> tuple[FloatArray, FloatArray]:
+    """The run without a return at either end that lies far from its neighbour: a side
+    face seen at a grazing angle gives one such return, and a rectangle fitted through it
+    turns a box's back into an L, its centre jumping by half the box from scan to scan."""
+    n = x.shape[0]
+    if n <= cfg.min_points:
+        return x, y
+    gaps = np.hypot(np.diff(x), np.diff(y))
+    lone = max(cfg.lone_gap, cfg.lone_ratio * float(np.median(gaps)))
+    a, b = 0, n
+    if gaps[0] > lone:
+        a = 1
+    if gaps[-1] > lone and b - a > cfg.min_points:
+        b = n - 1
+    return x[a:b], y[a:b]
+
+
 def detect_objects(scan: Scan, cfg: SegmentConfig, mount_x: float = 0.0) -> list[Detection]:
     """Every object of the scan as a fitted rectangle in the car frame (LiDAR at
     ``mount_x`` ahead of the centre of mass)."""
@@ -147,6 +168,7 @@ def detect_objects(scan: Scan, cfg: SegmentConfig, mount_x: float = 0.0) -> list
     for a, b in segments(scan, cfg):
         x = r[a:b] * np.cos(ang[a:b]) + mount_x
         y = r[a:b] * np.sin(ang[a:b])
+        x, y = trim_lone_ends(x, y, cfg)
         if math.hypot(float(x[-1] - x[0]), float(y[-1] - y[0])) > cfg.max_extent:
             continue
         cx, cy, yaw, length, width = fit_rectangle(x, y)

@@ -1,18 +1,26 @@
-"""Tracking moving objects: a constant-velocity Kalman filter per object, in a fixed frame.
+"""Tracking moving objects: a Kalman filter per object, in a fixed frame.
 
 Each scan's detections (car frame) are moved into the frame the ego pose is given in
-(the map's, or integrated odometry's), associated with the tracks by Mahalanobis
+(the map's, or the car's own motion's), associated with the tracks by Mahalanobis
 distance under a χ² gate (optimal assignment, scipy's ``linear_sum_assignment``), and
 each track is updated; unmatched detections start tentative tracks that are confirmed
 after a few hits, and tracks unseen for a while are dropped. A track's speed over the
 ground tells a moving car from a static box (with hysteresis, so a box never flickers
 into motion on one noisy fit).
+
+The motion model is constant velocity (white-noise acceleration) or constant
+acceleration (white-noise jerk, the default): a racing car brakes at 8 m/s² and turns at
+as much sideways, and a constant-velocity filter lags a second behind either. Both axes
+follow the same model with the same noise and see the same measurement noise, so their
+covariances stay equal: one k × k covariance per track serves x and y, and all tracks are
+predicted and corrected in a few array operations.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -22,6 +30,11 @@ from carctl.pipeline.shapes import Detection
 
 GATE_CHI2_99 = 9.21  # χ² with 2 degrees of freedom, 99 %
 UNASSIGNED = 1e9
+
+
+class MotionModel(Enum):
+    VELOCITY = "constant velocity"
+    ACCELERATION = "constant acceleration"
 
 
 @dataclass(frozen=True)
@@ -44,10 +57,15 @@ class Pose2:
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    accel_std: float = 4.0  # m/s² of unmodelled acceleration (white-noise CV model)
+    model: MotionModel = MotionModel.ACCELERATION
+    accel_std: float = 4.0  # m/s²: the constant-velocity model's white-noise acceleration
+    jerk_std: float = 10.0  # m/s³: the constant-acceleration model's white-noise jerk
+    accel_time: float = 0.3  # s: … whose acceleration fades with this time constant
     meas_std: float = 0.05  # m of a rectangle centre's noise
     initial_speed_std: float = 4.0  # m/s: a new track's velocity is unknown
+    initial_accel_std: float = 6.0  # m/s²: … and so is its acceleration
     gate: float = GATE_CHI2_99
+    gate_floor: float = 0.3  # m: a detection this near a track's prediction is always in its gate
     confirm_hits: int = 3
     drop_after: float = 0.4  # s unseen
     moving_above: float = 0.5  # m/s: a track starts moving
@@ -55,38 +73,33 @@ class TrackerConfig:
     extent_gain: float = 0.2  # share of a new fit taken into the extent
     max_tracks: int = 24
 
+    @property
+    def order(self) -> int:
+        """States per axis: position, velocity (and acceleration)."""
+        return 3 if self.model is MotionModel.ACCELERATION else 2
+
 
 @dataclass
 class Track:
-    """One object: state (x, y, vx, vy) in the tracking frame with its covariance."""
+    """One object in the tracking frame: position, velocity and acceleration over the
+    ground (the last 0 with the constant-velocity model), its rectangle and its record."""
 
     id: int
-    state: FloatArray
-    cov: FloatArray
     born: float
     seen: float
     length: float
     width: float
     yaw: float
+    x: float = 0.0
+    y: float = 0.0
+    vx: float = 0.0
+    vy: float = 0.0
+    ax: float = 0.0
+    ay: float = 0.0
+    position_std: float = 0.0  # m, one axis
     hits: int = 1
     confirmed: bool = False
     moving: bool = False
-
-    @property
-    def x(self) -> float:
-        return float(self.state[0])
-
-    @property
-    def y(self) -> float:
-        return float(self.state[1])
-
-    @property
-    def vx(self) -> float:
-        return float(self.state[2])
-
-    @property
-    def vy(self) -> float:
-        return float(self.state[3])
 
     @property
     def speed(self) -> float:
@@ -98,12 +111,45 @@ class Track:
         return math.atan2(self.vy, self.vx) if self.moving else None
 
     def at(self, t: float) -> tuple[float, float]:
-        """Where the track predicts the object at time ``t`` (constant velocity)."""
+        """Where the track predicts the object at time ``t`` at its present velocity (its
+        acceleration is left out: extrapolated over a second it would reverse a braking
+        car)."""
         dt = t - self.seen
         return self.x + self.vx * dt, self.y + self.vy * dt
 
 
-_H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+def transition(order: int, dt: float, accel_time: float = math.inf) -> FloatArray:
+    """One axis's state (position, velocity, acceleration) carried ``dt`` ahead. The
+    acceleration fades with ``accel_time`` (Singer's model): a car brakes or turns for a
+    while, not for ever, so a track coasting through an occlusion ends up at constant
+    velocity instead of reversing."""
+    f = np.eye(order)
+    f[0, 1] = dt
+    if order == 3:
+        if math.isfinite(accel_time):
+            a = 1.0 / accel_time
+            e = math.exp(-a * dt)
+            f[0, 2] = (a * dt - 1.0 + e) / (a * a)
+            f[1, 2] = (1.0 - e) / a
+            f[2, 2] = e
+        else:
+            f[0, 2] = dt * dt / 2.0
+            f[1, 2] = dt
+    return f
+
+
+def process_noise(cfg: TrackerConfig, dt: float) -> FloatArray:
+    if cfg.order == 3:
+        q = cfg.jerk_std**2
+        return q * np.array(
+            [
+                [dt**5 / 20.0, dt**4 / 8.0, dt**3 / 6.0],
+                [dt**4 / 8.0, dt**3 / 3.0, dt**2 / 2.0],
+                [dt**3 / 6.0, dt**2 / 2.0, dt],
+            ]
+        )
+    q = cfg.accel_std**2
+    return q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]])
 
 
 class Tracker:
@@ -111,70 +157,86 @@ class Tracker:
 
     def __init__(self, cfg: TrackerConfig | None = None) -> None:
         self.cfg = cfg or TrackerConfig()
+        k = self.cfg.order
         self.tracks: list[Track] = []
         self.time: float | None = None
         self._next_id = 1
+        self._sx = np.zeros((0, k))  # per track: x, vx (, ax)
+        self._sy = np.zeros((0, k))  # per track: y, vy (, ay)
+        self._cov = np.zeros((0, k, k))  # per track, shared by both axes
 
     def reset(self) -> None:
         self.tracks.clear()
         self.time = None
+        k = self.cfg.order
+        self._sx, self._sy, self._cov = np.zeros((0, k)), np.zeros((0, k)), np.zeros((0, k, k))
 
     @property
     def confirmed(self) -> list[Track]:
         return [t for t in self.tracks if t.confirmed]
 
     def _predict(self, dt: float) -> None:
-        if dt <= 0.0:
+        if dt <= 0.0 or not self.tracks:
             return
-        f = np.eye(4)
-        f[0, 2] = f[1, 3] = dt
-        q = self.cfg.accel_std**2
-        g = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]) * q
-        qm = np.zeros((4, 4))
-        qm[np.ix_([0, 2], [0, 2])] = g
-        qm[np.ix_([1, 3], [1, 3])] = g
-        for t in self.tracks:
-            t.state = f @ t.state
-            t.cov = f @ t.cov @ f.T + qm
+        f = transition(self.cfg.order, dt, self.cfg.accel_time)
+        self._sx = self._sx @ f.T
+        self._sy = self._sy @ f.T
+        self._cov = f @ self._cov @ f.T + process_noise(self.cfg, dt)
 
     def _costs(self, z: FloatArray) -> FloatArray:
-        r = np.eye(2) * self.cfg.meas_std**2
-        costs = np.full((len(self.tracks), len(z)), UNASSIGNED)
-        for i, t in enumerate(self.tracks):
-            s_inv = np.linalg.inv(_H @ t.cov @ _H.T + r)
-            d = z - t.state[:2]
-            m = np.einsum("ni,ij,nj->n", d, s_inv, d)
-            costs[i] = np.where(m <= self.cfg.gate, m, UNASSIGNED)
-        return costs
+        """Squared Mahalanobis distance of every detection from every track (the
+        innovation's covariance is s·I, the same s for both axes), UNASSIGNED beyond the
+        gate. A track that has converged to centimetres would gate out the next fit of a
+        rectangle whose visible faces changed; ``gate_floor`` keeps such a fit its own."""
+        cfg = self.cfg
+        s = np.maximum(self._cov[:, 0, 0] + cfg.meas_std**2, cfg.gate_floor**2 / cfg.gate)
+        dx = z[None, :, 0] - self._sx[:, :1]
+        dy = z[None, :, 1] - self._sy[:, :1]
+        m = (dx * dx + dy * dy) / s[:, None]
+        out: FloatArray = np.where(m <= cfg.gate, m, UNASSIGNED)
+        return out
 
-    def _correct(self, t: Track, det: Detection, z: FloatArray, now: float) -> None:
-        r = np.eye(2) * self.cfg.meas_std**2
-        s = _H @ t.cov @ _H.T + r
-        k = t.cov @ _H.T @ np.linalg.inv(s)
-        t.state = t.state + k @ (z - t.state[:2])
-        t.cov = (np.eye(4) - k @ _H) @ t.cov
-        g = self.cfg.extent_gain
-        t.length = max(det.length, (1 - g) * t.length + g * det.length)
-        t.width = max(det.width, (1 - g) * t.width + g * det.width)
-        t.yaw = det.yaw
-        t.seen = now
-        t.hits += 1
-        t.confirmed = t.confirmed or t.hits >= self.cfg.confirm_hits
+    def _correct(self, rows: list[int], z: FloatArray) -> None:
+        """The Kalman update of tracks ``rows`` with the measured positions ``z``."""
+        idx = np.asarray(rows, dtype=np.int64)
+        cov = self._cov[idx]
+        s = cov[:, 0, 0] + self.cfg.meas_std**2
+        gain = cov[:, :, 0] / s[:, None]  # (n, k)
+        self._sx[idx] += gain * (z[:, :1] - self._sx[idx, :1])
+        self._sy[idx] += gain * (z[:, 1:] - self._sy[idx, :1])
+        self._cov[idx] = cov - gain[:, :, None] * cov[:, None, 0, :]
+
+    def _refresh(self, t: Track, det: Detection | None, now: float) -> None:
+        cfg = self.cfg
+        if det is not None:
+            g = cfg.extent_gain
+            t.length = max(det.length, (1 - g) * t.length + g * det.length)
+            t.width = max(det.width, (1 - g) * t.width + g * det.width)
+            t.yaw = det.yaw
+            t.seen = now
+            t.hits += 1
+            t.confirmed = t.confirmed or t.hits >= cfg.confirm_hits
         speed = t.speed
-        if t.moving and speed < self.cfg.static_below:
+        if t.moving and speed < cfg.static_below:
             t.moving = False
-        elif not t.moving and speed > self.cfg.moving_above and t.confirmed:
+        elif not t.moving and speed > cfg.moving_above and t.confirmed:
             t.moving = True
 
     def _birth(self, det: Detection, z: FloatArray, now: float) -> None:
-        if len(self.tracks) >= self.cfg.max_tracks:
+        cfg = self.cfg
+        if len(self.tracks) >= cfg.max_tracks:
             return
-        cov = np.diag([self.cfg.meas_std**2] * 2 + [self.cfg.initial_speed_std**2] * 2).astype(
-            np.float64
-        )
-        state = np.array([z[0], z[1], 0.0, 0.0])
+        k = cfg.order
+        stds = [cfg.meas_std, cfg.initial_speed_std, cfg.initial_accel_std][:k]
+        start = np.zeros((1, k))
+        self._sx = np.vstack((self._sx, start))
+        self._sy = np.vstack((self._sy, start))
+        self._sx[-1, 0], self._sy[-1, 0] = z[0], z[1]
+        self._cov = np.concatenate((self._cov, np.diag(np.square(stds))[None]), axis=0)
         yaw = det.yaw  # already in the tracking frame
-        self.tracks.append(Track(self._next_id, state, cov, now, now, det.length, det.width, yaw))
+        track = Track(self._next_id, now, now, det.length, det.width, yaw, float(z[0]), float(z[1]))
+        track.position_std = cfg.meas_std
+        self.tracks.append(track)
         self._next_id += 1
 
     def update(self, detections: list[Detection], pose: Pose2, now: float) -> list[Track]:
@@ -183,28 +245,54 @@ class Tracker:
         if self.time is not None:
             self._predict(now - self.time)
         self.time = now
-        z = np.array([pose.to_world(d.x, d.y) for d in detections], dtype=np.float64)
-        z = z.reshape(-1, 2)
-        assigned: set[int] = set()
+        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+        world = [
+            Detection(
+                pose.x + c * d.x - s * d.y,
+                pose.y + s * d.x + c * d.y,
+                d.yaw + pose.yaw,
+                d.length,
+                d.width,
+                d.points,
+            )  # fmt: skip
+            for d in detections
+        ]
+        z = np.array([(d.x, d.y) for d in world], dtype=np.float64).reshape(-1, 2)
+        matched: dict[int, int] = {}
         if self.tracks and len(z):
             costs = self._costs(z)
             rows, cols = linear_sum_assignment(costs)
-            for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
-                if costs[i, j] < UNASSIGNED:
-                    det = detections[j]
-                    world_det = Detection(
-                        float(z[j, 0]), float(z[j, 1]), det.yaw + pose.yaw, det.length,
-                        det.width, det.points,
-                    )  # fmt: skip
-                    self._correct(self.tracks[i], world_det, z[j], now)
-                    assigned.add(j)
-        for j, det in enumerate(detections):
-            if j not in assigned:
-                world = Detection(
-                    float(z[j, 0]), float(z[j, 1]), det.yaw + pose.yaw, det.length,
-                    det.width, det.points,
-                )  # fmt: skip
-                self._birth(world, z[j], now)
-        drop = self.cfg.drop_after
-        self.tracks = [t for t in self.tracks if now - t.seen <= drop]
+            matched = {
+                int(i): int(j)
+                for i, j in zip(rows.tolist(), cols.tolist(), strict=True)
+                if costs[i, j] < UNASSIGNED
+            }
+            if matched:
+                self._correct(list(matched), z[list(matched.values())])
+        self._export()
+        for i, t in enumerate(self.tracks):
+            j = matched.get(i)
+            self._refresh(t, world[j] if j is not None else None, now)
+        taken = set(matched.values())
+        for j, det in enumerate(world):
+            if j not in taken:
+                self._birth(det, z[j], now)
+        self._drop(now)
         return self.confirmed
+
+    def _export(self) -> None:
+        """The filters' states into the tracks' fields."""
+        k = self.cfg.order
+        sx, sy = self._sx.tolist(), self._sy.tolist()
+        var = self._cov[:, 0, 0].tolist()
+        for t, ex, ey, v in zip(self.tracks, sx, sy, var, strict=True):
+            t.x, t.vx, t.y, t.vy = ex[0], ex[1], ey[0], ey[1]
+            t.ax, t.ay = (ex[2], ey[2]) if k == 3 else (0.0, 0.0)
+            t.position_std = math.sqrt(max(v, 0.0))
+
+    def _drop(self, now: float) -> None:
+        keep = [i for i, t in enumerate(self.tracks) if now - t.seen <= self.cfg.drop_after]
+        if len(keep) == len(self.tracks):
+            return
+        self.tracks = [self.tracks[i] for i in keep]
+        self._sx, self._sy, self._cov = self._sx[keep], self._sy[keep], self._cov[keep]
