@@ -19,7 +19,7 @@ predicted and corrected in a few array operations.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 
 import numpy as np
@@ -141,15 +141,17 @@ def transition(order: int, dt: float, accel_time: float = math.inf) -> FloatArra
 def process_noise(cfg: TrackerConfig, dt: float) -> FloatArray:
     if cfg.order == 3:
         q = cfg.jerk_std**2
-        return q * np.array(
+        out: FloatArray = q * np.array(
             [
                 [dt**5 / 20.0, dt**4 / 8.0, dt**3 / 6.0],
                 [dt**4 / 8.0, dt**3 / 3.0, dt**2 / 2.0],
                 [dt**3 / 6.0, dt**2 / 2.0, dt],
             ]
         )
+        return out
     q = cfg.accel_std**2
-    return q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]])
+    out = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]])
+    return out
 
 
 class Tracker:
@@ -247,14 +249,9 @@ class Tracker:
         self.time = now
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         world = [
-            Detection(
-                pose.x + c * d.x - s * d.y,
-                pose.y + s * d.x + c * d.y,
-                d.yaw + pose.yaw,
-                d.length,
-                d.width,
-                d.points,
-            )  # fmt: skip
+            replace(
+                d, x=pose.x + c * d.x - s * d.y, y=pose.y + s * d.x + c * d.y, yaw=d.yaw + pose.yaw
+            )
             for d in detections
         ]
         z = np.array([(d.x, d.y) for d in world], dtype=np.float64).reshape(-1, 2)
