@@ -150,8 +150,8 @@ def process_noise(cfg: TrackerConfig, dt: float) -> FloatArray:
         )
         return out
     q = cfg.accel_std**2
-    out = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]])
-    return out
+    white: FloatArray = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]])
+    return white
 
 
 class Tracker:
