@@ -497,6 +497,78 @@ class RaceParams(ParamGroup):
     )
 
 
+class RacingParams(ParamGroup):
+    """Racing other cars (docs/racing.md): tracking them, following and passing."""
+
+    enabled: bool = param(
+        False,
+        "Track the cars around and race them: follow at the time gap when no pass is safe, "
+        "pass along the side with room, return to the line after",
+    )
+    allow_pass: bool = param(True, "Pass when a pass is safe (off: only ever follow)")
+    time_gap: float = param(
+        0.8,
+        "Time gap kept behind a car that cannot be passed (front bumper to its rear, at "
+        "our speed); never less than the emergency stop's reach",
+        ge=0.2,
+        le=3.0,
+        step=0.05,
+        unit="s",
+    )
+    min_gap: float = param(
+        0.8, "Gap kept behind a car at walking pace and at standstill", ge=0.3, le=5.0, step=0.05,
+        unit="m",
+    )  # fmt: skip
+    gap_gain: float = param(
+        1.2,
+        "Speed added per metre of gap beyond the one wanted while following",
+        ge=0.1,
+        le=5.0,
+        step=0.05,
+        unit="1/s",
+    )
+    pass_margin: float = param(
+        0.15,
+        "Room kept between our side and the side of the car passed",
+        ge=0.05,
+        le=1.0,
+        step=0.01,
+        unit="m",
+    )
+    wall_margin: float = param(
+        0.08, "Room kept between our side and the wall while passing", ge=0.0, le=0.5, step=0.01,
+        unit="m",
+    )  # fmt: skip
+    pass_speed_gain: float = param(
+        0.6,
+        "A pass starts only where we can be at least this much faster than the car ahead",
+        ge=0.1,
+        le=5.0,
+        step=0.1,
+        unit="m/s",
+    )
+    pass_horizon: float = param(
+        2.0,
+        "How far ahead in time the other cars' motion is predicted to check a pass",
+        ge=0.5,
+        le=5.0,
+        step=0.1,
+        unit="s",
+    )
+    return_gap: float = param(
+        0.8,
+        "Room between our rear and the passed car's front before returning to the line",
+        ge=0.2,
+        le=5.0,
+        step=0.05,
+        unit="m",
+    )
+    offset_rate: float = param(
+        1.0, "How fast the car moves across to pass and back", ge=0.2, le=3.0, step=0.05,
+        unit="m/s",
+    )  # fmt: skip
+
+
 class LiveParams(ParamGroup):
     """The whole live parameter set, one field per group."""
 
@@ -508,6 +580,7 @@ class LiveParams(ParamGroup):
     clustering: ClusteringParams = ClusteringParams()
     wall_detection: WallDetectionParams = WallDetectionParams()
     race: RaceParams = RaceParams()
+    racing: RacingParams = RacingParams()
 
 
 class ParamError(UsageError):

@@ -15,7 +15,7 @@ import sys
 from datetime import datetime
 from typing import TYPE_CHECKING, TextIO
 
-from carctl.cli.common import Command, add_common, build_store, mu_of
+from carctl.cli.common import Command, add_common, build_store, mu_of, overrides
 from carctl.config import load_config
 from carctl.daemon.logs import configure_logging
 from carctl.errors import UsageError
@@ -104,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
         store.set("general.driver", "race", "--map")
         driver = loaded_driver(args.map, config)
     opponents = [parse_opponent(text) for text in args.opponents]
+    if opponents and "racing.enabled" not in overrides(args):
+        store.set("racing.enabled", True, "--opponents")  # race them unless told not to
     if args.headless and not args.protocol and opponents:
         plan = plan_grid(opponents, args.start_gap, track, config.car.length)
         options = FastOptions(telemetry=args.telemetry, record=args.record)

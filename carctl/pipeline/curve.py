@@ -121,6 +121,10 @@ class CentrePreview:
     s: FloatArray
     curvature: FloatArray
     half_width: float = 0.0
+    # Free room from each traced point to the wall points it was centred between (half
+    # the start's width where a wall was hidden): what a pass beside another car has.
+    left: FloatArray | None = None
+    right: FloatArray | None = None
 
 
 def _nearest(px: FloatArray, py: FloatArray, qx: float, qy: float) -> tuple[float, float, float]:
@@ -146,6 +150,7 @@ def trace_centre(
     width = math.hypot(lx - rx, ly - ry)
     half = width / 2.0
     xs, ys = [(lx + rx) / 2.0], [(ly + ry) / 2.0]
+    room_l, room_r = [half], [half]
     # Both walls in one array, so each step measures all distances in one pass. Points
     # beyond the trace's reach plus a width are never near enough to count: drop them.
     reach = math.hypot(xs[0], ys[0]) + steps * step + width
@@ -158,7 +163,10 @@ def trace_centre(
     py = np.concatenate((lwy[keep_l], rwy[keep_r]))
     n_left = int(np.count_nonzero(keep_l))
     if n_left == 0 or n_left == px.shape[0]:
-        return CentrePreview(np.asarray(xs), np.asarray(ys), np.zeros(1), np.zeros(1), half)
+        one = np.asarray([half])
+        return CentrePreview(
+            np.asarray(xs), np.asarray(ys), np.zeros(1), np.zeros(1), half, one, one.copy()
+        )
     d2 = np.empty_like(px)
     tmp = np.empty_like(px)
     hx, hy = 1.0, 0.0
@@ -194,6 +202,8 @@ def trace_centre(
             break  # no progress: the trace ran into the end of what the scan shows
         xs.append(cx)
         ys.append(cy)
+        room_l.append(math.hypot(lx - cx, ly - cy) if left_seen else half)
+        room_r.append(math.hypot(rx - cx, ry - cy) if right_seen else half)
         hx, hy = dx / n, dy / n
     x, y = np.asarray(xs), np.asarray(ys)
     seg_x, seg_y = x[1:] - x[:-1], y[1:] - y[:-1]
@@ -206,4 +216,4 @@ def trace_centre(
         turn = (heading[2:] - heading[:-2] + math.pi) % (2.0 * math.pi) - math.pi
         length = s[3:] - s[:-3]
         curvature[2:-1] = np.abs(turn) / np.maximum(length * 2.0 / 3.0, 1e-6)
-    return CentrePreview(x, y, s, curvature, half)
+    return CentrePreview(x, y, s, curvature, half, np.asarray(room_l), np.asarray(room_r))

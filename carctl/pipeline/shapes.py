@@ -37,7 +37,8 @@ class SegmentConfig:
 @dataclass(frozen=True)
 class Detection:
     """One object in one scan, in the car frame: its rectangle's centre, heading and sides
-    as seen (``length`` ≥ ``width``), and how many returns it had."""
+    as seen (``length`` ≥ ``width``), how many returns it had and the beams they are
+    (``first`` up to, not including, ``last``)."""
 
     x: float
     y: float
@@ -45,6 +46,8 @@ class Detection:
     length: float
     width: float
     points: int
+    first: int = 0
+    last: int = 0
 
 
 def _valid(scan: Scan) -> tuple[FloatArray, FloatArray]:
@@ -138,7 +141,7 @@ def complete_box(
     )
     c = centre + shift
     l_out, w_out = max(length, seen_l), max(width, seen_w)
-    return Detection(float(c[0]), float(c[1]), yaw, l_out, w_out, det.points)
+    return Detection(float(c[0]), float(c[1]), yaw, l_out, w_out, det.points, det.first, det.last)
 
 
 def trim_lone_ends(
@@ -174,5 +177,5 @@ def detect_objects(scan: Scan, cfg: SegmentConfig, mount_x: float = 0.0) -> list
         cx, cy, yaw, length, width = fit_rectangle(x, y)
         if length > cfg.max_extent:
             continue
-        out.append(Detection(cx, cy, yaw, length, width, b - a))
+        out.append(Detection(cx, cy, yaw, length, width, b - a, a, b))
     return out

@@ -11,11 +11,14 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from carctl.config import CarConfig
+from carctl.config import CarConfig, LidarConfig
 from carctl.messages import DriveRequest, Scan, finite_request
 from carctl.params import LiveParams
 from carctl.pipeline.base import Driver, VehicleEstimate
+from carctl.pipeline.racing.layer import RacingLayer
 from carctl.pipeline.registry import make_driver
+
+DEFAULT_MOUNT_X = LidarConfig().mount_x
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +42,7 @@ class ScanStepper:
         driver: Driver | None = None,
         *,
         lockstep: bool = False,
+        mount_x: float = DEFAULT_MOUNT_X,
     ) -> None:
         """``driver``: an instance to start with (e.g. a timed or trained one); it is
         swapped like any other when the ``driver`` parameter names another. ``lockstep``
@@ -51,6 +55,9 @@ class ScanStepper:
             driver if driver is not None else make_driver(driver_name, car)
         )
         self.steps_since_reset = 0  # 0: the driver has no controller state yet
+        # Tracking and behaviour around the driver while ``racing.enabled`` is on.
+        self.racing = RacingLayer(car, mount_x)
+        self._racing_on = False
 
     def _prepare(self, driver: Driver) -> Driver:
         if self.lockstep and hasattr(driver, "lockstep"):
@@ -70,7 +77,14 @@ class ScanStepper:
                 self.driver = self._prepare(make_driver(params.general.driver, self.car))
                 self.steps_since_reset = 0
             self.steps_since_reset += 1
-            req = self.driver.step(scan, params, est)
+            if params.racing.enabled:
+                if not self._racing_on:
+                    self.racing.reset()
+                    self._racing_on = True
+                req = self.racing.step(self.driver, scan, params, est)
+            else:
+                self._racing_on = False
+                req = self.driver.step(scan, params, est)
         except Exception as exc:
             log.exception("driver %s failed on a scan; braking", self.driver.name)
             return self._fault(f"{type(exc).__name__}: {exc}")
@@ -82,5 +96,6 @@ class ScanStepper:
     def _fault(self, what: str) -> StepOutcome:
         name = self.driver.name
         self.driver.reset()
+        self.racing.reset()
         self.steps_since_reset = 0
         return StepOutcome(name, None, what)

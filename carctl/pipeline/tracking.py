@@ -100,6 +100,7 @@ class Track:
     hits: int = 1
     confirmed: bool = False
     moving: bool = False
+    detection: int = -1  # index of the detection it took in the last update (-1: none)
 
     @property
     def speed(self) -> float:
@@ -224,7 +225,7 @@ class Tracker:
         elif not t.moving and speed > cfg.moving_above and t.confirmed:
             t.moving = True
 
-    def _birth(self, det: Detection, z: FloatArray, now: float) -> None:
+    def _birth(self, det: Detection, z: FloatArray, now: float, index: int) -> None:
         cfg = self.cfg
         if len(self.tracks) >= cfg.max_tracks:
             return
@@ -238,6 +239,7 @@ class Tracker:
         yaw = det.yaw  # already in the tracking frame
         track = Track(self._next_id, now, now, det.length, det.width, yaw, float(z[0]), float(z[1]))
         track.position_std = cfg.meas_std
+        track.detection = index
         self.tracks.append(track)
         self._next_id += 1
 
@@ -269,11 +271,12 @@ class Tracker:
         self._export()
         for i, t in enumerate(self.tracks):
             j = matched.get(i)
+            t.detection = -1 if j is None else j
             self._refresh(t, world[j] if j is not None else None, now)
         taken = set(matched.values())
         for j, det in enumerate(world):
             if j not in taken:
-                self._birth(det, z[j], now)
+                self._birth(det, z[j], now, j)
         self._drop(now)
         return self.confirmed
 

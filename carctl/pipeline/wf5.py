@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from carctl.pipeline.avoidance import (
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.circle import INVALID_CIRCLE, Circle, fit_circle
 from carctl.pipeline.curve import CentrePreview, CurveInfo, analyse_curve, trace_centre
+from carctl.pipeline.guidance import FREE, Guidance, LineAhead
 from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.recognition import Recognition, recognise, solid_voxels
@@ -387,6 +388,44 @@ class Steer:
     target_distance: float
 
 
+class _Planned(NamedTuple):
+    """What :meth:`Wf5Driver.plan` saw, for :meth:`Wf5Driver.drive`."""
+
+    scan: Scan
+    params: LiveParams
+    state: VehicleEstimate
+    seen: Perception
+    preview: CentrePreview | None
+
+
+def line_ahead(preview: CentrePreview, max_speed: float, mu: float) -> LineAhead:
+    """The traced centre as the line WF5 follows, with the speed its curvature allows."""
+    turn = np.maximum(preview.curvature, 1e-6)
+    speed = np.minimum(max_speed, np.sqrt(TURN_GRIP * mu * physics.G / turn))
+    half = np.full(preview.x.shape[0], preview.half_width)
+    left = preview.left if preview.left is not None else half
+    right = preview.right if preview.right is not None else half
+    return LineAhead(preview.x, preview.y, preview.s, left, right, speed)
+
+
+def offset_target(
+    preview: CentrePreview, tx: float, ty: float, offset: float
+) -> tuple[float, float]:
+    """The target moved ``offset`` m to the left across the traced centre's direction near
+    it (across the line of sight when the trace is too short to have one)."""
+    n = preview.x.shape[0]
+    if n >= 2:
+        k = int(np.argmin((preview.x - tx) ** 2 + (preview.y - ty) ** 2))
+        a, b = (k, k + 1) if k + 1 < n else (k - 1, k)
+        dx, dy = float(preview.x[b] - preview.x[a]), float(preview.y[b] - preview.y[a])
+    else:
+        dx, dy = tx, ty
+    norm = math.hypot(dx, dy)
+    if norm < 1e-9:
+        return tx, ty + offset
+    return tx - offset * dy / norm, ty + offset * dx / norm
+
+
 class Wf5Driver:
     """WF5: aim at the track centre, steer by PID, drive as fast as friction allows.
 
@@ -399,20 +438,47 @@ class Wf5Driver:
         self._car = car
         self.state = Wf5State.initial(car)
         self.probe: Probe = NULL_PROBE
+        self._planned: _Planned | None = None
 
     def reset(self) -> None:
         self.state.reset()
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
+        self.plan(scan, params, state)
+        return self.drive(FREE)
+
+    def plan(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> LineAhead | None:
+        """Perceive the scan and trace the centre ahead: the line :meth:`drive` follows,
+        for a behaviour layer to place the car beside it (None without walls)."""
+        seen = self._perceive(scan, params)
+        preview = None
+        if seen.curve.left.valid or seen.curve.right.valid:
+            preview = trace_centre(seen.walls)
+            self.probe.mark("preview")
+        self._planned = _Planned(scan, params, state, seen, preview)
+        if preview is None:
+            return None
+        return line_ahead(preview, params.wall_following.max_speed, params.general.dynamic_friction)
+
+    def drive(self, guidance: Guidance) -> DriveRequest:
+        """The request for the scan :meth:`plan` perceived, ``guidance.offset`` m left of
+        the track centre and at most ``guidance.speed_cap``."""
+        planned = self._planned
+        if planned is None:
+            raise RuntimeError("drive() before plan()")
+        self._planned = None
+        scan, params, state, seen, preview = planned
         p = params.wall_following
         mu = params.general.dynamic_friction
-        seen = self._perceive(scan, params)
-        if not (seen.curve.left.valid or seen.curve.right.valid):
+        if preview is None:
             return self._no_walls(scan, seen)
         speed_now = max(0.0, state.speed)
-        aim = self._aim(scan, p, mu, seen, speed_now)
+        aim = self._aim(scan, p, mu, seen, preview, speed_now, guidance.offset)
         steer = self._steer(scan, p, mu, aim, speed_now)
         decision = self._speed(p, mu, speed_now, seen, aim, steer)
+        if guidance.speed_cap < decision.speed:
+            terms = {**decision.terms, "racing": guidance.speed_cap}
+            decision = SpeedDecision(guidance.speed_cap, guidance.reason or "racing", terms)
         self.probe.mark("speed")
         debug = self._debug(seen, aim, steer, decision)
         request = DriveRequest(
@@ -456,15 +522,23 @@ class Wf5Driver:
         return DriveRequest(0.0, 0.0, scan.stamp, 0.0, "no walls", why)
 
     def _aim(
-        self, scan: Scan, p: WallFollowingParams, mu: float, seen: Perception, speed_now: float
+        self,
+        scan: Scan,
+        p: WallFollowingParams,
+        mu: float,
+        seen: Perception,
+        preview: CentrePreview,
+        speed_now: float,
+        offset: float = 0.0,
     ) -> Aim:
-        """The target at the look-ahead, the traced centre, and the way past an obstacle."""
+        """The target at the look-ahead (``offset`` m left of where it would be, across
+        the traced centre), and the way past an obstacle."""
         probe = self.probe
         distance = predicted_distance(speed_now, p.max_predicted_distance)
         tx, ty = self._target(p, seen.curve, seen.walls, seen.points, distance)
+        if offset != 0.0:
+            tx, ty = offset_target(preview, tx, ty, offset)
         probe.mark("target")
-        preview = trace_centre(seen.walls)
-        probe.mark("preview")
         # With the chain running, what stands ahead is the returns in its solid voxels: a
         # spurious return or a dust speck is noise to DBSCAN, not a wall to brake for or to
         # steer round.

@@ -104,7 +104,11 @@ class CarCore:
         )
         self.controller = Controller(config.car)
         self.stepper = ScanStepper(
-            config.car, store.current.general.driver, driver, lockstep=lockstep
+            config.car,
+            store.current.general.driver,
+            driver,
+            lockstep=lockstep,
+            mount_x=config.lidar.mount_x,
         )
         self.observers: list[CoreObserver] = []
         self.watch = SafetyWatch()  # each trip once, as it happens (the HUD, safety_trips)

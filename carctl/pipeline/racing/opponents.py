@@ -30,7 +30,7 @@ SIZE_SLACK = 0.05  # m a side seen may exceed the car's without ruling an axis o
 class Seen:
     """One confirmed track in the car frame at the scan (x forward, y left, from the
     centre of mass): position, ground velocity in the car's axes, size, heading of its
-    body, whether it moves, and how long it has been tracked."""
+    body, whether it moves, how long it has been tracked, and its acceleration."""
 
     id: int
     x: float
@@ -42,6 +42,8 @@ class Seen:
     yaw: float
     moving: bool
     age: float
+    ax: float = 0.0  # ground acceleration in the car's axes, m/s²
+    ay: float = 0.0
 
     @property
     def speed(self) -> float:
@@ -96,6 +98,15 @@ class OpponentTracker:
         tracks = self.tracker.update(self.detections, self.pose, scan.stamp)
         return [self._seen(t, scan.stamp) for t in tracks]
 
+    def moving_beams(self) -> list[tuple[int, int]]:
+        """The beams of this scan's returns from tracks that move (first, last + 1)."""
+        dets = self.detections
+        return [
+            (dets[t.detection].first, dets[t.detection].last)
+            for t in self.tracker.tracks
+            if t.moving and t.confirmed and 0 <= t.detection < len(dets)
+        ]
+
     def _hint(self, det: Detection) -> float:
         """The heading of a detection's body, in the car frame, for completing it.
 
@@ -126,4 +137,6 @@ class OpponentTracker:
         x, y = p.to_local(t.x, t.y)
         c, s = math.cos(p.yaw), math.sin(p.yaw)
         vx, vy = c * t.vx + s * t.vy, -s * t.vx + c * t.vy
-        return Seen(t.id, x, y, vx, vy, t.length, t.width, t.yaw - p.yaw, t.moving, now - t.born)
+        ax, ay = c * t.ax + s * t.ay, -s * t.ax + c * t.ay
+        age = now - t.born
+        return Seen(t.id, x, y, vx, vy, t.length, t.width, t.yaw - p.yaw, t.moving, age, ax, ay)

@@ -1,0 +1,421 @@
+"""Following and passing: the racing state machine, as pure functions of one scene.
+
+Everything is measured along the driver's own line (:class:`~carctl.pipeline.guidance.
+LineAhead`): ``s`` along it, ``d`` to its left. Each tracked car becomes a :class:`Rival`
+at (s, d) with its velocity along and across the line.
+
+- **CRUISE**: nobody close ahead in our lane; the driver drives.
+- **FOLLOW**: a car ahead in our lane. The speed is capped so the gap (our front bumper to
+  its rear) tends to ``time_gap`` × its speed (never under ``min_gap``), and never above
+  what keeps the gap outside the emergency stop's reach, v²/(2 μ g) + its margin: the
+  supervisor takes the car ahead for a wall, and following inside that reach would trip it.
+  Each scan a pass is planned; when one is safe the car passes.
+- **PASS**: the car moves to ``offset`` beside the one passed and overtakes it. A pass is
+  safe when, over the pass horizon, the others' predicted positions (constant speed along
+  the line, a sideways drift that fades in half a second) leave our car the room of its
+  width and ``pass_margin`` beside each of them while the two overlap along the line, our
+  side ``wall_margin`` inside the wall where the line is seen, and we are at least
+  ``pass_speed_gain`` faster there. The check runs again on every scan; if it fails
+  before we are alongside, the pass is abandoned for FOLLOW; alongside, the car keeps its
+  side and drops back (ABORT) until it is behind again.
+- **RETURN**: once our rear is ``return_gap`` ahead of the passed car's front, back to the
+  line at ``offset_rate``, then CRUISE.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from carctl.params import RacingParams
+from carctl.pipeline.guidance import Guidance, LineAhead
+from carctl.pipeline.physics import G
+from carctl.pipeline.racing.opponents import Seen
+
+DRIFT_TIME = 0.5  # s: a rival's sideways velocity is extrapolated with this fading
+STEP = 0.1  # s between the predicted instants of a pass check
+ACCEL = 3.0  # m/s²: how fast our car is assumed to gain speed during a pass
+ESTOP_MARGIN = 0.3  # m: the supervisor's estop_margin (its default)
+FOLLOW_BUFFER = 0.4  # m kept outside the emergency stop's reach on top of its margin
+ENGAGE_TIME = 1.5  # s beyond the time gap within which a car ahead is followed
+DROP_BACK = 1.0  # m/s slower than the car alongside while backing out of a pass
+LANE_MARGIN = 0.1  # m: two cars whose sides are closer than this share a lane
+LANE_EXTRA = 0.05  # m beside a car passed beyond the pass margin
+BRAKING = 2.0  # m/s²: a car ahead decelerating harder than this brakes for a bend
+LOSING = 1.0  # m the gap may grow back during a pass before it is given up
+PASS_TIMEOUT = 4.0  # s a pass may take to get alongside
+RETRY_AFTER = 1.5  # s after a pass was given up before another starts
+
+
+class Mode(Enum):
+    CRUISE = "cruise"
+    FOLLOW = "follow"
+    PASS = "pass"
+    ABORT = "abort"
+    RETURN = "return"
+
+
+@dataclass(frozen=True)
+class CarSize:
+    length: float
+    width: float
+
+
+@dataclass(frozen=True)
+class Rival:
+    """A tracked object on our line: ``s`` ahead (centre to centre), ``d`` left of the
+    line, velocity ``vs`` along and ``vd`` across it."""
+
+    id: int
+    s: float
+    d: float
+    vs: float
+    vd: float
+    moving: bool
+    accel: float = 0.0  # along the line, m/s²
+
+    def at(self, t: float) -> tuple[float, float]:
+        drift = self.vd * DRIFT_TIME * (1.0 - math.exp(-t / DRIFT_TIME))
+        return self.s + max(0.0, self.vs) * t, self.d + drift
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scan as the behaviour sees it."""
+
+    line: LineAhead
+    rivals: list[Rival]
+    speed: float  # ours, m/s
+    s: float  # ours along the line (about 0: the line starts beside the car)
+    d: float  # ours across it
+    mu: float
+    dt: float  # s since the last scan
+    stamp: float = 0.0  # s, the scan's time
+    pace: float = math.inf  # m/s: what the driver would drive now with the track to itself
+
+
+@dataclass
+class RacingState:
+    """What the behaviour keeps from one scan to the next."""
+
+    mode: Mode = Mode.CRUISE
+    side: int = 0  # +1 passing on the left, -1 on the right
+    rival: int = 0  # the track id followed or passed
+    offset: float = 0.0  # m, the offset asked of the driver (moved at offset_rate)
+    why: str = ""  # why no pass (FOLLOW) or why one was given up
+    since: float = 0.0  # s, when the present pass began
+    best_gap: float = math.inf  # m, the smallest gap to the car passed since then
+    retry_at: float = -math.inf  # s: no new pass before this, after one was given up
+
+    def reset(self) -> None:
+        self.mode, self.side, self.rival, self.offset, self.why = Mode.CRUISE, 0, 0, 0.0, ""
+        self.since, self.best_gap, self.retry_at = 0.0, math.inf, -math.inf
+
+
+@dataclass(frozen=True)
+class Decision:
+    guidance: Guidance
+    leader: Rival | None
+    gap: float  # m, bumper to bumper to the car followed (inf: none)
+    time_gap: float  # s, that gap at our speed (inf: none)
+    notes: dict[str, float | str] = field(default_factory=dict)
+
+
+def rivals_on(line: LineAhead, seen: list[Seen], line_margin: float = 0.15) -> list[Rival]:
+    """The tracks projected on the line; static ones only when inside the track (a stopped
+    car, a box), not at its edge (a wall's corner seen as an object)."""
+    out = []
+    for t in seen:
+        s, d = line.project(t.x, t.y)
+        k = line.at(s)
+        tx, ty = line.tangent(k)
+        vs, vd = t.vx * tx + t.vy * ty, -t.vx * ty + t.vy * tx
+        accel = t.ax * tx + t.ay * ty
+        if not t.moving:
+            room = float(line.left[k]) if d > 0.0 else float(line.right[k])
+            if abs(d) > room - line_margin:
+                continue
+            vs = vd = accel = 0.0
+        out.append(Rival(t.id, s, d, vs, vd, t.moving, accel))
+    return out
+
+
+def stop_gap(speed: float, mu: float) -> float:
+    """The gap the emergency stop needs ahead at ``speed``, plus a buffer."""
+    return speed * speed / (2.0 * max(mu, 1e-3) * G) + ESTOP_MARGIN + FOLLOW_BUFFER
+
+
+def follow_speed(gap: float, lead_speed: float, p: RacingParams, mu: float) -> float:
+    """The speed that closes the gap toward ``time_gap`` × the leader's speed (at least
+    ``min_gap``), and never one whose emergency-stop reach exceeds the gap."""
+    want = max(p.min_gap, p.time_gap * lead_speed)
+    acc = lead_speed + p.gap_gain * (gap - want)
+    return max(0.0, min(acc, safe_speed(gap, mu)))
+
+
+def safe_speed(gap: float, mu: float) -> float:
+    """The fastest speed whose emergency-stop reach stays within ``gap``."""
+    room = gap - ESTOP_MARGIN - FOLLOW_BUFFER
+    return math.sqrt(2.0 * max(mu, 1e-3) * G * room) if room > 0.0 else 0.0
+
+
+def lane_cap(scene: Scene, size: CarSize, p: RacingParams, d_ours: float) -> float:
+    """The speed limit a car ahead sets while we pass and are not yet ``pass_margin``
+    beside it: we may close in, but never into the emergency stop's reach of it (whose
+    arcs sweep toward it as we steer across; inf: none ahead)."""
+    r = leader_of(scene, size, d_ours, size.width + p.pass_margin)
+    if r is None or r.s <= scene.s:
+        return math.inf
+    return safe_speed(r.s - scene.s - size.length, scene.mu)
+
+
+def leader_of(
+    scene: Scene,
+    size: CarSize,
+    d_ours: float,
+    lane: float | None = None,
+    d_to: float | None = None,
+) -> Rival | None:
+    """The nearest rival ahead (or alongside, not yet behind) whose centre is within
+    ``lane`` (our width and a little) of ours across the line, at ``d_ours`` or anywhere
+    on the way from there to ``d_to``."""
+    best: Rival | None = None
+    lane = size.width + LANE_MARGIN if lane is None else lane
+    lo, hi = (d_ours, d_ours) if d_to is None else (min(d_ours, d_to), max(d_ours, d_to))
+    for r in scene.rivals:
+        ahead = r.s - scene.s
+        if ahead < -size.length or abs(r.d - max(lo, min(hi, r.d))) >= lane:
+            continue
+        if best is None or r.s < best.s:
+            best = r
+    return best
+
+
+def pass_room(line: LineAhead, s: float, side: int) -> float:
+    """Room from the line to the wall on ``side`` at ``s`` (left for +1)."""
+    k = line.at(s)
+    return float(line.left[k] if side > 0 else line.right[k])
+
+
+def pass_offset(rival: Rival, side: int, size: CarSize, p: RacingParams) -> float:
+    """Our lateral position beside ``rival``: its side plus our width, the margin and a
+    little more, so that we are out of its lane (:func:`lane_cap`) once there."""
+    return rival.d + side * (size.width + p.pass_margin + LANE_EXTRA)
+
+
+@dataclass(frozen=True)
+class PassCheck:
+    ok: bool
+    why: str
+    offset: float = 0.0
+    closing: float = 0.0
+
+
+def line_pace(line: LineAhead, s: float) -> float:
+    """The slowest the driver would drive on the line from ``s`` on (0 past its end)."""
+    k = line.at(max(s, 0.0))
+    return float(line.speed[k:].min()) if k < line.speed.shape[0] else 0.0
+
+
+def may_start(scene: Scene, rival: Rival, size: CarSize, p: RacingParams) -> str:
+    """Why a pass of ``rival`` may not start now ("" when it may): the track beside it is
+    not seen yet, we are not faster now or on the line ahead, or it brakes (for a bend we
+    may not see yet: no pass starts into one)."""
+    if rival.s + size.length > scene.line.length:
+        return "line not seen beside it"
+    v = max(0.0, rival.vs)
+    if min(scene.pace, line_pace(scene.line, rival.s)) - v < p.pass_speed_gain:
+        return "not faster"
+    if rival.accel < -BRAKING:
+        return "it brakes"
+    return ""
+
+
+def path_clear(
+    scene: Scene, rival: Rival, side: int, size: CarSize, p: RacingParams, start_d: float
+) -> PassCheck:
+    """Whether moving across from ``start_d`` to beside ``rival`` on ``side`` and driving
+    past it keeps clear, over the pass horizon, of every rival's predicted position (by
+    our width and half the pass margin while we overlap along the line) and of the wall
+    where the line is seen (by ``wall_margin``)."""
+    line = scene.line
+    target = pass_offset(rival, side, size, p)
+    pace = max(min(scene.pace, line_pace(line, rival.s)), scene.speed)
+    closing = pace - max(0.0, rival.vs)
+    s, d, v = scene.s, start_d, scene.speed
+    steps = max(1, round(p.pass_horizon / STEP))
+    half = size.width / 2.0
+    lateral = p.offset_rate * STEP
+    for i in range(1, steps + 1):
+        t = i * STEP
+        v = min(pace, v + ACCEL * STEP)
+        s += v * STEP
+        d += max(-lateral, min(lateral, target - d))
+        if s <= line.length and side * d + half + p.wall_margin > pass_room(line, s, side):
+            return PassCheck(False, f"no room at {s - scene.s:.1f} m", target, closing)
+        for r in scene.rivals:
+            rs, rd = r.at(t)
+            overlap = abs(s - rs) < size.length + p.return_gap / 2.0
+            if overlap and abs(d - rd) < size.width + p.pass_margin * 0.5:
+                return PassCheck(False, f"car {r.id} in the way at {t:.1f} s", target, closing)
+        if s - rival.at(t)[0] > size.length + p.return_gap:
+            break  # past it within the horizon
+    return PassCheck(True, "", target, closing)
+
+
+def _toward(value: float, target: float, step: float) -> float:
+    return value + max(-step, min(step, target - value))
+
+
+def decide(scene: Scene, state: RacingState, size: CarSize, p: RacingParams) -> Decision:
+    """One scan of the state machine: the guidance for the driver; ``state`` is updated."""
+    step = p.offset_rate * max(scene.dt, 0.0)
+    if state.mode in (Mode.PASS, Mode.ABORT):
+        return _passing(scene, state, size, p, step)
+    if state.mode is Mode.RETURN:
+        return _returning(scene, state, size, p, step)
+    return _cruise_or_follow(scene, state, size, p, step)
+
+
+def _gap_of(scene: Scene, r: Rival, size: CarSize) -> float:
+    return r.s - scene.s - size.length
+
+
+def _cruise_or_follow(
+    scene: Scene, state: RacingState, size: CarSize, p: RacingParams, step: float
+) -> Decision:
+    state.offset = _toward(state.offset, 0.0, step)
+    leader = leader_of(scene, size, scene.d, d_to=0.0)  # where we are, and back to the line
+    if leader is None:
+        state.mode, state.rival = Mode.CRUISE, 0
+        return Decision(Guidance(state.offset), None, math.inf, math.inf)
+    gap = _gap_of(scene, leader, size)
+    tau = gap / max(scene.speed, 0.1)
+    engage = max(p.min_gap, (p.time_gap + ENGAGE_TIME) * max(scene.speed, leader.vs))
+    if gap > engage + stop_gap(scene.speed, scene.mu):
+        state.mode, state.rival = Mode.CRUISE, 0
+        return Decision(Guidance(state.offset), leader, gap, tau)
+    if state.mode is not Mode.FOLLOW or state.rival != leader.id:
+        state.why = ""
+    state.mode, state.rival = Mode.FOLLOW, leader.id
+    cap = follow_speed(gap, max(0.0, leader.vs), p, scene.mu)
+    if p.allow_pass and scene.stamp >= state.retry_at:
+        started = _try_pass(scene, state, leader, size, p, step, gap, tau)
+        if started is not None:
+            return started
+    notes: dict[str, float | str] = {"why": state.why}
+    return Decision(Guidance(state.offset, cap, "racing: follow"), leader, gap, tau, notes)
+
+
+def _try_pass(
+    scene: Scene,
+    state: RacingState,
+    leader: Rival,
+    size: CarSize,
+    p: RacingParams,
+    step: float,
+    gap: float,
+    tau: float,
+) -> Decision | None:
+    """A pass of ``leader`` if one may start and its path is clear (the side with the
+    smaller move across first, the side of the last attempt on a tie)."""
+    why = may_start(scene, leader, size, p)
+    if why:
+        state.why = why
+        return None
+    sides = (state.side, -state.side) if state.side else (1, -1)
+    best: PassCheck | None = None
+    best_side = 0
+    for side in sides:
+        check = path_clear(scene, leader, side, size, p, scene.d)
+        if not check.ok:
+            state.why = check.why
+        elif best is None or abs(check.offset - scene.d) < abs(best.offset - scene.d) - 0.05:
+            best, best_side = check, side
+    if best is None:
+        return None
+    state.mode, state.side, state.why = Mode.PASS, best_side, ""
+    state.since, state.best_gap = scene.stamp, gap
+    state.offset = _toward(state.offset, best.offset, step)
+    notes: dict[str, float | str] = {"closing": round(best.closing, 2)}
+    return Decision(_pass_guidance(scene, state, size, p), leader, gap, tau, notes)
+
+
+def _pass_guidance(scene: Scene, state: RacingState, size: CarSize, p: RacingParams) -> Guidance:
+    """Free speed beside the car passed; behind it, in its lane, within the stop's reach."""
+    return Guidance(state.offset, lane_cap(scene, size, p, scene.d), "racing: pass")
+
+
+def _give_up(state: RacingState, why: str, stamp: float) -> None:
+    state.why = f"gave up: {why}"
+    state.retry_at = stamp + RETRY_AFTER
+
+
+def _passing(
+    scene: Scene, state: RacingState, size: CarSize, p: RacingParams, step: float
+) -> Decision:
+    rival = next((r for r in scene.rivals if r.id == state.rival), None)
+    if rival is None:  # lost it (occluded long enough to be dropped): back to the line
+        state.mode = Mode.RETURN
+        return _returning(scene, state, size, p, step)
+    gap = _gap_of(scene, rival, size)
+    tau = gap / max(scene.speed, 0.1)
+    ahead_of_it = scene.s - rival.s
+    if ahead_of_it > size.length + p.return_gap:
+        state.mode = Mode.RETURN
+        return _returning(scene, state, size, p, step)
+    alongside = gap < 0.0
+    drop_back = max(0.0, max(0.0, rival.vs) - DROP_BACK)
+    if state.mode is Mode.ABORT:
+        if not alongside:  # behind it again
+            state.mode = Mode.FOLLOW
+            return _cruise_or_follow(scene, state, size, p, step)
+        return Decision(Guidance(state.offset, drop_back, "racing: abort"), rival, gap, tau)
+    state.best_gap = min(state.best_gap, gap)
+    check = path_clear(scene, rival, state.side, size, p, state.offset)
+    why = check.why
+    if check.ok and not alongside:
+        if gap > state.best_gap + LOSING:
+            why = "falling back"
+        elif scene.stamp - state.since > PASS_TIMEOUT:
+            why = "not alongside in time"
+    if not why:
+        state.offset = _toward(state.offset, check.offset, step)
+        notes: dict[str, float | str] = {"closing": round(check.closing, 2)}
+        return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau, notes)
+    if not alongside:
+        _give_up(state, why, scene.stamp)
+        state.mode = Mode.FOLLOW
+        return _cruise_or_follow(scene, state, size, p, step)
+    if ahead_of_it < 0.0:
+        _give_up(state, why, scene.stamp)
+        state.mode = Mode.ABORT  # keep the side, drop back behind it
+        return Decision(Guidance(state.offset, drop_back, "racing: abort"), rival, gap, tau)
+    # More than half past it: finishing is safer than braking across its nose.
+    state.offset = _toward(state.offset, check.offset, step)
+    return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau)
+
+
+def _returning(
+    scene: Scene, state: RacingState, size: CarSize, p: RacingParams, step: float
+) -> Decision:
+    # Back toward the line, but never closer to a rival still beside us than our width
+    # and the margin.
+    target = 0.0
+    for r in scene.rivals:
+        if abs(r.s - scene.s) < size.length + p.return_gap / 2.0:
+            side = 1.0 if state.offset >= r.d else -1.0
+            allowed = r.d + side * (size.width + p.pass_margin)
+            target = max(target, allowed) if side > 0 else min(target, allowed)
+    state.offset = _toward(state.offset, target, step)
+    if abs(state.offset) < 0.02 and target == 0.0:
+        state.mode, state.side, state.rival = Mode.CRUISE, 0, 0
+    leader = leader_of(scene, size, state.offset)
+    if leader is not None and leader.id != state.rival:
+        gap = _gap_of(scene, leader, size)
+        cap = follow_speed(gap, max(0.0, leader.vs), p, scene.mu)
+        tau = gap / max(scene.speed, 0.1)
+        return Decision(Guidance(state.offset, cap, "racing: follow"), leader, gap, tau)
+    cap = lane_cap(scene, size, p, scene.d)
+    return Decision(Guidance(state.offset, cap, "racing: return"), None, math.inf, math.inf)

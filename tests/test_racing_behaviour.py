@@ -1,0 +1,208 @@
+"""Following and passing decisions on constructed scenes with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from carctl.params import RacingParams
+from carctl.pipeline.guidance import LineAhead
+from carctl.pipeline.racing.behaviour import (
+    ESTOP_MARGIN,
+    FOLLOW_BUFFER,
+    CarSize,
+    Mode,
+    RacingState,
+    Rival,
+    Scene,
+    decide,
+    follow_speed,
+    rivals_on,
+    safe_speed,
+)
+from carctl.pipeline.racing.opponents import Seen
+
+SIZE = CarSize(0.55, 0.30)
+P = RacingParams(enabled=True)
+MU = 0.9
+G = 9.81
+DT = 0.025
+
+
+def straight(half_width: float = 1.2, length: float = 12.0, speed: float = 9.0) -> LineAhead:
+    s = np.arange(0.0, length + 1e-9, 0.5)
+    z = np.zeros_like(s)
+    return LineAhead(s, z, s, z + half_width, z + half_width, z + speed)
+
+
+def scene(
+    rivals: list[Rival],
+    line: LineAhead | None = None,
+    speed: float = 6.0,
+    d: float = 0.0,
+    stamp: float = 10.0,
+    pace: float = 9.0,
+) -> Scene:
+    return Scene(line or straight(), rivals, speed, 0.0, d, MU, DT, stamp, pace)
+
+
+def test_a_slower_car_ahead_on_a_wide_straight_is_passed_on_a_side_with_room() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
+    d = decide(scene([rival]), state, SIZE, P)
+    assert state.mode is Mode.PASS and state.side in (1, -1)
+    assert d.guidance.speed_cap > 6.0  # not held to the follow speed
+    # The offset moves across at offset_rate, toward beside it with the margin.
+    target = state.side * (SIZE.width + P.pass_margin + 0.05)
+    for k in range(40):
+        decide(scene([rival], d=state.offset, stamp=10.0 + k * DT), state, SIZE, P)
+    assert state.offset == pytest.approx(target, abs=1e-6)
+
+
+def test_the_side_with_room_is_taken() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.3, 5.0, 0.0, True)  # toward the left wall: room on the right
+    decide(scene([rival], line=straight(half_width=1.0)), state, SIZE, P)
+    assert state.mode is Mode.PASS and state.side == -1
+
+
+def test_no_pass_where_the_track_is_too_narrow_so_it_follows() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
+    d = decide(scene([rival], line=straight(half_width=0.55)), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW
+    assert "no room" in state.why
+    gap = 5.0 - SIZE.length
+    assert d.gap == pytest.approx(gap)
+    assert d.guidance.speed_cap == pytest.approx(follow_speed(gap, 5.0, P, MU))
+
+
+def test_no_pass_of_a_car_nearly_as_fast() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.0, 8.8, 0.0, True)
+    decide(scene([rival], pace=9.0), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW and state.why == "not faster"
+
+
+def test_no_pass_starts_behind_a_car_braking_for_a_bend() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True, accel=-6.0)
+    decide(scene([rival]), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW and state.why == "it brakes"
+
+
+def test_no_pass_when_the_line_beside_it_is_not_seen() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
+    decide(scene([rival], line=straight(length=4.0)), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW and "not seen" in state.why
+
+
+def test_passing_is_off_when_not_allowed() -> None:
+    state = RacingState()
+    rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
+    decide(scene([rival]), state, SIZE, P.model_copy(update={"allow_pass": False}))
+    assert state.mode is Mode.FOLLOW
+
+
+def test_the_follow_speed_settles_at_the_time_gap() -> None:
+    """A 1-D drive behind a car at 6 m/s: the gap tends to time_gap × 6 m/s."""
+    lead, gap, v = 6.0, 12.0, 9.0
+    for _ in range(int(20 / DT)):
+        cap = follow_speed(gap, lead, P, MU)
+        v = v + max(-8.0 * DT, min(4.0 * DT, min(cap, 9.0) - v))  # the car's response
+        gap += (lead - v) * DT
+    assert gap == pytest.approx(P.time_gap * lead, abs=0.05)
+    assert gap / v == pytest.approx(P.time_gap, abs=0.01)
+
+
+def test_the_follow_speed_never_enters_the_emergency_stops_reach() -> None:
+    for gap in np.linspace(0.1, 15.0, 60):
+        for lead in (0.0, 3.0, 6.0, 9.0):
+            v = follow_speed(float(gap), lead, P, MU)
+            reach = v * v / (2 * MU * G) + ESTOP_MARGIN
+            assert v == 0.0 or reach <= gap - FOLLOW_BUFFER + 1e-9
+    assert safe_speed(ESTOP_MARGIN + FOLLOW_BUFFER, MU) == 0.0
+
+
+def test_a_pass_is_given_up_when_the_car_moves_into_the_gap() -> None:
+    state = RacingState()
+    rival = Rival(1, 4.0, 0.0, 5.0, 0.0, True)
+    decide(scene([rival]), state, SIZE, P)
+    side = state.side
+    assert state.mode is Mode.PASS
+    # It swerves toward our side at 1.5 m/s before we are alongside.
+    swerve = Rival(1, 3.9, 0.05 * side, 5.0, 1.5 * side, True)
+    d = decide(scene([swerve], d=state.offset, stamp=10.05), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW
+    assert state.why.startswith("gave up")
+    assert d.guidance.speed_cap < math.inf
+    # No new pass for a while.
+    decide(scene([Rival(1, 3.9, 0.0, 5.0, 0.0, True)], d=state.offset, stamp=10.1), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW
+
+
+def test_alongside_and_squeezed_it_keeps_its_side_and_drops_back() -> None:
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=10.0, best_gap=-0.2)
+    # Alongside (our centre 0.2 m behind its), it drifts left into us.
+    squeeze = Rival(1, 0.2, 0.1, 6.0, 1.2, True)
+    d = decide(scene([squeeze], d=0.5, speed=6.5), state, SIZE, P)
+    assert state.mode is Mode.ABORT
+    assert state.offset == pytest.approx(0.5)  # not steered into it
+    assert d.guidance.speed_cap == pytest.approx(6.0 - 1.0)
+    # Once behind it, back to following.
+    behind = Rival(1, 1.2, 0.1, 6.0, 0.0, True)
+    decide(scene([behind], d=0.5, speed=5.0, stamp=10.5), state, SIZE, P)
+    assert state.mode is Mode.FOLLOW
+
+
+def test_back_to_the_line_once_clear_ahead() -> None:
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=9.0, best_gap=-1.0)
+    passed = Rival(1, -(SIZE.length + P.return_gap) - 0.1, 0.0, 5.0, 0.0, True)
+    decide(scene([passed], d=0.5), state, SIZE, P)
+    assert state.mode is Mode.RETURN
+    for k in range(40):
+        decide(scene([passed], d=state.offset, stamp=10.0 + k * DT), state, SIZE, P)
+    assert state.mode is Mode.CRUISE and state.offset == pytest.approx(0.0, abs=0.02)
+
+
+def test_no_return_across_a_car_still_beside_us() -> None:
+    state = RacingState(Mode.RETURN, side=1, rival=2, offset=0.5)
+    beside = Rival(3, 0.1, 0.0, 6.0, 0.0, True)  # another car level with us
+    for k in range(40):
+        decide(scene([beside], d=state.offset, stamp=10.0 + k * DT), state, SIZE, P)
+    assert state.offset >= SIZE.width + P.pass_margin - 1e-9
+
+
+def test_nothing_ahead_is_a_cruise() -> None:
+    state = RacingState()
+    d = decide(scene([Rival(1, -3.0, 0.0, 7.0, 0.0, True)]), state, SIZE, P)
+    assert state.mode is Mode.CRUISE
+    assert d.guidance.offset == 0.0 and d.guidance.speed_cap == math.inf
+
+
+def test_static_tracks_at_the_edge_are_walls_not_cars() -> None:
+    line = straight(half_width=1.0)
+    edge = Seen(1, 4.0, 0.95, 0.0, 0.0, 0.55, 0.3, 0.0, False, 1.0)
+    box = Seen(2, 6.0, 0.2, 0.0, 0.0, 0.55, 0.3, 0.0, False, 1.0)
+    car = Seen(3, 8.0, 0.95, 5.0, 0.0, 0.55, 0.3, 0.0, True, 1.0)
+    rivals = rivals_on(line, [edge, box, car])
+    assert [r.id for r in rivals] == [2, 3]
+    assert rivals[0].vs == 0.0 and rivals[1].vs == pytest.approx(5.0)
+
+
+def test_the_line_projects_points_in_a_bend() -> None:
+    a = np.linspace(0.0, math.pi / 2, 40)
+    r = 5.0
+    x, y = r * np.sin(a), r - r * np.cos(a)  # a left bend of radius 5 m from the origin
+    s = r * a
+    z = np.ones_like(a)
+    line = LineAhead(x, y, s, z, z, z * 5.0)
+    # A point 0.3 m outside the bend (to the right of the line) at a quarter turn.
+    q = math.pi / 4
+    px, py = (r + 0.3) * math.sin(q), r - (r + 0.3) * math.cos(q)
+    along, off = line.project(px, py)
+    assert along == pytest.approx(r * q, abs=0.02)
+    assert off == pytest.approx(-0.3, abs=0.01)
