@@ -31,6 +31,11 @@ G = 9.81
 DT = 0.025
 
 
+def mode(state: RacingState) -> Mode:
+    """The state's mode, read afresh (mypy narrows ``state.mode`` across calls)."""
+    return state.mode
+
+
 def straight(half_width: float = 1.2, length: float = 12.0, speed: float = 9.0) -> LineAhead:
     s = np.arange(0.0, length + 1e-9, 0.5)
     z = np.zeros_like(s)
@@ -52,7 +57,7 @@ def test_a_slower_car_ahead_on_a_wide_straight_is_passed_on_a_side_with_room() -
     state = RacingState()
     rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
     d = decide(scene([rival]), state, SIZE, P)
-    assert state.mode is Mode.PASS and state.side in (1, -1)
+    assert mode(state) is Mode.PASS and state.side in (1, -1)
     assert d.guidance.speed_cap > 6.0  # not held to the follow speed
     # The offset moves across at offset_rate, toward beside it with the margin.
     target = state.side * (SIZE.width + P.pass_margin + 0.05)
@@ -65,14 +70,14 @@ def test_the_side_with_room_is_taken() -> None:
     state = RacingState()
     rival = Rival(1, 5.0, 0.3, 5.0, 0.0, True)  # toward the left wall: room on the right
     decide(scene([rival], line=straight(half_width=1.0)), state, SIZE, P)
-    assert state.mode is Mode.PASS and state.side == -1
+    assert mode(state) is Mode.PASS and state.side == -1
 
 
 def test_no_pass_where_the_track_is_too_narrow_so_it_follows() -> None:
     state = RacingState()
     rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
     d = decide(scene([rival], line=straight(half_width=0.55)), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW
+    assert mode(state) is Mode.FOLLOW
     assert "no room" in state.why
     gap = 5.0 - SIZE.length
     assert d.gap == pytest.approx(gap)
@@ -83,28 +88,28 @@ def test_no_pass_of_a_car_nearly_as_fast() -> None:
     state = RacingState()
     rival = Rival(1, 5.0, 0.0, 8.8, 0.0, True)
     decide(scene([rival], pace=9.0), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW and state.why == "not faster"
+    assert mode(state) is Mode.FOLLOW and state.why == "not faster"
 
 
 def test_no_pass_starts_behind_a_car_braking_for_a_bend() -> None:
     state = RacingState()
     rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True, accel=-6.0)
     decide(scene([rival]), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW and state.why == "it brakes"
+    assert mode(state) is Mode.FOLLOW and state.why == "it brakes"
 
 
 def test_no_pass_when_the_line_beside_it_is_not_seen() -> None:
     state = RacingState()
     rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
     decide(scene([rival], line=straight(length=4.0)), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW and "not seen" in state.why
+    assert mode(state) is Mode.FOLLOW and "not seen" in state.why
 
 
 def test_passing_is_off_when_not_allowed() -> None:
     state = RacingState()
     rival = Rival(1, 5.0, 0.0, 5.0, 0.0, True)
     decide(scene([rival]), state, SIZE, P.model_copy(update={"allow_pass": False}))
-    assert state.mode is Mode.FOLLOW
+    assert mode(state) is Mode.FOLLOW
 
 
 def test_the_follow_speed_settles_at_the_time_gap() -> None:
@@ -132,16 +137,16 @@ def test_a_pass_is_given_up_when_the_car_moves_into_the_gap() -> None:
     rival = Rival(1, 4.0, 0.0, 5.0, 0.0, True)
     decide(scene([rival]), state, SIZE, P)
     side = state.side
-    assert state.mode is Mode.PASS
+    assert mode(state) is Mode.PASS
     # It swerves toward our side at 1.5 m/s before we are alongside.
     swerve = Rival(1, 3.9, 0.05 * side, 5.0, 1.5 * side, True)
     d = decide(scene([swerve], d=state.offset, stamp=10.05), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW
+    assert mode(state) is Mode.FOLLOW
     assert state.why.startswith("gave up")
     assert d.guidance.speed_cap < math.inf
     # No new pass for a while.
     decide(scene([Rival(1, 3.9, 0.0, 5.0, 0.0, True)], d=state.offset, stamp=10.1), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW
+    assert mode(state) is Mode.FOLLOW
 
 
 def test_alongside_and_squeezed_it_keeps_its_side_and_drops_back() -> None:
@@ -149,23 +154,23 @@ def test_alongside_and_squeezed_it_keeps_its_side_and_drops_back() -> None:
     # Alongside (our centre 0.2 m behind its), it drifts left into us.
     squeeze = Rival(1, 0.2, 0.1, 6.0, 1.2, True)
     d = decide(scene([squeeze], d=0.5, speed=6.5), state, SIZE, P)
-    assert state.mode is Mode.ABORT
+    assert mode(state) is Mode.ABORT
     assert state.offset == pytest.approx(0.5)  # not steered into it
     assert d.guidance.speed_cap == pytest.approx(6.0 - 1.0)
     # Once behind it, back to following.
     behind = Rival(1, 1.2, 0.1, 6.0, 0.0, True)
     decide(scene([behind], d=0.5, speed=5.0, stamp=10.5), state, SIZE, P)
-    assert state.mode is Mode.FOLLOW
+    assert mode(state) is Mode.FOLLOW
 
 
 def test_back_to_the_line_once_clear_ahead() -> None:
     state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=9.0, best_gap=-1.0)
     passed = Rival(1, -(SIZE.length + P.return_gap) - 0.1, 0.0, 5.0, 0.0, True)
     decide(scene([passed], d=0.5), state, SIZE, P)
-    assert state.mode is Mode.RETURN
+    assert mode(state) is Mode.RETURN
     for k in range(40):
         decide(scene([passed], d=state.offset, stamp=10.0 + k * DT), state, SIZE, P)
-    assert state.mode is Mode.CRUISE and state.offset == pytest.approx(0.0, abs=0.02)
+    assert mode(state) is Mode.CRUISE and state.offset == pytest.approx(0.0, abs=0.02)
 
 
 def test_no_return_across_a_car_still_beside_us() -> None:
@@ -179,7 +184,7 @@ def test_no_return_across_a_car_still_beside_us() -> None:
 def test_nothing_ahead_is_a_cruise() -> None:
     state = RacingState()
     d = decide(scene([Rival(1, -3.0, 0.0, 7.0, 0.0, True)]), state, SIZE, P)
-    assert state.mode is Mode.CRUISE
+    assert mode(state) is Mode.CRUISE
     assert d.guidance.offset == 0.0 and d.guidance.speed_cap == math.inf
 
 
