@@ -21,6 +21,7 @@ from carctl.pipeline.racing.behaviour import (
     follow_speed,
     rivals_on,
     safe_speed,
+    stop_gap,
 )
 from carctl.pipeline.racing.opponents import Seen
 
@@ -157,10 +158,14 @@ def test_alongside_and_squeezed_it_keeps_its_side_and_drops_back() -> None:
     assert mode(state) is Mode.ABORT
     assert state.offset == pytest.approx(0.5)  # not steered into it
     assert d.guidance.speed_cap == pytest.approx(6.0 - 1.0)
-    # Once behind it, back to following.
-    behind = Rival(1, 1.2, 0.1, 6.0, 0.0, True)
-    decide(scene([behind], d=0.5, speed=5.0, stamp=10.5), state, SIZE, P)
-    assert mode(state) is Mode.FOLLOW
+    # Behind it but within the emergency stop's reach: still holding the side.
+    close = Rival(1, SIZE.length + 1.0, 0.1, 6.0, 0.0, True)
+    decide(scene([close], d=0.5, speed=5.0, stamp=10.5), state, SIZE, P)
+    assert mode(state) is Mode.ABORT and state.offset == pytest.approx(0.5)
+    # Far enough behind to fall in behind it: following, back toward the line.
+    behind = Rival(1, SIZE.length + stop_gap(5.0, MU) + 0.1, 0.1, 6.0, 0.0, True)
+    decide(scene([behind], d=0.5, speed=5.0, stamp=10.6), state, SIZE, P)
+    assert mode(state) is Mode.FOLLOW and state.offset < 0.5
 
 
 def test_back_to_the_line_once_clear_ahead() -> None:

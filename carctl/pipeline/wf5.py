@@ -475,10 +475,10 @@ class Wf5Driver:
         speed_now = max(0.0, state.speed)
         aim = self._aim(scan, p, mu, seen, preview, speed_now, guidance.offset)
         steer = self._steer(scan, p, mu, aim, speed_now)
-        decision = self._speed(p, mu, speed_now, seen, aim, steer)
-        if guidance.speed_cap < decision.speed:
-            terms = {**decision.terms, "racing": guidance.speed_cap}
-            decision = SpeedDecision(guidance.speed_cap, guidance.reason or "racing", terms)
+        cap = None
+        if math.isfinite(guidance.speed_cap):
+            cap = (guidance.reason or "racing", guidance.speed_cap)
+        decision = self._speed(p, mu, speed_now, seen, aim, steer, cap)
         self.probe.mark("speed")
         debug = self._debug(seen, aim, steer, decision)
         request = DriveRequest(
@@ -616,16 +616,21 @@ class Wf5Driver:
         seen: Perception,
         aim: Aim,
         steer: Steer,
+        cap: tuple[str, float] | None = None,
     ) -> SpeedDecision:
         """The lowest of the named speed terms, floored by ``min_speed``, the grip a
         loaded turn leaves for a change applied. A way past an obstacle is one more term,
         under the friction circle like the others: braking hard for a box while turning at
         the limit spins the car into it. With no way past, stopping short of the block
-        overrides everything, floor included."""
+        overrides everything, floor included. ``cap`` (a behaviour's name and limit, e.g.
+        following a car) is one more term too, and where it binds the floor does not: a
+        car ahead may be slower than the floor."""
         passing = aim.passing
         stop = passing if passing is not None and passing.side == "none" else None
         obstacle = passing.speed if passing is not None and stop is None else math.inf
         terms, free = self._speed_terms(p, mu, seen, aim, steer, obstacle)
+        if cap is not None:
+            terms[cap[0]] = cap[1]
         a = max(mu, 1e-3) * physics.G
         limited_by = min(terms, key=terms.__getitem__)
         speed = terms[limited_by]
@@ -639,7 +644,7 @@ class Wf5Driver:
             elif speed > v0 + gain * SCAN_PERIOD:
                 speed, limited_by = v0 + gain * SCAN_PERIOD, limited_by + "+grip"
         floor, why = speed_floor(p, free, a)
-        if speed < floor:
+        if speed < floor and (cap is None or not limited_by.startswith(cap[0])):
             speed, limited_by = floor, why
         decision = SpeedDecision(speed, limited_by, terms)
         if stop is not None and stop.speed < decision.speed:

@@ -12,7 +12,7 @@ at (s, d) with its velocity along and across the line.
   Each scan a pass is planned; when one is safe the car passes.
 - **PASS**: the car moves to ``offset`` beside the one passed and overtakes it. A pass is
   safe when, over the pass horizon, the others' predicted positions (constant speed along
-  the line, a sideways drift that fades in half a second) leave our car the room of its
+  the line, a sideways drift that fades in 0.3 s) leave our car the room of its
   width and ``pass_margin`` beside each of them while the two overlap along the line, our
   side ``wall_margin`` inside the wall where the line is seen, and we are at least
   ``pass_speed_gain`` faster there. The check runs again on every scan; if it fails
@@ -33,7 +33,8 @@ from carctl.pipeline.guidance import Guidance, LineAhead
 from carctl.pipeline.physics import G
 from carctl.pipeline.racing.opponents import Seen
 
-DRIFT_TIME = 0.5  # s: a rival's sideways velocity is extrapolated with this fading
+DRIFT_TIME = 0.3  # s: a rival's sideways velocity is extrapolated with this fading
+MAX_DRIFT = 1.5  # m/s: sideways speeds beyond this are a tracking glitch, not a car
 STEP = 0.1  # s between the predicted instants of a pass check
 ACCEL = 3.0  # m/s²: how fast our car is assumed to gain speed during a pass
 ESTOP_MARGIN = 0.3  # m: the supervisor's estop_margin (its default)
@@ -42,9 +43,12 @@ ENGAGE_TIME = 1.5  # s beyond the time gap within which a car ahead is followed
 DROP_BACK = 1.0  # m/s slower than the car alongside while backing out of a pass
 LANE_MARGIN = 0.1  # m: two cars whose sides are closer than this share a lane
 LANE_EXTRA = 0.05  # m beside a car passed beyond the pass margin
+CORRIDOR_MARGIN = 0.05  # m: the stop's side margin (0.02) and a little
+WHEELBASE = 0.325  # m, for the arc we steer (the car's; the arc need not be exact)
 BRAKING = 2.0  # m/s²: a car ahead decelerating harder than this brakes for a bend
 LOSING = 1.0  # m the gap may grow back during a pass before it is given up
-PASS_TIMEOUT = 4.0  # s a pass may take to get alongside
+PROGRESS = 0.2  # m the gap must shrink by …
+STALL_TIME = 3.0  # s: … at least every this long while a pass closes in
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
 
 
@@ -74,9 +78,12 @@ class Rival:
     vd: float
     moving: bool
     accel: float = 0.0  # along the line, m/s²
+    x: float = math.inf  # in our car frame (ahead)
+    y: float = 0.0  # … and to the left
 
     def at(self, t: float) -> tuple[float, float]:
-        drift = self.vd * DRIFT_TIME * (1.0 - math.exp(-t / DRIFT_TIME))
+        vd = max(-MAX_DRIFT, min(MAX_DRIFT, self.vd))
+        drift = vd * DRIFT_TIME * (1.0 - math.exp(-t / DRIFT_TIME))
         return self.s + max(0.0, self.vs) * t, self.d + drift
 
 
@@ -93,6 +100,7 @@ class Scene:
     dt: float  # s since the last scan
     stamp: float = 0.0  # s, the scan's time
     pace: float = math.inf  # m/s: what the driver would drive now with the track to itself
+    steering: float = 0.0  # rad, ours now
 
 
 @dataclass
@@ -137,7 +145,7 @@ def rivals_on(line: LineAhead, seen: list[Seen], line_margin: float = 0.15) -> l
             if abs(d) > room - line_margin:
                 continue
             vs = vd = accel = 0.0
-        out.append(Rival(t.id, s, d, vs, vd, t.moving, accel))
+        out.append(Rival(t.id, s, d, vs, vd, t.moving, accel, t.x, t.y))
     return out
 
 
@@ -165,9 +173,25 @@ def lane_cap(scene: Scene, size: CarSize, p: RacingParams, d_ours: float) -> flo
     beside it: we may close in, but never into the emergency stop's reach of it (whose
     arcs sweep toward it as we steer across; inf: none ahead)."""
     r = leader_of(scene, size, d_ours, size.width + p.pass_margin)
-    if r is None or r.s <= scene.s:
-        return math.inf
-    return safe_speed(r.s - scene.s - size.length, scene.mu)
+    gap = math.inf if r is None else _gap_of(scene, r, size)
+    along = safe_speed(gap, scene.mu) if 0.0 < gap < math.inf else math.inf  # not alongside
+    return min(along, corridor_cap(scene, size))
+
+
+def corridor_cap(scene: Scene, size: CarSize) -> float:
+    """The speed limit of a car ahead in the corridor the emergency stop watches, in our
+    own frame: straight on and along the arc we steer. In a bend two cars apart across
+    the line can be in line across our nose; the stop takes the other car for a wall."""
+    curvature = math.tan(scene.steering) / WHEELBASE
+    reach = size.width + CORRIDOR_MARGIN  # both half widths and the stop's side margin
+    cap = math.inf
+    for r in scene.rivals:
+        if r.x <= 0.0:
+            continue
+        arc_y = 0.5 * curvature * r.x * r.x
+        if min(abs(r.y), abs(r.y - arc_y)) < reach:
+            cap = min(cap, safe_speed(r.x - size.length, scene.mu))
+    return cap
 
 
 def leader_of(
@@ -278,6 +302,12 @@ def decide(scene: Scene, state: RacingState, size: CarSize, p: RacingParams) -> 
     return _cruise_or_follow(scene, state, size, p, step)
 
 
+def _free(scene: Scene, state: RacingState, size: CarSize) -> Guidance:
+    """No car to follow: the driver's speed, unless a car ahead in our corridor limits it."""
+    cap = corridor_cap(scene, size)
+    return Guidance(state.offset, cap, "racing: corridor" if math.isfinite(cap) else "")
+
+
 def _gap_of(scene: Scene, r: Rival, size: CarSize) -> float:
     return r.s - scene.s - size.length
 
@@ -289,13 +319,13 @@ def _cruise_or_follow(
     leader = leader_of(scene, size, scene.d, d_to=0.0)  # where we are, and back to the line
     if leader is None:
         state.mode, state.rival = Mode.CRUISE, 0
-        return Decision(Guidance(state.offset), None, math.inf, math.inf)
+        return Decision(_free(scene, state, size), None, math.inf, math.inf)
     gap = _gap_of(scene, leader, size)
     tau = gap / max(scene.speed, 0.1)
     engage = max(p.min_gap, (p.time_gap + ENGAGE_TIME) * max(scene.speed, leader.vs))
     if gap > engage + stop_gap(scene.speed, scene.mu):
         state.mode, state.rival = Mode.CRUISE, 0
-        return Decision(Guidance(state.offset), leader, gap, tau)
+        return Decision(_free(scene, state, size), leader, gap, tau)
     if state.mode is not Mode.FOLLOW or state.rival != leader.id:
         state.why = ""
     state.mode, state.rival = Mode.FOLLOW, leader.id
@@ -305,6 +335,7 @@ def _cruise_or_follow(
         if started is not None:
             return started
     notes: dict[str, float | str] = {"why": state.why}
+    cap = min(cap, corridor_cap(scene, size))
     return Decision(Guidance(state.offset, cap, "racing: follow"), leader, gap, tau, notes)
 
 
@@ -365,36 +396,44 @@ def _passing(
     if ahead_of_it > size.length + p.return_gap:
         state.mode = Mode.RETURN
         return _returning(scene, state, size, p, step)
-    alongside = gap < 0.0
     drop_back = max(0.0, max(0.0, rival.vs) - DROP_BACK)
     if state.mode is Mode.ABORT:
-        if not alongside:  # behind it again
+        # Holding our side until it is far enough ahead to fall in behind it.
+        if gap >= stop_gap(scene.speed, scene.mu):
             state.mode = Mode.FOLLOW
             return _cruise_or_follow(scene, state, size, p, step)
-        return Decision(Guidance(state.offset, drop_back, "racing: abort"), rival, gap, tau)
-    state.best_gap = min(state.best_gap, gap)
+        return Decision(_capped(scene, state, size, p, drop_back, "racing: abort"), rival, gap, tau)
+    if gap < state.best_gap - PROGRESS:
+        state.best_gap, state.since = gap, scene.stamp
     check = path_clear(scene, rival, state.side, size, p, state.offset)
     why = check.why
-    if check.ok and not alongside:
+    if check.ok and gap > 0.0:
         if gap > state.best_gap + LOSING:
             why = "falling back"
-        elif scene.stamp - state.since > PASS_TIMEOUT:
-            why = "not alongside in time"
+        elif scene.stamp - state.since > STALL_TIME:
+            why = "not gaining"
     if not why:
         state.offset = _toward(state.offset, check.offset, step)
         notes: dict[str, float | str] = {"closing": round(check.closing, 2)}
         return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau, notes)
-    if not alongside:
-        _give_up(state, why, scene.stamp)
-        state.mode = Mode.FOLLOW
-        return _cruise_or_follow(scene, state, size, p, step)
     if ahead_of_it < 0.0:
+        # Behind its centre: give up, holding our side (moving back in now would cut
+        # across its tail) and dropping back until the gap is the stop's reach again.
         _give_up(state, why, scene.stamp)
-        state.mode = Mode.ABORT  # keep the side, drop back behind it
-        return Decision(Guidance(state.offset, drop_back, "racing: abort"), rival, gap, tau)
+        if gap >= stop_gap(scene.speed, scene.mu):
+            state.mode = Mode.FOLLOW
+            return _cruise_or_follow(scene, state, size, p, step)
+        state.mode = Mode.ABORT
+        return Decision(_capped(scene, state, size, p, drop_back, "racing: abort"), rival, gap, tau)
     # More than half past it: finishing is safer than braking across its nose.
     state.offset = _toward(state.offset, check.offset, step)
     return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau)
+
+
+def _capped(
+    scene: Scene, state: RacingState, size: CarSize, p: RacingParams, cap: float, why: str
+) -> Guidance:
+    return Guidance(state.offset, min(cap, lane_cap(scene, size, p, scene.d)), why)
 
 
 def _returning(
@@ -414,7 +453,7 @@ def _returning(
     leader = leader_of(scene, size, state.offset)
     if leader is not None and leader.id != state.rival:
         gap = _gap_of(scene, leader, size)
-        cap = follow_speed(gap, max(0.0, leader.vs), p, scene.mu)
+        cap = min(follow_speed(gap, max(0.0, leader.vs), p, scene.mu), corridor_cap(scene, size))
         tau = gap / max(scene.speed, 0.1)
         return Decision(Guidance(state.offset, cap, "racing: follow"), leader, gap, tau)
     cap = lane_cap(scene, size, p, scene.d)

@@ -108,7 +108,9 @@ class RacingLayer:
         s0, d0 = line.project(0.0, 0.0)
         mu = params.general.dynamic_friction
         rivals = rivals_on(line, seen)
-        scene = Scene(line, rivals, max(0.0, speed), s0, d0, mu, dt, scan.stamp, self.pace)
+        scene = Scene(
+            line, rivals, max(0.0, speed), s0, d0, mu, dt, scan.stamp, self.pace, est.steering
+        )
         decision = decide(scene, self.state, self.size, p)
         self.decision = decision
         self.scene = scene
@@ -146,8 +148,8 @@ def own_speed(request: DriveRequest) -> float:
     """What the driver asked for before the layer capped it: its named speed terms (WF5's)
     without ours, else its request when we did not cap it."""
     terms = request.debug.get("speed_terms")
-    if isinstance(terms, dict) and "racing" in terms:
-        own = [float(v) for k, v in terms.items() if k != "racing"]
+    if isinstance(terms, dict) and any(str(k).startswith("racing") for k in terms):
+        own = [float(v) for k, v in terms.items() if not str(k).startswith("racing")]
         return min(own) if own else math.inf
     if request.limited_by.startswith("racing"):
         return math.inf
