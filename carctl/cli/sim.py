@@ -16,7 +16,7 @@ from datetime import datetime
 from typing import TYPE_CHECKING, TextIO
 
 from carctl.cli.common import Command, add_common, build_store, mu_of, overrides
-from carctl.config import load_config
+from carctl.config import Config, load_config
 from carctl.daemon.logs import configure_logging
 from carctl.errors import UsageError
 from carctl.pipeline.registry import DRIVERS
@@ -51,6 +51,20 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="only the simulated car and its fake devices, for an outside controller",
     )
     p.add_argument("--lidar-port", type=int, default=0, help="TCP port of the fake LiDAR")
+    p.add_argument(
+        "--cars",
+        type=int,
+        default=1,
+        help="with --devices-only: serve this many cars on the track, each with its own "
+        "LiDAR (--lidar-port + k) and VESC, --start-gap apart",
+    )
+    p.add_argument(
+        "--drive-only",
+        action="store_true",
+        help="only the car's stack, against the devices another 'carctl sim --devices-only' "
+        "serves at --lidar-port and --vesc-port",
+    )
+    p.add_argument("--vesc-port", default=None, help="with --drive-only: the VESC's pty")
     p.add_argument("--map", default=None, help="race driver on a saved map (name or file)")
     p.add_argument(
         "--opponents",
@@ -75,10 +89,12 @@ def run(args: argparse.Namespace) -> int:
     from carctl.sim.track import load_track
     from carctl.sim.world import World
     from carctl.stack.fast import FastOptions, FastStack
-    from carctl.stack.field import FieldStack, parse_opponent, plan_grid
+    from carctl.stack.field import FieldStack, build_field, car_grid, parse_opponent, plan_grid
 
     configure_logging(args.log_level or "warning")
     config = load_config(args.config)
+    if args.drive_only:
+        return drive_only(args, config)
     if args.record is not None:
         check_record_path(args.record)
     # Tuning from the HUD in the interactive simulator is kept across runs, like on the
@@ -134,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    from carctl.stack.simulated import RealTimeOptions, run_protocol
+    from carctl.stack.simulated import RealTimeOptions, run_field_devices, run_protocol
 
     driver_name = store.current.general.driver
     if not args.headless:
@@ -159,9 +175,38 @@ def run(args: argparse.Namespace) -> int:
         out=out,
         driver=driver,
     )
+    if args.cars > 1:
+        if not args.devices_only:
+            raise UsageError("--cars", str(args.cars), "only with --devices-only")
+        grid = car_grid(args.cars, args.start_gap, track, config.car.length)
+        served = build_field(track, config, grid, obstacles, mu=mu, seed=args.seed)
+        referee = Referee(served.worlds[0], laps, track_name=track.name, driver_name="outside")
+        result = asyncio.run(run_field_devices(served, referee, opts))
+        report(result, args.json, out)
+        return 0
     referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
     result = asyncio.run(run_protocol(world, config, store, referee, opts))
     report(result, args.json, out)
+    return 0
+
+
+def drive_only(args: argparse.Namespace, config: Config) -> int:
+    """``--drive-only``: the car's stack against devices served elsewhere on this host."""
+    from carctl.stack.simulated import RealTimeOptions, config_for_devices, run_drive_only
+
+    if not 0 < args.lidar_port < 65536:
+        raise UsageError("--lidar-port", str(args.lidar_port), "--drive-only needs the port")
+    if not args.vesc_port:
+        raise UsageError("--vesc-port", "", "--drive-only needs the VESC's pty")
+    store = build_store(args)
+    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
+    opts = RealTimeOptions(
+        autodrive=args.autodrive, record=args.record, telemetry=sink,
+        hud=config.web.enabled and not args.autodrive,
+    )  # fmt: skip
+    fakes = config_for_devices(config, args.lidar_port, args.vesc_port)
+    trips = asyncio.run(run_drive_only(fakes, store, opts))
+    print(f"Safety trips: {trips}", flush=True)
     return 0
 
 

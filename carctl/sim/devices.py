@@ -17,6 +17,7 @@ from carctl.clock import Clock
 from carctl.messages import MotorDemand
 from carctl.sim.fake_hokuyo import FakeHokuyo
 from carctl.sim.fake_vesc import FakeVesc
+from carctl.sim.field import Field
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.vesc_model import PlantReadings
 from carctl.sim.world import World
@@ -97,6 +98,8 @@ class SimulatedCar:
         )
         self._on_step = on_step
         self._task: asyncio.Task[None] | None = None
+        # Whether this car advances its own world (a field of cars advances them together).
+        self.own_physics = True
 
     @property
     def lidar_url(self) -> str:
@@ -111,7 +114,8 @@ class SimulatedCar:
             return
         await self.lidar.start()
         await self.vesc.start()
-        self._task = asyncio.create_task(self._physics(), name="sim physics")
+        if self.own_physics:
+            self._task = asyncio.create_task(self._physics(), name="sim physics")
 
     async def stop(self) -> None:
         """Stop the world and close both devices; safe to call twice."""
@@ -121,17 +125,74 @@ class SimulatedCar:
         await self.vesc.stop()
 
     async def _physics(self) -> None:
-        last = self.clock.now()
-        while True:
-            await self.clock.sleep(PHYSICS_PERIOD)
-            now = self.clock.now()
-            dt, last = now - last, now
-            if dt > MAX_CATCH_UP:
-                # Harmless (the car's software runs on this world's clock), so only a long
-                # stall is worth a warning.
-                level = logging.WARNING if dt > 0.5 else logging.DEBUG
-                log.log(level, "host stalled the simulation for %.3f s; it pauses", dt)
-                dt = MAX_CATCH_UP
+        def step(dt: float) -> None:
             events = self.world.advance(dt)
             if self._on_step is not None:
                 self._on_step(events)
+
+        await paced(self.clock, step)
+
+
+async def paced(clock: Clock, step: Callable[[float], None]) -> None:
+    """Call ``step(dt)`` every ``PHYSICS_PERIOD`` of ``clock`` with the time elapsed, at
+    most ``MAX_CATCH_UP`` (a stalled host pauses the world instead of jumping it)."""
+    last = clock.now()
+    while True:
+        await clock.sleep(PHYSICS_PERIOD)
+        now = clock.now()
+        dt, last = now - last, now
+        if dt > MAX_CATCH_UP:
+            # Harmless (the car's software runs on this world's clock), so only a long
+            # stall is worth a warning.
+            level = logging.WARNING if dt > 0.5 else logging.DEBUG
+            log.log(level, "host stalled the simulation for %.3f s; it pauses", dt)
+            dt = MAX_CATCH_UP
+        step(dt)
+
+
+class SimulatedField:
+    """Several simulated cars on one track in real time, each with its own fake LiDAR
+    (``lidar_port + k`` when a port is given) and fake VESC; one task advances them all
+    (:class:`~carctl.sim.field.Field`), so each car's LiDAR sees the others."""
+
+    def __init__(
+        self,
+        field: Field,
+        clock: Clock,
+        *,
+        lidar_port: int = 0,
+        on_step: Callable[[list[list[LapEvent]]], None] | None = None,
+    ) -> None:
+        self.field = field
+        self.clock = clock
+        self.cars = [
+            SimulatedCar(w, clock, lidar_port=lidar_port + k if lidar_port else 0)
+            for k, w in enumerate(field.worlds)
+        ]
+        for car in self.cars:
+            car.own_physics = False
+        self._on_step = on_step
+        self._task: asyncio.Task[None] | None = None
+
+    async def start(self) -> None:
+        if self._task is not None:
+            return
+        try:
+            for car in self.cars:
+                await car.start()
+        except BaseException:
+            await self.stop()
+            raise
+        self._task = asyncio.create_task(paced(self.clock, self._step), name="sim field")
+
+    def _step(self, dt: float) -> None:
+        events = self.field.advance(dt)
+        if self._on_step is not None:
+            self._on_step(events)
+
+    async def stop(self) -> None:
+        """Stop the world and close every car's devices; safe to call twice."""
+        task, self._task = self._task, None
+        await cancel_and_wait(task)
+        for car in self.cars:
+            await car.stop()

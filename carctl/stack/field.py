@@ -136,22 +136,16 @@ class FieldStack:
         lidar: RayCaster | None = None,
         options: FastOptions | None = None,
     ) -> None:
-        boxes = list(obstacles or [])
-        caster = lidar or RayCaster(world_segments(track, boxes))
         self.plan = plan
         self.track = track
-        worlds = [World(track, config, boxes, mu=mu, seed=seed, lidar=caster)]
-        for k, gap in enumerate(plan.gaps, start=1):
-            w = World(track, config, boxes, mu=mu, seed=opponent_seed(seed, k), lidar=caster)
-            pose = track.pose_at(track_start(track) + gap)
-            w.place(pose.x, pose.y, pose.yaw)
-            worlds.append(w)
+        grid = Grid([EGO, *plan.names], [0.0, *plan.gaps])
+        self.field = build_field(track, config, grid, obstacles, mu=mu, seed=seed, lidar=lidar)
+        worlds = self.field.worlds
         self.stacks = [FastStack(worlds[0], config, store, driver=driver, options=options)]
         self.stacks += [
             FastStack(w, config, store_for(spec))
             for w, spec in zip(worlds[1:], plan.specs, strict=True)
         ]
-        self.field = Field(worlds, [EGO, *plan.names], [0.0, *plan.gaps])
 
     @property
     def ego(self) -> FastStack:
@@ -211,6 +205,47 @@ class FieldStack:
         return result
 
 
+@dataclass(frozen=True)
+class Grid:
+    """The cars' names and their start distances ahead of the first car's start."""
+
+    names: list[str]
+    starts: list[float]
+
+
+def build_field(
+    track: Track,
+    config: Config,
+    grid: Grid,
+    obstacles: list[Box] | None = None,
+    *,
+    mu: float | None = None,
+    seed: int = 0,
+    lidar: RayCaster | None = None,
+) -> Field:
+    """A world per car of ``grid`` on one track (one shared ray caster for the static
+    walls and boxes), each car at rest on the centre line at its start."""
+    boxes = list(obstacles or [])
+    caster = lidar or RayCaster(world_segments(track, boxes))
+    worlds = []
+    for k, ahead in enumerate(grid.starts):
+        w = World(track, config, boxes, mu=mu, seed=opponent_seed(seed, k), lidar=caster)
+        if k > 0:
+            pose = track.pose_at(track_start(track) + ahead)
+            w.place(pose.x, pose.y, pose.yaw)
+        worlds.append(w)
+    return Field(worlds, grid.names, grid.starts)
+
+
+def car_grid(cars: int, start_gap: float, track: Track, car_length: float) -> Grid:
+    """``cars`` cars ``start_gap`` apart, named car1, car2, …, refused when they overlap
+    or do not fit on the track (the same rules as the opponents' grid)."""
+    if cars < 1:
+        raise UsageError("--cars", str(cars), "must be at least 1")
+    plan = plan_grid([OpponentSpec() for _ in range(cars - 1)], start_gap, track, car_length)
+    return Grid([f"car{k + 1}" for k in range(cars)], [0.0, *plan.gaps])
+
+
 def track_start(track: Track) -> float:
     """Arc length of our car's start pose (1 m before the line)."""
     start = track.start_pose()
@@ -220,4 +255,4 @@ def track_start(track: Track) -> float:
 
 def opponent_seed(seed: int, k: int) -> int:
     """Each car's LiDAR noise its own, all from the run's seed (car 0 keeps it)."""
-    return seed * 1_000_003 + 7_919 * k
+    return seed if k == 0 else seed * 1_000_003 + 7_919 * k

@@ -21,7 +21,8 @@ from carctl.config import Config
 from carctl.params import ParamStore
 from carctl.pipeline.base import Driver
 from carctl.runtime.loops import Runtime
-from carctl.sim.devices import SimulatedCar
+from carctl.sim.devices import SimulatedCar, SimulatedField
+from carctl.sim.field import Field
 from carctl.sim.laptimer import LapEvent
 from carctl.sim.runner import Referee, RunResult, lap_line
 from carctl.sim.truth import with_sim_truth
@@ -33,7 +34,7 @@ from carctl.telemetry.sink import TelemetrySink
 
 STATUS_PERIOD = 1.0
 
-ReadyHook = Callable[[SimulatedCar, Runtime | None], None]
+ReadyHook = Callable[[SimulatedCar | None, Runtime | None], None]
 
 
 @dataclass
@@ -57,8 +58,14 @@ class RealTimeOptions:
 
 def config_for_fakes(config: Config, car: SimulatedCar) -> Config:
     """The runtime's configuration with the devices pointing at the simulated car."""
-    lidar = config.lidar.model_copy(update={"host": "127.0.0.1", "port": car.lidar.port})
-    vesc = config.vesc.model_copy(update={"port": car.vesc_port})
+    return config_for_devices(config, car.lidar.port, car.vesc_port)
+
+
+def config_for_devices(config: Config, lidar_port: int, vesc_port: str) -> Config:
+    """The runtime's configuration with the LiDAR at 127.0.0.1:``lidar_port`` and the
+    VESC at ``vesc_port``."""
+    lidar = config.lidar.model_copy(update={"host": "127.0.0.1", "port": lidar_port})
+    vesc = config.vesc.model_copy(update={"port": vesc_port})
     return config.model_copy(update={"lidar": lidar, "vesc": vesc})
 
 
@@ -138,3 +145,61 @@ async def _print_status(world: World, runtime: Runtime | None, out: TextIO) -> N
             file=out,
             flush=True,
         )
+
+
+async def run_field_devices(field: Field, referee: Referee, opts: RealTimeOptions) -> RunResult:
+    """Serve every car of ``field`` (its own fake LiDAR and VESC each) in real time for
+    controllers in other processes, until car 1's referee ends the run or a signal."""
+    out = opts.out
+    done = opts.stop or asyncio.Event()
+
+    def on_step(events: list[list[LapEvent]]) -> None:
+        for event in events[0]:
+            print(lap_line(event, field.worlds[0].timer.laps), file=out, flush=True)
+        referee.check()
+        if referee.done and opts.until_done:
+            done.set()
+
+    sim = SimulatedField(field, opts.clock or MonotonicClock(), lidar_port=opts.lidar_port,
+                         on_step=on_step)  # fmt: skip
+    printer: asyncio.Task[None] | None = None
+    with stop_on_signals(done):
+        try:
+            await sim.start()
+            for name, car in zip(field.names, sim.cars, strict=True):
+                print(f"{name} LiDAR: {car.lidar_url}", file=out, flush=True)
+                print(f"{name} VESC: {car.vesc_port}", file=out, flush=True)
+            if opts.status:
+                printer = asyncio.create_task(
+                    _print_status(field.worlds[0], None, out), name="status"
+                )
+            await done.wait()
+        finally:
+            await cancel_and_wait(printer)
+            await sim.stop()
+    if not referee.ended:
+        referee.ended = "stopped"
+    result = referee.result()
+    result.field_figures = field.scoreboard.to_json()
+    return result
+
+
+async def run_drive_only(config: Config, store: ParamStore, opts: RealTimeOptions) -> int:
+    """The car's stack alone, in real time on the monotonic clock, against devices that
+    another process serves (``config`` points at them), until a signal; with autodrive
+    only on loopback (the runtime refuses it otherwise). Returns the supervisor's trips."""
+    done = opts.stop or asyncio.Event()
+    live = LiveOptions(
+        autodrive=opts.autodrive, hud=opts.hud, record=opts.record, telemetry=opts.telemetry,
+        out=opts.out, driver=opts.driver,
+    )  # fmt: skip
+    stack = LiveStack(config, store, opts.clock or MonotonicClock(), live)
+    with stop_on_signals(done):
+        try:
+            await stack.start()
+            if opts.on_ready is not None:
+                opts.on_ready(None, stack.runtime)
+            await done.wait()
+        finally:
+            await stack.stop()
+    return sum(1 for e in stack.runtime.core.events.since(0) if e.trips)
