@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from carctl.config import Config
+from carctl.messages import SpeedLimit
 from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.racing.behaviour import Mode
 from carctl.pipeline.racing.layer import RacingView
@@ -75,7 +76,7 @@ class Probe:
         if not isinstance(view, RacingView):
             return
         self.modes[view.mode.value] = self.modes.get(view.mode.value, 0.0) + 0.01
-        if view.mode is Mode.FOLLOW and req is not None and req.limited_by.startswith("racing: follow"):
+        if view.mode is Mode.FOLLOW and req is not None and req.limited_by is SpeedLimit.FOLLOW:
             w = field.worlds[0]
             v = w.state.speed
             gap = self._true_gap(field)
@@ -205,7 +206,8 @@ def row(r: dict[str, Any]) -> str:
     return (
         f"gap {r['job']['gap']:5.2f} seed {r['job']['seed']:2d}: laps {r['completed']} "
         f"{r['ended']:>8}, contacts {f['totals']['contacts']}, trips "
-        f"{r['safety_trips']['count']}, passes {sum(1 for p in f['passes'] if p['passer'] == 'ego')}"
+        f"{r['safety_trips']['count']}, "
+        f"passes {sum(1 for p in f['passes'] if p['passer'] == 'ego')}"
         f" (first {where}), min gap {f['totals']['min_gap_m']} m, follow tau {gaps}, "
         f"{r['sim_time_s'] / max(r['wall_s'], 1e-9):.1f}x real time"
     )
@@ -236,7 +238,8 @@ def summary(kind: str, args: argparse.Namespace, rs: list[dict[str, Any]]) -> No
     if taus:
         print(
             f"- true time gap while the follow cap binds: mean of run means "
-            f"{statistics.fmean(taus):.3f} s (set {args.time_gap}), runs {min(taus):.3f}-{max(taus):.3f}"
+            f"{statistics.fmean(taus):.3f} s (set {args.time_gap}), "
+            f"runs {min(taus):.3f}-{max(taus):.3f}"
         )
     print(
         f"- simulated {sim:.0f} s in {wall:.0f} s wall ({sim / wall:.1f}x), {cpu:.0f} s CPU "
@@ -356,7 +359,8 @@ def main() -> None:
                     sum(x[key]["speed_err_rms"] ** 2 * x[key]["n"] for x in rows if x[key]["n"]) / n
                 )
                 print(
-                    f"- tracking, {key}: {n} samples, position RMS {pos:.3f} m, speed error RMS {sp:.3f} m/s"
+                    f"- tracking, {key}: {n} samples, position RMS {pos:.3f} m, "
+                    f"speed error RMS {sp:.3f} m/s"
                 )
 
 

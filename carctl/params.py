@@ -82,12 +82,16 @@ def param(
     step: float | None = None,
     unit: str = "",
     labels: Mapping[Any, str] | None = None,
+    log: bool = False,
 ) -> Any:
     """A live parameter field; ``step``, ``unit`` and the choices' ``labels`` travel in the
-    JSON schema for the HUD."""
+    JSON schema for the HUD. ``log`` marks a value whose effect scales by ratios (a gain):
+    a search samples it on a log scale."""
     extra: dict[str, Any] = {"unit": unit}
     if step is not None:
         extra["step"] = step
+    if log:
+        extra["log"] = True
     if labels is not None:
         extra["labels"] = {str(k): v for k, v in labels.items()}
     return Field(default, ge=ge, le=le, description=description, json_schema_extra=extra)
@@ -116,7 +120,7 @@ class GeneralParams(ParamGroup):
 
 
 class DisparityParams(ParamGroup):
-    """The disparity extender (ALGORITHMS.md section 6), the 2019 F1/10 winner."""
+    """The disparity extender (docs/algorithms.md#disparity-extender), the 2019 F1/10 winner."""
 
     disparity_threshold: float = param(
         0.25,
@@ -154,7 +158,7 @@ class DisparityParams(ParamGroup):
 
 
 class WallFollowingParams(ParamGroup):
-    """Wall following 5 (ALGORITHMS.md sections 4 and 8), the main driver."""
+    """Wall following 5 (docs/algorithms.md#wall-following-5-wf5), the main driver."""
 
     usable_laser_range: float = param(
         240.0,
@@ -181,7 +185,9 @@ class WallFollowingParams(ParamGroup):
         "2 = farthest straight line to a centre point",
         labels=TARGET_METHOD_LABELS,
     )
-    use_voxel: bool = param(False, "Take the walls from the recognition pipeline (section 7)")
+    use_voxel: bool = param(
+        False, "Take the walls from the recognition pipeline (voxels, clusters, walls)"
+    )
     use_obstacle_avoidance: bool = param(
         False,
         "Steer through the free gap when something blocks the line ahead (takes the walls "
@@ -267,16 +273,21 @@ class WallFollowingParams(ParamGroup):
         step=0.01,
         unit="m",
     )
-    pid_p: float = param(1.0, "Steering PID proportional gain", ge=0.0, le=10.0, step=0.01)
-    pid_i: float = param(0.1, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
-    pid_d: float = param(0.005, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    pid_p: float = param(
+        1.0, "Steering PID proportional gain", ge=0.0, le=10.0, step=0.01, log=True
+    )
+    pid_i: float = param(0.1, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01, log=True)
+    pid_d: float = param(
+        0.005, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001, log=True
+    )
     anti_windup: float = param(
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )
 
 
 class Wf2Params(ParamGroup):
-    """Wall following 2 (ALGORITHMS.md section 5), the predecessor WF5 must beat."""
+    """Wall following 2 (docs/algorithms.md#wall-following-2-wf2), the predecessor WF5 must
+    beat."""
 
     wf2_usable_laser_range: float = param(
         220.0, "Central field of view used", ge=0.0, le=270.0, step=1.0, unit="°"
@@ -287,9 +298,15 @@ class Wf2Params(ParamGroup):
     wf2_straight_smoothing: float = param(
         1.0, "Extra look-ahead at full relative speed", ge=0.0, le=10.0, step=0.05, unit="m"
     )
-    wf2_pid_p: float = param(4.0, "Steering PID proportional gain", ge=0.0, le=20.0, step=0.01)
-    wf2_pid_i: float = param(0.2, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01)
-    wf2_pid_d: float = param(0.02, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001)
+    wf2_pid_p: float = param(
+        4.0, "Steering PID proportional gain", ge=0.0, le=20.0, step=0.01, log=True
+    )
+    wf2_pid_i: float = param(
+        0.2, "Steering PID integral gain", ge=0.0, le=10.0, step=0.01, log=True
+    )
+    wf2_pid_d: float = param(
+        0.02, "Steering PID derivative gain", ge=0.0, le=10.0, step=0.001, log=True
+    )
     wf2_anti_windup: float = param(
         0.2, "Clamp of the PID integral", ge=0.0, le=10.0, step=0.01, unit="s"
     )
@@ -312,7 +329,7 @@ class Wf2Params(ParamGroup):
 
 
 class BoxingParams(ParamGroup):
-    """Recognition stage 1 (ALGORITHMS.md section 7.1): points to a scored 2-D voxel grid."""
+    """Recognition stage 1 (docs/algorithms.md#boxing-voxels): points to a scored voxel grid."""
 
     voxel_size: float = param(
         0.15,
@@ -354,7 +371,7 @@ class BoxingParams(ParamGroup):
 
 
 class ClusteringParams(ParamGroup):
-    """Recognition stage 2 (section 7.2): DBSCAN over the voxel centres."""
+    """Recognition stage 2 (docs/algorithms.md#clustering): DBSCAN over the voxel centres."""
 
     cluster_minimum_points: int = param(
         3,
@@ -369,7 +386,7 @@ class ClusteringParams(ParamGroup):
 
 
 class WallDetectionParams(ParamGroup):
-    """Recognition stage 3 (section 7.3): which clusters are walls and which obstacles."""
+    """Recognition stage 3 (docs/algorithms.md#wall-detection): walls and obstacles."""
 
     wall_search_radius: float = param(
         0.5,
@@ -677,6 +694,8 @@ def schema() -> list[dict[str, Any]]:
                 entry["min"] = prop.get("minimum")
                 entry["max"] = prop.get("maximum")
                 entry["step"] = prop.get("step", 1 if ann is int else None)
+                if prop.get("log"):
+                    entry["log"] = True  # a gain: searched on a log scale (carctl tune)
             out.append(entry)
     return out
 

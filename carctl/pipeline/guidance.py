@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 
@@ -80,7 +80,7 @@ class Guidance:
 
     offset: float = 0.0
     speed_cap: float = math.inf
-    reason: str = ""
+    reason: SpeedLimit = SpeedLimit.NONE
 
 
 FREE = Guidance()

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+from carctl.messages import SpeedLimit
 from carctl.params import RacingParams
 from carctl.pipeline.guidance import Guidance, LineAhead
 from carctl.pipeline.physics import G
@@ -305,7 +306,9 @@ def decide(scene: Scene, state: RacingState, size: CarSize, p: RacingParams) -> 
 def _free(scene: Scene, state: RacingState, size: CarSize) -> Guidance:
     """No car to follow: the driver's speed, unless a car ahead in our corridor limits it."""
     cap = corridor_cap(scene, size)
-    return Guidance(state.offset, cap, "racing: corridor" if math.isfinite(cap) else "")
+    return Guidance(
+        state.offset, cap, SpeedLimit.CORRIDOR if math.isfinite(cap) else SpeedLimit.NONE
+    )
 
 
 def _gap_of(scene: Scene, r: Rival, size: CarSize) -> float:
@@ -336,7 +339,7 @@ def _cruise_or_follow(
             return started
     notes: dict[str, float | str] = {"why": state.why}
     cap = min(cap, corridor_cap(scene, size))
-    return Decision(Guidance(state.offset, cap, "racing: follow"), leader, gap, tau, notes)
+    return Decision(Guidance(state.offset, cap, SpeedLimit.FOLLOW), leader, gap, tau, notes)
 
 
 def _try_pass(
@@ -375,7 +378,7 @@ def _try_pass(
 
 def _pass_guidance(scene: Scene, state: RacingState, size: CarSize, p: RacingParams) -> Guidance:
     """Free speed beside the car passed; behind it, in its lane, within the stop's reach."""
-    return Guidance(state.offset, lane_cap(scene, size, p, scene.d), "racing: pass")
+    return Guidance(state.offset, lane_cap(scene, size, p, scene.d), SpeedLimit.PASS)
 
 
 def _give_up(state: RacingState, why: str, stamp: float) -> None:
@@ -402,7 +405,9 @@ def _passing(
         if gap >= stop_gap(scene.speed, scene.mu):
             state.mode = Mode.FOLLOW
             return _cruise_or_follow(scene, state, size, p, step)
-        return Decision(_capped(scene, state, size, p, drop_back, "racing: abort"), rival, gap, tau)
+        return Decision(
+            _capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau
+        )
     if gap < state.best_gap - PROGRESS:
         state.best_gap, state.since = gap, scene.stamp
     check = path_clear(scene, rival, state.side, size, p, state.offset)
@@ -424,14 +429,16 @@ def _passing(
             state.mode = Mode.FOLLOW
             return _cruise_or_follow(scene, state, size, p, step)
         state.mode = Mode.ABORT
-        return Decision(_capped(scene, state, size, p, drop_back, "racing: abort"), rival, gap, tau)
+        return Decision(
+            _capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau
+        )
     # More than half past it: finishing is safer than braking across its nose.
     state.offset = _toward(state.offset, check.offset, step)
     return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau)
 
 
 def _capped(
-    scene: Scene, state: RacingState, size: CarSize, p: RacingParams, cap: float, why: str
+    scene: Scene, state: RacingState, size: CarSize, p: RacingParams, cap: float, why: SpeedLimit
 ) -> Guidance:
     return Guidance(state.offset, min(cap, lane_cap(scene, size, p, scene.d)), why)
 
@@ -455,6 +462,6 @@ def _returning(
         gap = _gap_of(scene, leader, size)
         cap = min(follow_speed(gap, max(0.0, leader.vs), p, scene.mu), corridor_cap(scene, size))
         tau = gap / max(scene.speed, 0.1)
-        return Decision(Guidance(state.offset, cap, "racing: follow"), leader, gap, tau)
+        return Decision(Guidance(state.offset, cap, SpeedLimit.FOLLOW), leader, gap, tau)
     cap = lane_cap(scene, size, p, scene.d)
-    return Decision(Guidance(state.offset, cap, "racing: return"), None, math.inf, math.inf)
+    return Decision(Guidance(state.offset, cap, SpeedLimit.RETURN), None, math.inf, math.inf)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig
-from carctl.messages import DriveRequest, Scan
+from carctl.messages import RACING_LIMITS, DriveRequest, Scan
 from carctl.params import LiveParams
 from carctl.pipeline.base import Driver, VehicleEstimate
 from carctl.pipeline.guidance import Guidance, GuidedDriver, LineAhead
@@ -148,10 +148,10 @@ def own_speed(request: DriveRequest) -> float:
     """What the driver asked for before the layer capped it: its named speed terms (WF5's)
     without ours, else its request when we did not cap it."""
     terms = request.debug.get("speed_terms")
-    if isinstance(terms, dict) and any(str(k).startswith("racing") for k in terms):
-        own = [float(v) for k, v in terms.items() if not str(k).startswith("racing")]
+    if isinstance(terms, dict) and any(k in RACING_LIMITS for k in terms):
+        own = [float(v) for k, v in terms.items() if k not in RACING_LIMITS]
         return min(own) if own else math.inf
-    if request.limited_by.startswith("racing"):
+    if request.limited_by in RACING_LIMITS:
         return math.inf
     return request.speed
 
