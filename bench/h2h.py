@@ -36,6 +36,7 @@ from carctl.params import LiveParams, ParamStore
 from carctl.pipeline.racing.behaviour import Mode
 from carctl.pipeline.racing.layer import RacingView
 from carctl.sim.field import Field, ground_velocity
+from carctl.sim.obstacles import parse_obstacles
 from carctl.sim.track import Track, load_track
 from carctl.stack.batch import RunSpec, WorldFactory
 from carctl.stack.field import FieldStack, parse_opponent, plan_grid
@@ -68,6 +69,7 @@ class Probe:
         self.follow_gaps: list[float] = []  # true time gap while the follow cap binds
         self.modes: dict[str, float] = {}
         self.track_rows: list[tuple[float, float, float, bool]] = []  # err, speed err, age, seen
+        self.box_rows: list[tuple[float, float, bool]] = []  # a box's track: speed, age, moving
 
     def tick(self, field: Field) -> None:
         ego = self.stack.ego
@@ -117,6 +119,15 @@ class Probe:
             seen = any(math.hypot(d.x - tx, d.y - ty) < 0.3 for d in dets)
             err = math.hypot(t.x - tx, t.y - ty)
             self.track_rows.append((err, abs(t.speed - truth_speed), t.age, seen))
+        for box in world.obstacles:
+            dx, dy = box.x - s.x, box.y - s.y
+            bx, by = c * dx + si * dy, -si * dx + c * dy
+            if not 0.0 < bx < 12.0:
+                continue
+            near = [t for t in view.tracks if math.hypot(t.x - bx, t.y - by) < 0.6]
+            if near:
+                t = min(near, key=lambda t: math.hypot(t.x - bx, t.y - by))
+                self.box_rows.append((t.speed, t.age, t.moving))
 
 
 def race(job: dict[str, Any]) -> dict[str, Any]:
@@ -127,7 +138,8 @@ def race(job: dict[str, Any]) -> dict[str, Any]:
     store.update({"racing.enabled": True, **job.get("params", {})}, "bench")
     specs = [parse_opponent(s) for s in job["opponents"]]
     plan = plan_grid(specs, job["gap"], track, config.car.length)
-    stack = FieldStack(track, config, store, plan, seed=job["seed"])
+    boxes = parse_obstacles(job.get("obstacles"), track)
+    stack = FieldStack(track, config, store, plan, obstacles=boxes, seed=job["seed"])
     probe = Probe(stack)
     if job.get("tracking"):
         orig = stack.ego.pilot.on_scan
@@ -151,6 +163,7 @@ def race(job: dict[str, Any]) -> dict[str, Any]:
     out["modes_s"] = {k: round(v, 2) for k, v in probe.modes.items()}
     if job.get("tracking"):
         out["tracking"] = tracking_stats(probe.track_rows)
+        out["tracking"]["boxes"] = box_stats(probe.box_rows)
     return out
 
 
@@ -173,6 +186,20 @@ def tracking_stats(rows: list[tuple[float, float, float, bool]]) -> dict[str, An
             "speed_err_p95": round(float(np.percentile(v, 95)), 3),
         }
     return out
+
+
+def box_stats(rows: list[tuple[float, float, bool]]) -> dict[str, Any]:
+    """The speed the tracks of static boxes read, 0.5 s or more after first sight."""
+    speeds = np.array([v for v, age, _ in rows if age >= 0.5])
+    if speeds.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(speeds.size),
+        "speed_mean": round(float(speeds.mean()), 3),
+        "speed_p95": round(float(np.percentile(speeds, 95)), 3),
+        "speed_max": round(float(speeds.max()), 3),
+        "moving_share": round(sum(1 for _, age, m in rows if age >= 0.5 and m) / speeds.size, 4),
+    }
 
 
 def first_pass(r: dict[str, Any]) -> dict[str, Any] | None:
@@ -305,6 +332,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=10, help="field: runs (seeds)")
     ap.add_argument("--start-gap", type=float, default=6.0, help="field: m between cars")
     ap.add_argument("--set", action="append", default=[], help="our NAME=VALUE")
+    ap.add_argument("--obstacles", default=None, help="static boxes, e.g. auto:12:0")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--jsonl", action="store_true")
     args = ap.parse_args()
@@ -341,6 +369,7 @@ def main() -> None:
                 "laps": args.laps,
                 "params": params,
                 "tracking": args.kind == "tracking",
+                "obstacles": args.obstacles,
             }
             for g, s in placements(args)
         ]
@@ -360,8 +389,19 @@ def main() -> None:
                 )
                 print(
                     f"- tracking, {key}: {n} samples, position RMS {pos:.3f} m, "
-                    f"speed error RMS {sp:.3f} m/s"
+                    f"speed error RMS {sp:.3f} m/s, worst run p95 "
+                    f"{max(x[key].get('speed_err_p95', 0.0) for x in rows):.3f} m/s"
                 )
+        boxes = [x["boxes"] for x in rows if x["boxes"]["n"]]
+        if boxes:
+            n = sum(b["n"] for b in boxes)
+            mean = sum(b["speed_mean"] * b["n"] for b in boxes) / n
+            print(
+                f"- static boxes: {n} samples, speed mean {mean:.3f} m/s, worst run p95 "
+                f"{max(b['speed_p95'] for b in boxes):.3f}, "
+                f"max {max(b['speed_max'] for b in boxes):.3f} m/s, flagged moving "
+                f"{max(b['moving_share'] for b in boxes) * 100:.1f} % at worst"
+            )
 
 
 if __name__ == "__main__":

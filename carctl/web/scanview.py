@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 
 from carctl.messages import DriveRequest, Scan
+from carctl.pipeline.racing.layer import RacingView
 from carctl.pipeline.recognition import Recognition
+from carctl.web.racingview import racing_overlay
 
 # The overlay keys of DriveRequest.debug the HUD draws (WF5's, see carctl/pipeline/wf5.py).
 POINT_LISTS = ("left_points", "right_points", "upper_points")
@@ -137,6 +139,9 @@ def overlay(request: DriveRequest | None) -> dict[str, Any]:
     rec = debug.get("recognition")
     if isinstance(rec, Recognition):
         out["recognition"] = recognition(rec)
+    racing = debug.get("racing")
+    if isinstance(racing, RacingView):
+        out["racing"] = racing_overlay(racing)
     out["speed"] = _scalar(request.speed)
     out["steering"] = _scalar(request.steering)
     return out

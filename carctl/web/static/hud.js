@@ -344,6 +344,7 @@
         " · " + rec.clusters + " clusters · " + (rec.obstacles || []).length + " obstacles", 8 * dpr, 32 * dpr);
     }
     $("rec-legend").hidden = !rec || voxelMode() === "off";
+    if (window.carctlRacing) window.carctlRacing.draw(ctx, o.racing, X, Y, scale, dpr, h);
   }
   $("scan-range").addEventListener("change", () => { state.dirtyScan = true; schedule(); });
   $("scan-voxels").addEventListener("change", () => { state.dirtyScan = true; schedule(); });
