@@ -328,6 +328,79 @@ def lap_latency(config: Config, laps: int) -> dict[str, object]:
     return out
 
 
+RACING_OPPONENT = "wf5:max_speed=4"
+"""The racing chain's opponent on the seed track: about 70 % of our pace (docs/benchmarks.md)."""
+
+
+class _GuidedStopwatch:
+    """WF5 with its ``plan`` and ``drive`` timed, so that what the racing layer's step
+    spends besides them (tracking, behaviour, the view) is the rest of it."""
+
+    def __init__(self, driver: Any) -> None:
+        self.driver = driver
+        self.name = driver.name
+        self.spent = 0.0
+
+    def reset(self) -> None:
+        self.driver.reset()
+
+    def _timed(self, call: Any, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return call(*args)
+        finally:
+            self.spent += time.perf_counter() - t0
+
+    def step(self, scan: Any, params: LiveParams, state: VehicleEstimate) -> Any:
+        return self._timed(self.driver.step, scan, params, state)
+
+    def plan(self, scan: Any, params: LiveParams, state: VehicleEstimate) -> Any:
+        return self._timed(self.driver.plan, scan, params, state)
+
+    def drive(self, guidance: Any) -> Any:
+        return self._timed(self.driver.drive, guidance)
+
+
+def racing_lap_latency(config: Config, laps: int) -> dict[str, object]:
+    """WF5 with the racing layer behind ``RACING_OPPONENT`` on the seed track, timed on
+    every scan of ``laps`` laps: the layer's whole step, and what it adds to WF5's own
+    plan and drive (tracking with the scan match, behaviour, the HUD's view)."""
+    from carctl.stack.field import FieldStack, parse_opponent, plan_grid
+
+    track = load_track("seed")
+    store = ParamStore(LiveParams().model_copy())
+    store.set("racing.enabled", True)
+    plan = plan_grid([parse_opponent(RACING_OPPONENT)], 5.0, track, config.car.length)
+    wf5 = _GuidedStopwatch(make_driver("wf5", config.car))
+    field = FieldStack(track, config, store, plan, driver=wf5, seed=0)
+    layer = field.ego.core.stepper.racing
+    inner = layer.step
+    totals: list[float] = []
+    added: list[float] = []
+
+    def timed(*args: Any) -> Any:
+        before = wf5.spent
+        t0 = time.perf_counter()
+        request = inner(*args)
+        total = time.perf_counter() - t0
+        totals.append(total)
+        added.append(total - (wf5.spent - before))
+        return request
+
+    layer.step = timed  # type: ignore[method-assign,assignment]
+    result = field.run(laps, track_name=track.name)
+    whole, extra = np.asarray(totals) * 1e3, np.asarray(added) * 1e3
+    return {
+        "p50": float(np.percentile(whole, 50)),
+        "p99": float(np.percentile(whole, 99)),
+        "added_p50": float(np.percentile(extra, 50)),
+        "added_p99": float(np.percentile(extra, 99)),
+        "n": len(totals),
+        "laps": result.completed,
+        "crashes": result.crashes,
+    }
+
+
 _PEAK_RSS_LAUNCHER = """
 import os, sys
 pid = os.fork()
@@ -390,6 +463,7 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     latency: dict[str, dict[str, object]] = interleaved_timings(chains, n, rounds)
     if "wf5" in DRIVERS:
         latency["wf5_avoid_lap"] = lap_latency(config, 1 if quick else LATENCY_LAPS)
+        latency["wf5_racing_lap"] = racing_lap_latency(config, 1 if quick else LATENCY_LAPS)
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {
         name: closed_loop(config, name, 1 if quick else 3)
@@ -420,6 +494,9 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"  {chain:<28} {data['p50']:7.3f}  {data['p99']:7.3f}{spread}")
         for stage, st in data.get("stages", {}).items():
             lines.append(f"    {stage:<26} {st['p50']:7.3f}  {st['p99']:7.3f}")
+        if "added_p99" in data:
+            added = f"{data['added_p50']:7.3f}  {data['added_p99']:7.3f}"
+            lines.append(f"    {'added by the racing layer':<26} {added}")
     lines.append("LiDAR ray casting (1081 beams)")
     for name, v in report["lidar_scans_per_s_by_track"].items():
         lines.append(f"  {name:<28} {v:9.0f} scans/s")
