@@ -106,16 +106,26 @@ def test_the_ego_motion_is_taken_out() -> None:
 
 
 def test_a_turning_target_stays_one_track() -> None:
+    """1.5 rad/s around a 2 m circle (3 m/s, 4.5 m/s² sideways), fits 3 cm off: from 0.5 s
+    after first sight the position reads within 10 cm RMS and the speed within 0.3 m/s."""
+    rng = np.random.default_rng(2)
     tracker = Tracker()
     ids = set()
+    pos_err: list[float] = []
+    speed_err: list[float] = []
     for k in range(80):
         t = k / 40
-        a = 1.5 * t  # 1.5 rad/s around a 2 m circle: 3 m/s
-        tracks = tracker.update(
-            [_det(5.0 + 2 * math.sin(a), 2 - 2 * math.cos(a))], Pose2(0, 0, 0), t
-        )
+        a = 1.5 * t
+        x, y = 5.0 + 2 * math.sin(a), 2 - 2 * math.cos(a)
+        tracks = tracker.update([_det(x, y, rng)], Pose2(0, 0, 0), t)
         ids |= {tr.id for tr in tracks}
-    assert len(ids) == 1 and tracks[0].speed == pytest.approx(3.0, abs=0.4)
+        if t >= 0.5:
+            (tr,) = tracks
+            pos_err.append(math.hypot(tr.x - x, tr.y - y))
+            speed_err.append(tr.speed - 3.0)
+    assert len(ids) == 1
+    assert math.sqrt(np.mean(np.square(pos_err))) < 0.1
+    assert math.sqrt(np.mean(np.square(speed_err))) < 0.3
 
 
 def test_an_occlusion_of_0_3_s_keeps_the_track() -> None:
