@@ -159,6 +159,20 @@ def test_the_report_shows_the_spread_of_the_rounds_p99() -> None:
     assert any(line.split() == ["walls", "0.250", "0.500"] for line in lines)
 
 
+def test_the_report_shows_what_the_racing_layer_adds() -> None:
+    from carctl.bench import format_report
+
+    racing = {"p50": 1.5, "p99": 3.0, "added_p50": 0.25, "added_p99": 0.5, "n": 10}
+    report = {
+        "latency_ms": {"wf5_racing_lap": racing},
+        "lidar_scans_per_s_by_track": {},
+        "closed_loop": {},
+    }
+    lines = format_report(report).splitlines()
+    added = next(line for line in lines if "added by the racing layer" in line)
+    assert added.split()[-2:] == ["0.250", "0.500"]
+
+
 def test_peak_rss_is_the_commands_own_not_the_callers() -> None:
     from carctl.bench import peak_rss_mb
 
