@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -336,20 +337,21 @@ class _GuidedStopwatch:
     """WF5 with its ``plan`` and ``drive`` timed, so that what the racing layer's step
     spends besides them (tracking, behaviour, the view) is the rest of it."""
 
-    def __init__(self, driver: Any) -> None:
+    def __init__(self, driver: Any, clock: Callable[[], float] = time.perf_counter) -> None:
         self.driver = driver
         self.name = driver.name
         self.spent = 0.0
+        self._clock = clock
 
     def reset(self) -> None:
         self.driver.reset()
 
     def _timed(self, call: Any, *args: Any) -> Any:
-        t0 = time.perf_counter()
+        t0 = self._clock()
         try:
             return call(*args)
         finally:
-            self.spent += time.perf_counter() - t0
+            self.spent += self._clock() - t0
 
     def step(self, scan: Any, params: LiveParams, state: VehicleEstimate) -> Any:
         return self._timed(self.driver.step, scan, params, state)
@@ -361,17 +363,20 @@ class _GuidedStopwatch:
         return self._timed(self.driver.drive, guidance)
 
 
-def racing_lap_latency(config: Config, laps: int) -> dict[str, object]:
+def racing_lap_latency(
+    config: Config, laps: int, clock: Callable[[], float] = time.perf_counter
+) -> dict[str, object]:
     """WF5 with the racing layer behind ``RACING_OPPONENT`` on the seed track, timed on
     every scan of ``laps`` laps: the layer's whole step, and what it adds to WF5's own
-    plan and drive (tracking with the scan match, behaviour, the HUD's view)."""
+    plan and drive (tracking with the scan match, behaviour, the HUD's view). On a loaded
+    host ``clock=time.thread_time`` (CPU time of this thread) leaves out the preemptions."""
     from carctl.stack.field import FieldStack, parse_opponent, plan_grid
 
     track = load_track("seed")
     store = ParamStore(LiveParams().model_copy())
     store.set("racing.enabled", True)
     plan = plan_grid([parse_opponent(RACING_OPPONENT)], 5.0, track, config.car.length)
-    wf5 = _GuidedStopwatch(make_driver("wf5", config.car))
+    wf5 = _GuidedStopwatch(make_driver("wf5", config.car), clock)
     field = FieldStack(track, config, store, plan, driver=wf5, seed=0)
     layer = field.ego.core.stepper.racing
     inner = layer.step
@@ -380,9 +385,9 @@ def racing_lap_latency(config: Config, laps: int) -> dict[str, object]:
 
     def timed(*args: Any) -> Any:
         before = wf5.spent
-        t0 = time.perf_counter()
+        t0 = clock()
         request = inner(*args)
-        total = time.perf_counter() - t0
+        total = clock() - t0
         totals.append(total)
         added.append(total - (wf5.spent - before))
         return request
