@@ -69,10 +69,21 @@ class SpeedLimit(StrEnum):
     LEARNED = "imitation"  # a learned driver's own speed
     RACELINE = "raceline"  # the raceline's planned speed
     RACE_CAP = "race cap"  # race mode's live speed cap (mapping, fallback)
+    FOLLOW = "racing: follow"  # the racing layer: a time gap behind a car ahead
+    CORRIDOR = "racing: corridor"  # the racing layer: a car in the lane ahead, no leader
+    PASS = "racing: pass"  # the racing layer: the lane's room while passing
+    ABORT = "racing: abort"  # the racing layer: dropping back out of a given-up pass
+    RETURN = "racing: return"  # the racing layer: back onto the line after a pass
     THROTTLE = "throttle"  # teleop
     REVERSE = "reverse"
     BRAKE_TRIGGER = "brake trigger"
     CALIBRATION = "calibration"  # the scripted calibration drive
+
+
+RACING_LIMITS = frozenset(
+    {SpeedLimit.FOLLOW, SpeedLimit.CORRIDOR, SpeedLimit.PASS, SpeedLimit.ABORT, SpeedLimit.RETURN}
+)
+"""The terms the racing layer adds (docs/racing.md)."""
 
 
 class SpeedAdjust(Flag):
