@@ -128,13 +128,16 @@ def test_battery_warning_level_and_configured_cells() -> None:
 
 
 def scan_with(points: list[tuple[float, float]]) -> Scan:
-    """A 270° scan with nothing in range except the given (x, y) points (LiDAR frame)."""
+    """A 270° scan with nothing in range except a small object at each given (x, y) point
+    (LiDAR frame): three adjacent beams, the fewest the emergency stop takes for a surface
+    (``estop_min_beams``; a lone return is a stray)."""
     n = 1081
     inc = math.radians(270.0) / (n - 1)
     ranges = np.full(n, np.inf)
     for x, y in points:
         i = round((math.atan2(y, x) + math.radians(135.0)) / inc)
-        ranges[i] = math.hypot(x, y)
+        for j in (i - 1, i, i + 1):
+            ranges[j] = min(ranges[j], math.hypot(x, y))
     return Scan(ranges, -math.radians(135.0), inc, 0.0)
 
 
