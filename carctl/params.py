@@ -452,13 +452,12 @@ class RaceParams(ParamGroup):
         step=0.005,
         unit="s",
     )
-    understeer: float = param(
-        0.003,
-        "Steering added per m/s² of the line's lateral acceleration",
-        ge=0.0,
-        le=0.05,
-        step=0.0005,
-        unit="rad/(m/s²)",
+    race_grip: float = param(
+        0.93,
+        "Share of each axle's friction circle (with load transfer) the race profile plans",
+        ge=0.5,
+        le=1.0,
+        step=0.01,
     )
     min_inliers: float = param(
         0.6,

@@ -13,21 +13,11 @@ car lurch.
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
-
 from carctl.config import CarConfig, SafetyConfig
 from carctl.messages import Scan
-from carctl.pipeline.physics import G, steering_limit
+from carctl.pipeline.sweep import Sweep, stopping_distance
 
-STRAIGHT = 0.02  # rad: a request this small is driving straight on
-TIGHTER_ARCS = 6  # arcs tried from straight on to the tyres' limit
-
-
-def stopping_distance(speed: float, mu: float, margin: float) -> float:
-    """v²/(2 μ g) + margin: how far ahead an object must be for the car to stop in time."""
-    return speed * speed / (2.0 * max(mu, 1e-3) * G) + margin
+__all__ = ["EmergencyStop", "stopping_distance"]
 
 
 class EmergencyStop:
@@ -35,6 +25,7 @@ class EmergencyStop:
         self.config = config
         self.car = car
         self.mount_x = mount_x
+        self.sweep = Sweep(car, mount_x, config.estop_side_margin)
         self.active = False
         self.nearest = float("inf")
         self._last_hit = float("-inf")
@@ -51,45 +42,11 @@ class EmergencyStop:
             reach = stopping_distance(speed, mu, self.config.estop_margin)
             if scan is not self._scan:  # once per scan (40 Hz), not per tick (100 Hz)
                 self._scan = scan
-                self.nearest = self._free_path(scan, speed, mu, steering)
+                self.nearest = self.sweep.free_path(scan, speed, mu, steering)
             if self.nearest < reach:
                 self._last_hit = now
         self.active = now - self._last_hit < self.config.estop_hold
         return self.active
-
-    def _nearest_in_corridor(self, scan: Scan, steering: float) -> float:
-        """Path distance from the front bumper to the closest return inside the corridor."""
-        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
-        r = np.where(valid, scan.ranges, 0.0)
-        x = r * np.cos(scan.angles) + self.mount_x
-        y = r * np.sin(scan.angles)
-        half = self.car.width / 2.0 + self.config.estop_side_margin
-        curvature = math.tan(steering) / self.car.wheelbase
-        if abs(curvature) < 1e-3:
-            along, lateral = x, np.abs(y)
-        else:
-            radius = 1.0 / abs(curvature)
-            side = y if curvature > 0 else -y  # mirror right turns onto left ones
-            along = np.arctan2(x, radius - side) * radius
-            lateral = np.abs(np.hypot(x, side - radius) - radius)
-        along = along - self.car.length / 2.0
-        inside = valid & (lateral <= half) & (along > 0.0)
-        if not np.any(inside):
-            return float("inf")
-        return float(np.min(along[inside]))
-
-    def _free_path(self, scan: Scan, speed: float, mu: float, steering: float) -> float:
-        """The longest free path over the arcs from straight on, through the requested one,
-        to the tightest the tyres allow on that side: the driver's steering is a momentary
-        correction, not a promise to hold one arc for metres."""
-        if abs(steering) < STRAIGHT:
-            # No side to turn to yet, but even a small angle bends the path: 0.01 rad moves
-            # it 0.15 m sideways over 3 m, about half the car's width.
-            return max(self._nearest_in_corridor(scan, a) for a in (steering, 0.0))
-        limit = min(self.car.max_steering_angle, steering_limit(speed, mu, self.car.wheelbase))
-        tightest = math.copysign(max(limit, abs(steering)), steering)
-        arcs = [steering, *np.linspace(0.0, tightest, TIGHTER_ARCS).tolist()]
-        return max(self._nearest_in_corridor(scan, float(a)) for a in arcs)
 
     @property
     def state(self) -> str:

@@ -21,21 +21,29 @@ from typing import Any
 
 import numpy as np
 
-from carctl.config import CarConfig, LidarConfig, SimConfig
+from carctl.config import CarConfig, LidarConfig, SafetyConfig, SimConfig
 from carctl.messages import DriveRequest, FloatArray, Scan
-from carctl.params import LiveParams, RaceParams
+from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.physics import G
 from carctl.pipeline.race import se2
 from carctl.pipeline.race.background import Background
+from carctl.pipeline.race.clearance import (
+    apex_clearance,
+    request_caps,
+    speed_for_path,
+    turn_in,
+)
 from carctl.pipeline.race.gridmap import WallField
+from carctl.pipeline.race.handling import GripTable, Handling, Stability
 from carctl.pipeline.race.localise import Confidence, Fix, Relocaliser, Window, track
 from carctl.pipeline.race.mapper import Mapper, MapSnapshot
-from carctl.pipeline.race.pursuit import PursuitGains, Tracker
-from carctl.pipeline.race.raceline import Raceline, plan_raceline
+from carctl.pipeline.race.pursuit import PursuitGains, Tracker, planned_requests
+from carctl.pipeline.race.raceline import Raceline, min_curvature_line, plan_speeds
 from carctl.pipeline.race.racemap import RaceMap, build_map
 from carctl.pipeline.race.scanmatch import scan_points
-from carctl.pipeline.speed_profile import CarLimits
+from carctl.pipeline.speed_profile import CarLimits, grip_profile
+from carctl.pipeline.sweep import Sweep, stopping_distance
 from carctl.pipeline.wf5 import Wf5Driver
 
 SCAN_STRIDE = 4
@@ -58,14 +66,39 @@ REJOIN_LATERAL = 0.3
 REJOIN_HEADING = 0.5
 """m and rad off the line within which racing resumes."""
 
-SPEED_PREVIEW = 0.12
-"""s: a planned slow-down is requested this early (the VESC's speed loop lags about this)."""
-
 SPEED_LOOP_GAIN = 12.0
 """1/s: how hard the VESC's speed loop pulls toward the request (the simulator's default)."""
 
-GRIP_SHARE = 0.9
-"""Share of the friction circle's longitudinal room the request may use."""
+ESTOP_GUARD = 0.1
+"""m kept beyond the emergency stop's margin, for a tick that judges a new scan by the
+previous request."""
+
+PLAN_STABILITY = Stability(straight=4.0, turning=-4.0)
+"""The planned braking keeps the car's yaw this stable (braking into a bend moves load off
+the rear; past a critical speed the car oversteers and spins)."""
+
+RAMP_SHARE = 0.9
+"""Share of the control step's speed ramp (μ g per second) the plan's speed changes use."""
+
+PLAN_BRAKE_SHARE = 0.85
+"""Share of the circles the planned braking uses: braking into a bend at the limit leaves
+nothing for a car a little late on its plan to catch up with."""
+
+LIMIT_SHARE = 0.97
+LIMIT_STABILITY = Stability(straight=5.0, turning=-2.0)
+"""What a request off the plan may ask of the tyres at most: share of each circle and yaw
+growth (1/s)."""
+
+PLAN_GUARD = 0.15
+"""m the planned line keeps beyond the runtime guard's clearance (localisation, a pose
+off the line, the scan's noise)."""
+
+APEX_ROUNDS = 2
+"""Rounds of the raceline re-solved with the apexes' clearance for the stop's corridor."""
+
+CLEARANCE_ROUNDS = 4
+"""Rounds of capping the profile where the emergency stop would fire (each cap changes the
+braking before it)."""
 
 PASS_HOLD = 1.0
 """s WF5 keeps passing after the last unmapped return on the line ahead."""
@@ -79,32 +112,80 @@ class Phase(Enum):
 
 
 @dataclass(frozen=True)
+class Goal:
+    """What a raceline is planned for: clearance to the walls, friction, grip share."""
+
+    keep_out: float  # m from the car's centre line to a wall
+    mu: float
+    grip: float  # share of each axle's friction circle the profile uses
+
+
+@dataclass(frozen=True)
+class Line:
+    """A raceline with the tyre model and grip table it was planned with."""
+
+    line: Raceline
+    goal: Goal
+    handling: Handling
+    limit: GripTable  # the whole friction circle (with load transfer): what may be asked
+
+
+@dataclass(frozen=True)
 class Plan:
     """A map ready to drive on: its localisation field, search and raceline."""
 
     race_map: RaceMap
     field: WallField
     reloc: Relocaliser
-    line: Raceline
-    keep_out: float
-    mu: float
+    line: Line
     correction: FloatArray | None  # tracked frame → map frame, for a freshly built map
 
 
-def plan_line(race_map: RaceMap, keep_out: float, mu: float, limits: CarLimits) -> Raceline:
-    return plan_raceline(race_map.corridor, keep_out, mu, limits)
+@dataclass(frozen=True)
+class Planner:
+    """The car's figures a raceline is planned with (pure data: safe on a worker thread)."""
 
+    car: CarConfig
+    sim: SimConfig
+    limits: CarLimits
+    sweep: Sweep
+    clearance: float  # m beyond the stopping distance the line keeps to the walls ahead
 
-def plan_from_map(race_map: RaceMap, keep_out: float, mu: float, limits: CarLimits) -> Plan:
-    field = race_map.field()
-    line = plan_line(race_map, keep_out, mu, limits)
-    return Plan(race_map, field, Relocaliser(field), line, keep_out, mu, None)
+    def line(self, race_map: RaceMap, goal: Goal) -> Line:
+        """The minimum-curvature line, its speeds within ``goal.grip`` of the tyres, then
+        capped where the emergency stop would find the way ahead blocked."""
+        handling = Handling.of(self.car, self.sim, goal.mu)
+        table = handling.grip_table(goal.grip, PLAN_STABILITY, min(goal.grip, PLAN_BRAKE_SHARE))
+        corridor = race_map.corridor
+        first = min_curvature_line(corridor, goal.keep_out)
+        # The control step ramps the commanded speed at no more than μ g: nor may the plan.
+        limits = dataclasses.replace(self.limits, ramp=RAMP_SHARE * goal.mu * G)
+        line = plan_speeds(first, goal.mu, limits, table)
+        extra = apex_clearance(corridor, line, handling, self.sweep, goal.keep_out)
+        path = min_curvature_line(corridor, goal.keep_out, APEX_ROUNDS, extra, first)
+        line = plan_speeds(path, goal.mu, limits, table)
+        walls = race_map.wall_points()
+        gains = PursuitGains(loop_gain=SPEED_LOOP_GAIN)
+        cap = np.full(len(line.v), math.inf)
+        for _ in range(CLEARANCE_ROUNDS):
+            requests = planned_requests(line, 1.0, gains)
+            limit = request_caps(line, requests, walls, handling, self.sweep, self.clearance)
+            over = np.isfinite(limit) & (requests > limit)
+            if not over.any():
+                break
+            cap = np.where(over, np.minimum(cap, line.v - (requests - limit)), cap)
+            v = grip_profile(line.kappa, line.ds, limits, table, cap)
+            line = dataclasses.replace(line, v=v)
+        return Line(line, goal, handling, handling.grip_table(LIMIT_SHARE, LIMIT_STABILITY))
 
+    def from_map(self, race_map: RaceMap, goal: Goal) -> Plan:
+        field = race_map.field()
+        return Plan(race_map, field, Relocaliser(field), self.line(race_map, goal), None)
 
-def plan_from_snapshot(snap: MapSnapshot, keep_out: float, mu: float, limits: CarLimits) -> Plan:
-    built = build_map(snap)
-    plan = plan_from_map(built.race_map, keep_out, mu, limits)
-    return dataclasses.replace(plan, correction=built.correction)
+    def from_snapshot(self, snap: MapSnapshot, goal: Goal) -> Plan:
+        built = build_map(snap)
+        plan = self.from_map(built.race_map, goal)
+        return dataclasses.replace(plan, correction=built.correction)
 
 
 class RaceDriver:
@@ -119,13 +200,19 @@ class RaceDriver:
         *,
         mount_x: float | None = None,
         sim: SimConfig | None = None,
+        safety: SafetyConfig | None = None,
     ) -> None:
         self._car = car
-        self._mount = se2.pose(LidarConfig().mount_x if mount_x is None else mount_x, 0.0, 0.0)
-        self._limits = CarLimits.of(car, sim or SimConfig())
+        self._safety = safety or SafetyConfig()
+        mount = LidarConfig().mount_x if mount_x is None else mount_x
+        self._mount = se2.pose(mount, 0.0, 0.0)
+        self._sweep = Sweep(car, mount, self._safety.estop_side_margin)
+        sim = sim or SimConfig()
+        clearance = self._safety.estop_margin + ESTOP_GUARD + PLAN_GUARD
+        self._planner = Planner(car, sim, CarLimits.of(car, sim), self._sweep, clearance)
         self._wf5 = Wf5Driver(car)
         self._jobs: Background[Plan] = Background()
-        self._replans: Background[tuple[Raceline, float, float]] = Background(lockstep_delay=1.0)
+        self._replans: Background[Line] = Background(lockstep_delay=1.0)
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -173,7 +260,7 @@ class RaceDriver:
 
     @property
     def raceline(self) -> Raceline | None:
-        return self._plan.line if self._plan is not None else None
+        return self._plan.line.line if self._plan is not None else None
 
     def place(self, lidar_pose: FloatArray) -> None:
         """Seed the localisation with a known LiDAR pose in the map frame (a start from a
@@ -194,8 +281,10 @@ class RaceDriver:
         car = se2.odometry_step(speed, state.steering, self._car.wheelbase, dt)
         return se2.compose(se2.compose(se2.inverse(self._mount), car), self._mount)
 
-    def _keep_out(self, rp: RaceParams) -> float:
-        return self._car.width / 2.0 + rp.race_safety_margin
+    def _goal(self, params: LiveParams) -> Goal:
+        rp = params.race
+        keep_out = self._car.width / 2.0 + rp.race_safety_margin
+        return Goal(keep_out, params.general.dynamic_friction, rp.race_grip)
 
     def _mapping_step(
         self,
@@ -210,9 +299,8 @@ class RaceDriver:
         mapper.step(points, motion, scan.stamp)
         rp = params.race
         if self.phase is Phase.MAPPING and mapper.closed:
-            snap = mapper.snapshot()
-            keep, mu, lim = self._keep_out(rp), params.general.dynamic_friction, self._limits
-            self._jobs.submit(scan.stamp, lambda: plan_from_snapshot(snap, keep, mu, lim))
+            snap, goal, planner = mapper.snapshot(), self._goal(params), self._planner
+            self._jobs.submit(scan.stamp, lambda: planner.from_snapshot(snap, goal))
             self.phase = Phase.PLANNING
         if self.phase is Phase.PLANNING:
             plan = self._jobs.poll(scan.stamp)
@@ -228,32 +316,26 @@ class RaceDriver:
 
     def _start_from_map(self, race_map: RaceMap, stamp: float, params: LiveParams) -> None:
         """A map loaded from a file: the car is taken to start where its mapping began."""
-        plan = plan_from_map(
-            race_map, self._keep_out(params.race), params.general.dynamic_friction, self._limits
-        )
-        self._adopt(plan)
+        self._adopt(self._planner.from_map(race_map, self._goal(params)))
         self._pose = race_map.start.copy()
         self._mapper = None
         self.phase = Phase.LOST
 
     def _adopt(self, plan: Plan) -> None:
         self._plan = plan
-        self._tracker = Tracker(plan.line, self._car.wheelbase)
+        self._tracker = Tracker(plan.line.line, self._car.wheelbase)
 
     def _replan_if_changed(self, stamp: float, params: LiveParams) -> None:
         plan = self._plan
         assert plan is not None
         done = self._replans.poll(stamp)
         if done is not None:
-            line, keep, mu = done
-            self._plan = plan = dataclasses.replace(plan, line=line, keep_out=keep, mu=mu)
-            self._tracker = Tracker(line, self._car.wheelbase)
-        keep, mu = self._keep_out(params.race), params.general.dynamic_friction
-        if not self._replans.busy and (
-            abs(keep - plan.keep_out) > 1e-6 or abs(mu - plan.mu) > 1e-6
-        ):
-            rm, lim = plan.race_map, self._limits
-            self._replans.submit(stamp, lambda: (plan_line(rm, keep, mu, lim), keep, mu))
+            self._plan = plan = dataclasses.replace(plan, line=done)
+            self._tracker = Tracker(done.line, self._car.wheelbase)
+        goal = self._goal(params)
+        if not self._replans.busy and goal != plan.line.goal:
+            rm, planner = plan.race_map, self._planner
+            self._replans.submit(stamp, lambda: planner.line(rm, goal))
 
     def _map_step(
         self,
@@ -307,37 +389,51 @@ class RaceDriver:
             lookahead_gain=rp.lookahead_gain,
             lookahead_max=rp.lookahead_max,
             delay=rp.actuation_delay,
-            understeer=rp.understeer,
             speed_scale=rp.race_speed_scale,
+            loop_gain=SPEED_LOOP_GAIN,
         )
+        wheel = state.measured_speed if state.measured_speed is not None else state.speed
+        pl = plan.line
+        cmd = tracker.command(car, max(0.0, wheel), pl.handling, pl.limit, gains, scan.stamp)
+        kappa = float(tracker.line.kappa[cmd.index])
         mu = params.general.dynamic_friction
-        cmd = tracker.command(car, max(0.0, state.speed), state.steering, mu, gains)
-        line = plan.line
-        preview = round(max(state.speed, 0.0) * SPEED_PREVIEW / line.ds)
-        # Braking is previewed (the speed loop lags); accelerating is not (a request ahead
-        # of the car would take grip the corner's exit still needs).
-        ahead = float(line.v[(cmd.index + preview) % len(line.v)])
-        speed = min(float(line.v[cmd.index]), ahead) * rp.race_speed_scale
-        speed = self._within_grip(speed, state, float(line.kappa[cmd.index]), mu)
+        speed, steering = self._clear(scan, cmd.speed, cmd.steering, kappa, mu)
+        if speed < cmd.speed - 1e-6:
+            debug["clearance_cap"] = round(speed, 3)
+        speed = tracker.within_grip(speed, max(0.0, wheel), pl.limit, SPEED_LOOP_GAIN)
         if abs(cmd.lateral_error) > 0.3:  # off the line (after a fallback): ease back onto it
             speed *= max(0.6, 1.0 - 0.5 * (abs(cmd.lateral_error) - 0.3))
         debug.update(
             lateral_error=round(cmd.lateral_error, 4),
             raceline_index=cmd.index,
             lookahead=round(cmd.lookahead, 3),
+            body_slip=round(cmd.body_slip, 4),
+            planned_speed=round(cmd.planned_speed, 3),
+            arc=round(cmd.arc, 4),
+            a_long=round(cmd.a_long, 3),
         )
-        return DriveRequest(speed, cmd.steering, scan.stamp, speed, "raceline", {"race": debug})
+        return DriveRequest(speed, steering, scan.stamp, speed, "raceline", {"race": debug})
 
-    def _within_grip(self, speed: float, state: VehicleEstimate, kappa: float, mu: float) -> float:
-        """The request the VESC's speed loop turns into no more acceleration or braking than
-        the friction circle leaves beside the corner's lateral load: it demands about
-        ``SPEED_LOOP_GAIN`` × (request − wheel speed)."""
-        v = state.measured_speed if state.measured_speed is not None else state.speed
-        grip = mu * G
-        lateral = v * v * abs(kappa)
-        room = math.sqrt(max(0.0, grip * grip - lateral * lateral)) * GRIP_SHARE
-        step = room / SPEED_LOOP_GAIN
-        return max(v - step, min(v + step, speed))
+    def _clear(
+        self, scan: Scan, speed: float, steering: float, kappa: float, mu: float
+    ) -> tuple[float, float]:
+        """The request, or a slower one where the emergency stop would find every arc
+        blocked inside the stopping distance of ``speed`` (its reach is taken from the
+        request), turning in where that clears the way (:func:`clearance.turn_in`): the
+        raceline brakes late toward walls a straight stop could not clear."""
+        cfg = self._safety
+        if not cfg.emergency_stop or speed < cfg.estop_min_speed:
+            return speed, steering
+        margin = cfg.estop_margin + ESTOP_GUARD
+        reach = stopping_distance(speed, mu, margin)
+        best, free = steering, -math.inf
+        for angle in dict.fromkeys((steering, turn_in(steering, kappa))):
+            path = self._sweep.free_path(scan, speed, mu, angle)
+            if path >= reach:
+                return speed, angle
+            if path > free:
+                best, free = angle, path
+        return min(speed, speed_for_path(free, mu, margin)), best
 
     def _relocalise(self, plan: Plan, points: FloatArray) -> None:
         self._lost_scans += 1
@@ -362,7 +458,7 @@ class RaceDriver:
         c = plan.field.correspond(world, 0.15)
         unmapped = world[~c.valid]
         if len(unmapped) >= 3:
-            line = plan.line
+            line = plan.line.line
             k = tracker.nearest(float(self._pose[0]), float(self._pose[1]))
             horizon = max(3.0, 1.2 * max(speed, 0.0))
             idx = (k + np.arange(0, int(horizon / line.ds), 2)) % len(line.path)

@@ -1,16 +1,20 @@
-"""Tracking the raceline: pure pursuit with a speed-dependent look-ahead, curvature
-feed-forward and actuation-delay compensation.
+"""Tracking the raceline at the friction limit: pure pursuit on the car's course, turned
+into steering through the car's steady-state handling (ETH's MAP idea), and a speed
+request that leads the VESC's speed loop by the profile's own acceleration.
 
-The pose is first carried forward by the delay between the scan and the wheels acting
-(servo command delay, slew and the scan's own age) at the commanded speed and steering.
-From there the look-ahead point lies l_d = clip(base + gain · v) ahead along the line;
-pure pursuit's arc to it, δ = atan(2 L sin α / l_d), is the steering, plus the understeer
-the tyres need at the planned lateral acceleration (a small angle per m/s² of lateral
-acceleration), plus a Stanley term on the lateral error: pure pursuit aims the heading, and
-a car slipping at the limit drifts off a line it seems to point at. The steering is
-bounded by the speed-dependent limit of :mod:`carctl.pipeline.physics` at a grip a little
-above μ (plus the understeer there), so the controller can correct on a line that already
-runs at the friction limit.
+* The pose is carried forward by the delay between the scan and the wheels acting.
+* At the limit the body points into the turn: its velocity lies the steady-state body slip
+  β(v, κ) off its heading (:mod:`carctl.pipeline.race.handling`). Pure pursuit's arc is
+  drawn from the velocity, not the nose, to the point l_d = clip(base + gain · v) ahead
+  along the line; aimed with the nose, it settles about l_d · β outside the line.
+* The arc's curvature κ is an acceleration v²κ the tyres must give: the steering is the
+  steady-state angle of that turn (kinematic L·κ plus the front's slip less the rear's,
+  which grow steeply near the front's limit), with κ bounded so that v²κ stays within
+  ``lateral_share`` of μ g.
+* The VESC's speed loop pulls at ``loop_gain`` × (request − speed): requesting the plan's
+  speed plus its acceleration / gain at the predicted point makes the loop give the
+  planned acceleration when the car is on the plan. The request is bounded so the loop
+  never asks more longitudinal force than the tyres' grip table leaves beside the turn.
 """
 
 from __future__ import annotations
@@ -21,9 +25,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from carctl.messages import FloatArray
-from carctl.pipeline import physics
 from carctl.pipeline.race import se2
+from carctl.pipeline.race.handling import GripTable, Handling
 from carctl.pipeline.race.raceline import Raceline
+from carctl.pipeline.race.yaw import YawObserver
+
+G = 9.81
+
+ACCEL_SMOOTHING = 0.3
+"""Share of the newly asked longitudinal acceleration taken into its estimate per scan."""
+
+ACCEL_WEIGHT = 0.5
+"""Share of that estimate the steady-state lookup takes."""
 
 SEARCH_BACK = 40
 SEARCH_AHEAD = 200
@@ -38,20 +51,26 @@ class PursuitGains:
     lookahead_min: float = 0.5  # m
     lookahead_max: float = 3.0  # m
     delay: float = 0.05  # s from the scan to the wheels acting
-    understeer: float = 0.003  # rad per m/s² of lateral acceleration
-    lateral_gain: float = 1.5  # 1/s: m/s of steer-back per m of lateral error
-    steering_grip: float = 1.5  # share of μ the steering limit allows
     speed_scale: float = 1.0
+    lateral_share: float = 0.92  # of μ g the pursuit arc may ask sideways
+    loop_gain: float = 12.0  # 1/s, the VESC's speed loop
+    speed_lead: float = 0.1  # s: the request is the plan's speed this far ahead
+    brake_lead: float = 0.2  # s: or this far, when that is slower (braking starts early)
+    yaw_damping: float = 0.06  # rad of steering per rad/s of yaw rate beyond the arc's
 
 
 @dataclass(frozen=True)
 class Command:
     steering: float
-    speed: float
+    speed: float  # the request
     index: int  # nearest raceline point to the (predicted) car
     lateral_error: float  # m, left of the line positive
-    heading_error: float  # rad
+    heading_error: float  # rad, of the course (heading + body slip) to the line's
     lookahead: float
+    body_slip: float  # rad, the steady-state slip the course was taken with
+    planned_speed: float  # m/s at the index, scaled
+    arc: float  # 1/m, the pursuit arc's curvature
+    a_long: float  # m/s², the tyres' longitudinal acceleration the request asks
 
 
 class Tracker:
@@ -63,9 +82,13 @@ class Tracker:
         self._index = -1
         t = np.roll(line.path, -1, axis=0) - np.roll(line.path, 1, axis=0)
         self._heading = np.arctan2(t[:, 1], t[:, 0])
+        self._a_long = 0.0  # m/s², the tyres' longitudinal acceleration last asked
+        self.yaw = YawObserver()
 
     def reset(self) -> None:
         self._index = -1
+        self._a_long = 0.0
+        self.yaw.reset()
 
     def nearest(self, x: float, y: float) -> int:
         path = self.line.path
@@ -90,43 +113,103 @@ class Tracker:
         self,
         car_pose: FloatArray,
         speed: float,
-        steering: float,
-        mu: float,
+        handling: Handling,
+        grip: GripTable,
         gains: PursuitGains,
+        stamp: float,
     ) -> Command:
-        """Steering and speed for the car (centre of mass) at ``car_pose``."""
-        ahead = se2.compose(
-            car_pose, se2.odometry_step(speed, steering, self.wheelbase, gains.delay)
-        )
-        k, lateral, h = self.locate(float(ahead[0]), float(ahead[1]))
-        self._index = k
+        """Steering and speed request for the car (centre of mass) at ``car_pose`` moving
+        at ``speed`` (the wheel speed); ``grip`` bounds the longitudinal acceleration the
+        request may ask beside the turn (the whole circle: a car behind its plan may
+        brake harder than planned to catch up)."""
         line = self.line
         n = len(line.path)
-        v_plan = float(line.v[k]) * gains.speed_scale
         v = max(speed, 0.5)
+        here = self.nearest(float(car_pose[0]), float(car_pose[1]))
+        self.yaw.advance(stamp, v, handling, ACCEL_WEIGHT * self._a_long)
+        self.yaw.measure(stamp, float(car_pose[2]))
+        # Braking unloads the rear (less understeer, more body slip): the tyres' longitudinal
+        # acceleration is the speed loop's, as last asked.
+        slip = handling.steady(v, float(line.kappa[here]), ACCEL_WEIGHT * self._a_long).body_slip
+        ahead = _predict(car_pose, v, float(line.kappa[here]), slip, gains.delay)
+        k, lateral, h = self.locate(float(ahead[0]), float(ahead[1]))
+        self._index = k
+        course = float(ahead[2]) + slip
         ld = min(
             gains.lookahead_max,
             max(gains.lookahead_min, gains.lookahead_base + gains.lookahead_gain * v),
         )
-        j = (k + round(ld / line.ds)) % n
-        target = line.path[j]
-        c, s = math.cos(ahead[2]), math.sin(ahead[2])
-        dx, dy = target[0] - ahead[0], target[1] - ahead[1]
+        target = line.path[(k + round(ld / line.ds)) % n]
+        c, s = math.cos(course), math.sin(course)
+        dx, dy = float(target[0] - ahead[0]), float(target[1] - ahead[1])
         lx, ly = c * dx + s * dy, -s * dx + c * dy
         dist = max(math.hypot(lx, ly), 1e-3)
-        alpha = math.atan2(ly, lx)
-        delta = math.atan(2.0 * self.wheelbase * math.sin(alpha) / dist)
-        # The tyres' understeer at the lateral acceleration the line asks here.
-        kappa = float(line.kappa[(k + j) // 2 if j >= k else k])
-        delta += gains.understeer * v * v * kappa
-        # Pure pursuit aims the heading, but at the limit the tyres slip and the car drifts
-        # off a line it seems to point at: the lateral error itself steers back (Stanley).
-        delta += math.atan(-gains.lateral_gain * lateral / v)
-        # The kinematic limit plus the understeer the tyres add at that lateral acceleration.
-        grip = mu * gains.steering_grip
-        bound = (
-            physics.steering_limit(v, grip, self.wheelbase) + gains.understeer * grip * physics.G
+        kappa = 2.0 * ly / (dist * dist)  # = 2 sin(α) / dist
+        bound = gains.lateral_share * handling.mu * G / (v * v)
+        kappa = max(-bound, min(bound, kappa))
+        v_plan = float(line.v[k]) * gains.speed_scale
+        lead = (k + round(v * gains.speed_lead / line.ds)) % n
+        early = (k + round(v * gains.brake_lead / line.ds)) % n
+        request = min(float(line.v[lead]), float(line.v[early])) * gains.speed_scale
+        # No more driving or braking than the tyres have beside the turn the car is asked
+        # to make (the arc's, where it is tighter than the line's).
+        turn = max(abs(float(line.kappa[k])), abs(kappa))
+        request = self.within_grip(request, v, grip, gains.loop_gain, turn)
+        # The tyres' longitudinal acceleration the loop will give, smoothed: braking moves
+        # load off the rear, which changes the body slip and the steering a turn takes.
+        asked = gains.loop_gain * (request - v)
+        self._a_long += ACCEL_SMOOTHING * (asked - self._a_long)
+        drive, brake = grip.room(v * v * kappa, v)
+        a_long = ACCEL_WEIGHT * max(-brake, min(drive, self._a_long))
+        steering = handling.steady(v, kappa, a_long).steering
+        # Near the limit the yaw overshoots a steering change: damp it on the yaw rate.
+        steering -= gains.yaw_damping * (self.yaw.r - v * kappa)
+        self.yaw.command(stamp, steering)
+        heading_error = se2.wrap(course - h)
+        return Command(
+            steering, request, k, lateral, heading_error, ld, slip, v_plan, kappa, self._a_long
         )
-        delta = max(-bound, min(bound, delta))
-        heading_error = se2.wrap(float(ahead[2]) - h)
-        return Command(delta, v_plan, k, lateral, heading_error, ld)
+
+    def within_grip(
+        self,
+        request: float,
+        speed: float,
+        grip: GripTable,
+        loop_gain: float,
+        kappa: float | None = None,
+    ) -> float:
+        """``request`` bounded so the speed loop (``loop_gain`` × (request − speed)) asks no
+        more accelerating or braking than ``grip`` allows beside a turn of ``kappa`` (the
+        line's here when not given)."""
+        v = max(speed, 0.5)
+        turn = float(self.line.kappa[max(self._index, 0)]) if kappa is None else kappa
+        accel, brake = grip.room(v * v * turn, v)
+        return max(v - brake / loop_gain, min(v + accel / loop_gain, request))
+
+
+def planned_requests(line: Raceline, scale: float, gains: PursuitGains) -> FloatArray:
+    """The speed request at each point of ``line`` for a car on its plan: the plan's speed
+    ``speed_lead`` ahead, so the speed loop, pulling at ``loop_gain`` × (request − speed),
+    gives about the plan's acceleration (a lead of 1 / gain) and the control step's ramp
+    follows a request that changes smoothly; a slow-down ``brake_lead`` ahead is asked for
+    already (the command must first come down from accelerating)."""
+    v = line.v * scale
+    n = len(v)
+    idx = np.arange(n)
+    lead = (idx + np.round(v * gains.speed_lead / line.ds).astype(np.int64)) % n
+    early = (idx + np.round(v * gains.brake_lead / line.ds).astype(np.int64)) % n
+    out: FloatArray = np.minimum(v[lead], v[early])
+    return out
+
+
+def _predict(pose: FloatArray, speed: float, kappa: float, slip: float, dt: float) -> FloatArray:
+    """The pose ``dt`` on, moving at ``speed`` along the course (heading + slip) on an arc
+    of curvature ``kappa``."""
+    dtheta = speed * kappa * dt
+    dist = speed * dt
+    course = float(pose[2]) + slip + 0.5 * dtheta
+    return se2.pose(
+        float(pose[0]) + dist * math.cos(course),
+        float(pose[1]) + dist * math.sin(course),
+        se2.wrap(float(pose[2]) + dtheta),
+    )

@@ -4,7 +4,8 @@ The line is the reference centre line moved sideways along its normals, p_i = r_
 The curvature at each point, κ_i = (x'_i y''_i − y'_i x''_i) / |p'_i|³, with first and
 second differences that are linear in α, is linearised about the reference (α = 0), so
 Σ κ_i² becomes a quadratic in α: a bounded linear least-squares problem (the bounds are the
-corridor less half the car and the safety margin) solved by ``scipy.optimize.lsq_linear``.
+corridor less half the car and the safety margin), solved by projected Newton on the sparse
+normal equations.
 Solving again around the new line, evenly resampled, two or three times settles it. (Holding
 |p'| fixed instead, as a simpler linearisation does, makes a line moved outward in a bend
 look more curved, not less, and pulls it to the inside.)
@@ -16,11 +17,17 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-from scipy.optimize import lsq_linear
+from scipy.sparse.linalg import splu
 
 from carctl.messages import FloatArray
 from carctl.pipeline import geometry as geo
-from carctl.pipeline.speed_profile import CarLimits, friction_profile, lap_time
+from carctl.pipeline.speed_profile import (
+    CarLimits,
+    GripRoom,
+    friction_profile,
+    grip_profile,
+    lap_time,
+)
 
 QP_SPACING = (1.0, 0.5)
 """m between the optimised points: the first round on a 1 m grid finds the line's shape in a
@@ -123,27 +130,92 @@ def _solve_offsets(ref: FloatArray, nrm: FloatArray, lo: FloatArray, hi: FloatAr
         + sparse.diags(b * p1[:, 0]) @ dp1x
         + sparse.diags(b * p1[:, 1]) @ dp1y
     )
-    res = lsq_linear(jac.toarray(), -kappa0, bounds=(lo, hi), method="trf", lsq_solver="exact")
-    out: FloatArray = np.clip(res.x, lo, hi)
-    return out
+    return box_least_squares(sparse.csc_matrix(jac), -kappa0, lo, hi)
 
 
-def min_curvature_line(corridor: Corridor, keep_out: float, iterations: int = 3) -> FloatArray:
-    """The closed minimum-curvature line that stays ``keep_out`` m from both walls.
+def box_least_squares(
+    a: sparse.csc_matrix, b: FloatArray, lo: FloatArray, hi: FloatArray, iterations: int = 200
+) -> FloatArray:
+    """argmin ‖a x − b‖² subject to lo ≤ x ≤ hi, by projected Newton (Bertsekas).
+
+    Each round frees the unknowns that are not held at a bound by their gradient, takes
+    the exact Newton step on those (a sparse factorisation of the banded normal matrix)
+    and searches back along its projection onto the box. The curvature's Jacobian is
+    banded, so a round costs about a millisecond and a few dozen settle a lap, where
+    ``scipy.optimize.lsq_linear`` on the dense matrix takes tens of seconds at 800 points
+    (its sparse LSMR variant stops short of the answer on this badly conditioned problem).
+    """
+    h = (a.T @ a).tocsc()
+    c = -(a.T @ b)
+    n = len(lo)
+    x = np.clip(np.zeros(n), lo, hi)
+    ridge = sparse.identity(n, format="csc") * 1e-12
+
+    def cost(z: FloatArray) -> float:
+        return float(0.5 * z @ (h @ z) + c @ z)
+
+    fx = cost(x)
+    for _ in range(iterations):
+        g = h @ x + c
+        eps = min(1e-6, float(np.linalg.norm(np.clip(x - g, lo, hi) - x)))
+        held = ((x <= lo + eps) & (g > 0.0)) | ((x >= hi - eps) & (g < 0.0))
+        free = ~held
+        d = np.zeros(n)
+        if free.any():
+            idx = np.flatnonzero(free)
+            sub = (h[idx][:, idx] + ridge[idx][:, idx]).tocsc()
+            d[idx] = splu(sub).solve(-g[idx])
+        t = 1.0
+        while True:  # Armijo along the projected path
+            xn = np.clip(x + t * d, lo, hi)
+            fn = cost(xn)
+            if fn <= fx + 1e-4 * float(g @ (xn - x)) or t < 1e-8:
+                break
+            t *= 0.5
+        moved = float(np.abs(xn - x).max())
+        x, fx = xn, fn
+        if moved < 1e-10:
+            break
+    return x
+
+
+@dataclass(frozen=True)
+class Extra:
+    """Clearance (m) beyond the keep-out to the left and the right wall, per corridor point."""
+
+    left: FloatArray
+    right: FloatArray
+
+
+def min_curvature_line(
+    corridor: Corridor,
+    keep_out: float,
+    iterations: int = 3,
+    extra: Extra | None = None,
+    start: FloatArray | None = None,
+) -> FloatArray:
+    """The closed minimum-curvature line that stays ``keep_out`` m (plus ``extra``) from
+    the walls, starting from the centre line or from ``start``.
 
     Each round takes the line so far, evenly resampled, as the reference, so the held first
     differences stay those of an evenly spaced line. Where the corridor is narrower than
     twice ``keep_out`` the line keeps to its middle.
     """
     centre_normals = normals(corridor.center)
-    line = geo.smooth_loop(corridor.center, 0.1 / _spacing(corridor))
+    if start is None:
+        line = geo.smooth_loop(corridor.center, 0.1 / _spacing(corridor))
+        spacing: tuple[float, ...] = QP_SPACING
+    else:
+        line, spacing = start, QP_SPACING[-1:]
+    n = len(corridor.center)
+    more = extra or Extra(np.zeros(n), np.zeros(n))
     for k in range(max(1, iterations)):
-        ref = geo.resample_loop(line, QP_SPACING[min(k, len(QP_SPACING) - 1)])
+        ref = geo.resample_loop(line, spacing[min(k, len(spacing) - 1)])
         near = _nearest_index(corridor.center, ref)
         # Where the reference lies across the corridor sets how far it may move each way.
         shift = np.einsum("ij,ij->i", ref - corridor.center[near], centre_normals[near])
-        hi = corridor.width_left[near] - shift - keep_out
-        lo = -(corridor.width_right[near] + shift - keep_out)
+        hi = corridor.width_left[near] - shift - keep_out - more.left[near]
+        lo = -(corridor.width_right[near] + shift - keep_out - more.right[near])
         mid = 0.5 * (lo + hi)
         tight = lo > hi
         lo, hi = np.where(tight, mid, lo), np.where(tight, mid, hi)
@@ -175,15 +247,27 @@ def path_curvature(path: FloatArray) -> tuple[FloatArray, FloatArray, float]:
     return smooth, kappa, ds
 
 
-def plan_speeds(path: FloatArray, mu: float, limits: CarLimits) -> Raceline:
-    """The friction-circle speed profile along ``path`` (any closed line)."""
+def plan_speeds(
+    path: FloatArray, mu: float, limits: CarLimits, grip: GripRoom | None = None
+) -> Raceline:
+    """The speed profile along ``path`` (any closed line): the plain friction circle at
+    ``mu`` (as ``carctl track info``), or the tyres' room of ``grip`` when given."""
     smooth, kappa, ds = path_curvature(path)
-    v = friction_profile(kappa, ds, mu, limits)
+    if grip is None:
+        v = friction_profile(kappa, ds, mu, limits)
+    else:
+        v = grip_profile(kappa, ds, limits, grip)
     return Raceline(smooth, kappa, v, ds, mu)
 
 
 def plan_raceline(
-    corridor: Corridor, keep_out: float, mu: float, limits: CarLimits, iterations: int = 3
+    corridor: Corridor,
+    keep_out: float,
+    mu: float,
+    limits: CarLimits,
+    iterations: int = 3,
+    grip: GripRoom | None = None,
 ) -> Raceline:
     """Corridor → minimum-curvature line ``keep_out`` m from the walls → speed profile."""
-    return plan_speeds(min_curvature_line(corridor, keep_out, iterations), mu, limits)
+    line = min_curvature_line(corridor, keep_out, iterations)
+    return plan_speeds(line, mu, limits, grip)
