@@ -407,7 +407,7 @@ class RaceParams(ParamGroup):
     """The race driver (docs/race.md): mapping lap, raceline, localisation and tracking."""
 
     race_speed_scale: float = param(
-        0.75,
+        1.0,
         "Share of the raceline's friction-limited speed profile driven",
         ge=0.1,
         le=1.2,
@@ -453,7 +453,7 @@ class RaceParams(ParamGroup):
         unit="s",
     )
     race_grip: float = param(
-        0.93,
+        0.95,
         "Share of each axle's friction circle (with load transfer) the race profile plans",
         ge=0.5,
         le=1.0,

@@ -54,8 +54,9 @@ class PursuitGains:
     speed_scale: float = 1.0
     lateral_share: float = 0.92  # of μ g the pursuit arc may ask sideways
     loop_gain: float = 12.0  # 1/s, the VESC's speed loop
-    speed_lead: float = 0.1  # s: the request is the plan's speed this far ahead
-    brake_lead: float = 0.2  # s: or this far, when that is slower (braking starts early)
+    speed_lead: float = 0.2  # s: the request is the plan's speed this far ahead
+    brake_lead: float = 0.15  # s: or this far, when that is slower (braking starts early)
+    hold_share: float = 1.25  # of the resistances' speed loss the request adds back
     yaw_damping: float = 0.06  # rad of steering per rad/s of yaw rate beyond the arc's
 
 
@@ -151,6 +152,10 @@ class Tracker:
         lead = (k + round(v * gains.speed_lead / line.ds)) % n
         early = (k + round(v * gains.brake_lead / line.ds)) % n
         request = min(float(line.v[lead]), float(line.v[early])) * gains.speed_scale
+        # The loop also has to hold the speed against drag, rolling and cornering drag.
+        a_lat = v_plan * v_plan * abs(float(line.kappa[k]))
+        hold = handling.tyre_accel(0.0, v_plan) + handling.cornering_drag(a_lat)
+        request += gains.hold_share * hold / gains.loop_gain
         # No more driving or braking than the tyres have beside the turn the car is asked
         # to make (the arc's, where it is tighter than the line's).
         turn = max(abs(float(line.kappa[k])), abs(kappa))
