@@ -1,11 +1,15 @@
 """Race-mode lap table (docs/benchmarks.md, "Race mode (issue 22)").
 
-For each track and seed: a ``--driver race`` run in fast mode; the mapping lap, laps 2..N
-against the track's raceline limit (``carctl track info --raceline``), the localisation
-error against the simulator's truth while racing (p95), the map's wall RMS, and the
-per-scan time of the driver by phase (mapping / racing, p99).
+For each track and seed: a ``--driver race`` run in fast mode (the car's core, supervisor
+and e-stop included): the mapping lap, laps 2..N against the track's raceline limit
+(``carctl track info --raceline``), e-stop trips, the localisation error against the
+simulator's truth while racing (p95), the lateral error to the raceline, the map's wall
+RMS, the per-scan time of the driver by phase (p99, without the fast simulator's lockstep
+waits for background results) and the process's peak memory.
 
     .venv/bin/python bench/race_laps.py --tracks seed Spielberg --seeds 0 1 --laps 10
+    .venv/bin/python bench/race_laps.py --tracks seed --mu 0.6 --driver-mu 0.6
+    .venv/bin/python bench/race_laps.py --tracks seed --sim lidar_spurious=0.02 --kidnap 30
 """
 
 from __future__ import annotations
@@ -13,8 +17,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import resource
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,57 +42,114 @@ def track_spec(name: str) -> str:
     return name if name == "seed" else str(folder / f"{name}_centerline.csv")
 
 
-def run(name: str, seed: int, laps: int, sets: dict[str, object], mu: float) -> dict[str, object]:
-    config = Config()
-    track = load_track(track_spec(name))
-    world = World(track, config, mu=mu, seed=seed)
-    store = ParamStore()
-    store.update({"general.driver": "race", "general.dynamic_friction": mu, **sets})
-    driver = RaceDriver(config.car, sim=config.sim)
-    stack = FastStack(world, config, store, driver=driver)
-    origin = np.array(world.lidar_pose())
-    session = stack.session(laps, track_name=track.name)
-    errors: list[tuple[float, float]] = []
-    step_ms: dict[str, list[float]] = {}
-    inner = driver.step
+class Probe:
+    """Wraps the driver's step: times it by phase, compares its pose with the truth."""
 
-    def timed(scan, params, state):  # type: ignore[no-untyped-def]
+    def __init__(self, driver: RaceDriver, world: World, origin: np.ndarray) -> None:
+        self.driver, self.world, self.origin = driver, world, origin
+        self.inner = driver.step
+        self.step_ms: dict[str, list[float]] = {}
+        self.errors: list[tuple[float, float]] = []
+        self.lateral: list[float] = []
+        self.phases: list[tuple[float, str]] = []
+        driver.step = self.step  # type: ignore[method-assign]
+
+    def step(self, scan, params, state):  # type: ignore[no-untyped-def]
+        waited = self.driver.waited
         t0 = time.perf_counter()
-        out = inner(scan, params, state)
-        phase = out.debug.get("race", {}).get("phase", "")
-        step_ms.setdefault(phase, []).append((time.perf_counter() - t0) * 1e3)
-        pose = out.debug.get("race", {}).get("pose")
+        out = self.inner(scan, params, state)
+        ms = (time.perf_counter() - t0 - (self.driver.waited - waited)) * 1e3
+        race = out.debug.get("race", {})
+        phase = race.get("phase", "")
+        self.step_ms.setdefault(phase, []).append(ms)
+        self.phases.append((self.world.time, phase))
+        pose = race.get("pose")
         if phase == "racing" and pose is not None:
-            est = se2.compose(origin, se2.compose(np.array(pose), se2.pose(0.2, 0.0, 0.0)))
-            true = np.array(world.lidar_pose())
-            errors.append((math.hypot(*(est[:2] - true[:2])), abs(se2.wrap(est[2] - true[2]))))
+            mount = se2.pose(self.world.config.lidar.mount_x, 0.0, 0.0)
+            est = se2.compose(self.origin, se2.compose(np.array(pose), mount))
+            true = np.array(self.world.lidar_pose())
+            self.errors.append(
+                (math.hypot(*(est[:2] - true[:2])), abs(se2.wrap(est[2] - true[2])))
+            )
+            self.lateral.append(abs(float(race.get("lateral_error", 0.0))))
         return out
 
-    driver.step = timed  # type: ignore[method-assign]
+
+def kidnap(world: World, metres: float) -> None:
+    """Move the car ``metres`` on along the track, same speed and heading to the track."""
+    s, _ = world.track.progress(world.state.x, world.state.y)
+    p, t = world.track.point_at(s + metres)
+    vx = world.state.vx
+    world.vehicle.reset(float(p[0]), float(p[1]), math.atan2(t[1], t[0]))
+    world.vehicle.state.vx = vx
+
+
+def run(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    config = Config()
+    if args.sim:
+        updates = {k: parse_value(v) for k, _, v in (s.partition("=") for s in args.sim)}
+        config = config.model_copy(update={"sim": config.sim.model_copy(update=updates)})
+    track = load_track(track_spec(name))
+    world = World(track, config, mu=args.mu, seed=seed)
+    store = ParamStore()
+    sets = {k: parse_value(v) for k, _, v in (s.partition("=") for s in args.set)}
+    driver_mu = args.mu if args.driver_mu is None else args.driver_mu
+    store.update({"general.driver": "race", "general.dynamic_friction": driver_mu, **sets})
+    driver = RaceDriver(config.car, sim=config.sim, safety=config.safety)
+    stack = FastStack(world, config, store, driver=driver)
+    origin = np.array(world.lidar_pose())
+    session = stack.session(args.laps, track_name=track.name)
+    probe = Probe(driver, world, origin)
+    kidnapped: float | None = None
+    t0 = time.perf_counter()
     while not session.done:
         session.step()
+        if (
+            args.kidnap is not None
+            and kidnapped is None
+            and world.time >= args.kidnap
+            and driver.phase.value == "racing"
+        ):
+            kidnap(world, 2.0)
+            kidnapped = world.time
     res = stack.finish(session.result())
-    limit = raceline_figures(track, mu, config)["raceline_lap_s"]
+    limit = raceline_figures(track, args.mu, config)["raceline_lap_s"]
     race_laps = res.laps[1:]
-    e = np.array(errors) if errors else np.zeros((1, 2))
-    return {
+    e = np.array(probe.errors) if probe.errors else np.zeros((1, 2))
+    out: dict[str, Any] = {
         "track": track.name,
         "seed": seed,
         "completed": res.completed,
         "crashes": res.crashes,
+        "crash": res.crash,
         "safety_trips": res.safety_trips["count"],
+        "trips_at": [
+            (round(t["x"], 1), round(t["y"], 1), round(t["time"], 1))
+            for t in res.safety_trips["first"]
+        ],
         "ended": res.ended,
+        "laps": [round(x, 2) for x in res.laps],
         "mapping_lap_s": res.laps[0] if res.laps else None,
         "laps_2_n_avg_s": round(float(np.mean(race_laps)), 3) if race_laps else None,
         "raceline_limit_s": limit,
+        "plan_lap_s": round(driver.raceline.lap_time, 3) if driver.raceline else None,
         "ratio": round(float(np.mean(race_laps)) / float(limit), 3) if race_laps else None,
         "pos_err_p95_m": round(float(np.percentile(e[:, 0], 95)), 4),
         "heading_err_p95_deg": round(math.degrees(float(np.percentile(e[:, 1], 95))), 3),
+        "lateral_mean_m": round(float(np.mean(probe.lateral)), 4) if probe.lateral else None,
+        "lateral_max_m": round(float(np.max(probe.lateral)), 4) if probe.lateral else None,
         "wall_rms_m": round(wall_rms(driver.race_map, track, origin), 4)
         if driver.race_map
         else None,
-        "step_p99_ms": {k: round(float(np.percentile(v, 99)), 3) for k, v in step_ms.items()},
+        "step_p99_ms": {k: round(float(np.percentile(v, 99)), 3) for k, v in probe.step_ms.items()},
+        "max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+        "wall_s": round(time.perf_counter() - t0, 1),
     }
+    if kidnapped is not None:
+        lost = [t for t, ph in probe.phases if t >= kidnapped and ph == "lost"]
+        out["kidnap_at_s"] = round(kidnapped, 3)
+        out["kidnap_detected_after_s"] = round(lost[0] - kidnapped, 3) if lost else None
+    return out
 
 
 def main() -> None:
@@ -96,13 +159,15 @@ def main() -> None:
     )
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     ap.add_argument("--laps", type=int, default=10)
-    ap.add_argument("--mu", type=float, default=0.9)
+    ap.add_argument("--mu", type=float, default=0.9, help="the floor's friction")
+    ap.add_argument("--driver-mu", type=float, default=None, help="dynamic_friction (= --mu)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="[sim]")
+    ap.add_argument("--kidnap", type=float, default=None, metavar="T", help="move 2 m at T s")
     args = ap.parse_args()
-    sets = {k: parse_value(v) for k, _, v in (s.partition("=") for s in args.set)}
     for name in args.tracks:
         for seed in args.seeds:
-            print(json.dumps(run(name, seed, args.laps, sets, args.mu)), flush=True)
+            print(json.dumps(run(name, seed, args)), flush=True)
 
 
 if __name__ == "__main__":

@@ -88,7 +88,9 @@ def race_chain(config: Config, params: LiveParams) -> Chain:
     origin = np.array(world.lidar_pose())
     driver = RaceDriver(config.car, track_map(track, origin), sim=config.sim)
     driver.lockstep = True
-    driver.step(world.scan(), params, VehicleEstimate(0.0))  # plans on the map
+    while driver.raceline is None:  # plans on the map (in the background, on scan time)
+        world.time += 0.025
+        driver.step(world.scan(), params, VehicleEstimate(0.0))
     line = driver.raceline
     assert line is not None
     k = len(line.path) // 3

@@ -59,11 +59,24 @@ class Sweep:
             return float("inf")
         return float(np.min(along[inside]))
 
-    def free_path(self, scan: Scan, speed: float, mu: float, steering: float) -> float:
+    def free_path(
+        self, scan: Scan, speed: float, mu: float, steering: float, reach: float = math.inf
+    ) -> float:
         """The longest free path over the arcs from straight on, through the requested one,
         to the tightest the tyres allow on that side: the driver's steering is a momentary
-        correction, not a promise to hold one arc for metres."""
-        return max(self.nearest_on_arc(scan, a) for a in self.arcs(speed, mu, steering))
+        correction, not a promise to hold one arc for metres. Returns farther than
+        ``reach`` are left out (a path that long is free enough for the caller)."""
+        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
+        if math.isfinite(reach):
+            # A return past the reach, plus the car's half length and width, never stands
+            # in the corridor nearer than the reach.
+            valid &= scan.ranges <= reach + self.car.length + self.car.width + self.mount_x
+        r = scan.ranges[valid]
+        x = r * np.cos(scan.angles[valid]) + self.mount_x
+        y = r * np.sin(scan.angles[valid])
+        ahead = x > 0.0
+        x, y = x[ahead], y[ahead]
+        return self.free_path_points(x, y, speed, mu, steering)
 
     def free_path_points(
         self, x: FloatArray, y: FloatArray, speed: float, mu: float, steering: float

@@ -10,7 +10,8 @@ for the result instead, so a run is the same whatever the host's load.
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+import time
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -31,6 +32,7 @@ class Background(Generic[T]):
         self.lockstep_delay = lockstep_delay
         self._pool: ThreadPoolExecutor | None = None
         self._pending: _Pending[T] | None = None
+        self.waited = 0.0  # s of wall time scans spent waiting for results (lockstep)
 
     @property
     def busy(self) -> bool:
@@ -52,6 +54,10 @@ class Background(Generic[T]):
         elif not p.future.done():
             return None
         self._pending = None
+        if not p.future.done():
+            t0 = time.perf_counter()
+            wait([p.future])
+            self.waited += time.perf_counter() - t0
         return p.future.result()
 
     def close(self) -> None:

@@ -41,7 +41,7 @@ from carctl.pipeline.race.mapper import Mapper, MapSnapshot
 from carctl.pipeline.race.pursuit import PursuitGains, Tracker, planned_requests
 from carctl.pipeline.race.raceline import Raceline, min_curvature_line, plan_speeds
 from carctl.pipeline.race.racemap import RaceMap, build_map
-from carctl.pipeline.race.scanmatch import scan_points
+from carctl.pipeline.race.scanmatch import Match, scan_points
 from carctl.pipeline.speed_profile import CarLimits, grip_profile
 from carctl.pipeline.sweep import Sweep, stopping_distance
 from carctl.pipeline.wf5 import Wf5Driver
@@ -59,8 +59,8 @@ drives the raceline on a pose it does not trust)."""
 CONFIRM = 10
 """Trusted scans in a row before racing resumes after a fallback (0.25 s)."""
 
-RELOCALISE_EVERY = 4
-"""Scans between two correlative searches while lost."""
+RELOCALISE_DELAY = 0.1
+"""s after which the fast simulator takes a correlative search's result (lockstep)."""
 
 REJOIN_LATERAL = 0.3
 REJOIN_HEADING = 0.5
@@ -213,6 +213,10 @@ class RaceDriver:
         self._wf5 = Wf5Driver(car)
         self._jobs: Background[Plan] = Background()
         self._replans: Background[Line] = Background(lockstep_delay=1.0)
+        self._searches: Background[tuple[Match | None]] = Background(
+            lockstep_delay=RELOCALISE_DELAY
+        )
+        self._since_search = se2.pose(0.0, 0.0, 0.0)
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -234,7 +238,13 @@ class RaceDriver:
 
     @lockstep.setter
     def lockstep(self, value: bool) -> None:
-        self._jobs.lockstep = self._replans.lockstep = value
+        self._jobs.lockstep = self._replans.lockstep = self._searches.lockstep = value
+
+    @property
+    def waited(self) -> float:
+        """s of wall time scan steps spent waiting for background results (lockstep only:
+        the fast simulator's clock stands still meanwhile)."""
+        return self._jobs.waited + self._replans.waited + self._searches.waited
 
     def reset(self) -> None:
         self._wf5.reset()
@@ -247,6 +257,8 @@ class RaceDriver:
         if self._preloaded is not None:
             self._start_from_map(self._preloaded, scan.stamp, params)
             self._preloaded = None
+        if self.phase is Phase.PLANNING and self._mapper is None:
+            return self._loading_step(scan, params, state, motion)
         if self.phase in (Phase.MAPPING, Phase.PLANNING):
             return self._mapping_step(scan, params, state, points, motion)
         return self._map_step(scan, params, state, points, motion)
@@ -315,11 +327,25 @@ class RaceDriver:
         return self._with_debug(request, debug)
 
     def _start_from_map(self, race_map: RaceMap, stamp: float, params: LiveParams) -> None:
-        """A map loaded from a file: the car is taken to start where its mapping began."""
-        self._adopt(self._planner.from_map(race_map, self._goal(params)))
+        """A map loaded from a file: the car is taken to start where its mapping began;
+        its raceline is planned in the background (seconds) while WF5 drives."""
+        goal, planner = self._goal(params), self._planner
+        self._jobs.submit(stamp, lambda: planner.from_map(race_map, goal))
         self._pose = race_map.start.copy()
         self._mapper = None
-        self.phase = Phase.LOST
+        self.phase = Phase.PLANNING
+
+    def _loading_step(
+        self, scan: Scan, params: LiveParams, state: VehicleEstimate, motion: FloatArray
+    ) -> DriveRequest:
+        """Waiting for a loaded map's plan: WF5 drives, odometry carries the pose."""
+        self._pose = se2.compose(self._pose, motion)
+        plan = self._jobs.poll(scan.stamp)
+        if plan is not None:
+            self._adopt(plan)
+            self.phase = Phase.LOST
+        request = self._fallback(scan, params, state, params.race.mapping_speed)
+        return self._with_debug(request, {"phase": self.phase.value})
 
     def _adopt(self, plan: Plan) -> None:
         self._plan = plan
@@ -365,7 +391,7 @@ class RaceDriver:
             self.phase = Phase.LOST
             self._lost_scans = 0
         if self.phase is Phase.LOST:
-            self._relocalise(plan, points)
+            self._relocalise(plan, points, motion, scan.stamp)
             if self._good >= CONFIRM and self._near_line(tracker):
                 self.phase = Phase.RACING
                 tracker.reset()
@@ -428,20 +454,28 @@ class RaceDriver:
         reach = stopping_distance(speed, mu, margin)
         best, free = steering, -math.inf
         for angle in dict.fromkeys((steering, turn_in(steering, kappa))):
-            path = self._sweep.free_path(scan, speed, mu, angle)
+            path = self._sweep.free_path(scan, speed, mu, angle, reach)
             if path >= reach:
                 return speed, angle
             if path > free:
                 best, free = angle, path
         return min(speed, speed_for_path(free, mu, margin)), best
 
-    def _relocalise(self, plan: Plan, points: FloatArray) -> None:
-        self._lost_scans += 1
-        if self._good > 0 or self._lost_scans % RELOCALISE_EVERY != 1:
-            return
-        m = plan.reloc.search(points, self._pose, Window())
-        if m is not None and m.inliers >= 0.8:
-            self._pose = m.pose
+    def _relocalise(
+        self, plan: Plan, points: FloatArray, motion: FloatArray, stamp: float
+    ) -> None:
+        """The correlative search (tens of milliseconds and more) runs off the scan path;
+        its pose, carried on by the odometry since its scan, is taken when it is done."""
+        self._since_search = se2.compose(self._since_search, motion)
+        done = self._searches.poll(stamp)
+        if done is not None:
+            found = done[0]
+            if found is not None and found.inliers >= 0.8 and self._good == 0:
+                self._pose = se2.compose(found.pose, self._since_search)
+        if self._good == 0 and not self._searches.busy:
+            reloc, pts, centre = plan.reloc, points.copy(), self._pose.copy()
+            self._searches.submit(stamp, lambda: (reloc.search(pts, centre, Window()),))
+            self._since_search = se2.pose(0.0, 0.0, 0.0)
 
     def _near_line(self, tracker: Tracker) -> bool:
         car = self.car_pose()
