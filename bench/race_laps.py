@@ -68,9 +68,7 @@ class Probe:
             mount = se2.pose(self.world.config.lidar.mount_x, 0.0, 0.0)
             est = se2.compose(self.origin, se2.compose(np.array(pose), mount))
             true = np.array(self.world.lidar_pose())
-            self.errors.append(
-                (math.hypot(*(est[:2] - true[:2])), abs(se2.wrap(est[2] - true[2])))
-            )
+            self.errors.append((math.hypot(*(est[:2] - true[:2])), abs(se2.wrap(est[2] - true[2]))))
             self.lateral.append(abs(float(race.get("lateral_error", 0.0))))
         return out
 

@@ -12,6 +12,7 @@ import pytest
 from carctl.cli import main
 from carctl.config import Config
 from carctl.errors import UsageError
+from carctl.messages import MotorCommand, MotorDemand
 from carctl.maps.mapfile import MapFileError, decode, encode, load_map, save_map
 from carctl.params import ParamStore
 from carctl.pipeline import geometry as geo
@@ -19,6 +20,7 @@ from carctl.pipeline.race import se2
 from carctl.pipeline.race.driver import Phase, RaceDriver
 from carctl.pipeline.race.gridmap import Occupancy
 from carctl.pipeline.race.posegraph import Edge, optimise
+from carctl.pipeline.race.handling import Handling, Stability
 from carctl.pipeline.race.pursuit import PursuitGains, Tracker
 from carctl.pipeline.race.raceline import Corridor, Raceline, plan_raceline, plan_speeds
 from carctl.pipeline.race.racemap import RaceMap
@@ -149,29 +151,105 @@ def straight_line(length: float = 50.0, v: float = 5.0) -> Raceline:
     return Raceline(loop, np.zeros(len(loop)), np.full(len(loop), v), 0.05, 0.9)
 
 
+HANDLING = Handling.of(CFG.car, CFG.sim, 0.9)
+LIMIT = HANDLING.grip_table(0.97, Stability(5.0, -2.0))
+
+
 def test_controller_steers_back_onto_a_straight() -> None:
-    tracker = Tracker(straight_line(), CFG.car.wheelbase)
-    left = tracker.command(se2.pose(5.0, 0.3, 0.0), 4.0, 0.0, 0.9, PursuitGains())
-    right = tracker.command(se2.pose(5.0, -0.3, 0.0), 4.0, 0.0, 0.9, PursuitGains())
-    on = tracker.command(se2.pose(5.0, 0.0, 0.0), 4.0, 0.0, 0.9, PursuitGains())
+    gains = PursuitGains(delay=0.0)
+    cmds = []
+    for y in (0.3, -0.3, 0.0):
+        tracker = Tracker(straight_line(), CFG.car.wheelbase)
+        cmds.append(tracker.command(se2.pose(5.0, y, 0.0), 4.0, HANDLING, LIMIT, gains, 0.0))
+    left, right, on = cmds
     assert left.steering < 0 < right.steering
     assert abs(on.steering) < 1e-6
     assert left.lateral_error == pytest.approx(0.3, abs=1e-3)
 
 
-def test_controller_on_a_circle_steers_its_curvature() -> None:
-    r = 8.0
+def circle_line(r: float, v: float) -> Raceline:
     t = np.linspace(0, 2 * math.pi, int(2 * math.pi * r / 0.05), endpoint=False)
     path = np.column_stack((r * np.cos(t), r * np.sin(t)))
     kappa = np.full(len(path), 1 / r)
-    line = Raceline(path, kappa, np.full(len(path), 5.0), 2 * math.pi * r / len(path), 0.9)
-    gains = PursuitGains(understeer=0.0, delay=0.0)
-    cmd = Tracker(line, CFG.car.wheelbase).command(
-        se2.pose(r, 0.0, math.pi / 2), 5.0, 0.0, 0.9, gains
-    )
-    # Pure pursuit's chord to a point on the circle asks exactly the circle's steering.
-    assert cmd.steering == pytest.approx(math.atan(CFG.car.wheelbase / r), rel=0.02)
-    assert cmd.speed == pytest.approx(5.0)
+    return Raceline(path, kappa, np.full(len(path), v), 2 * math.pi * r / len(path), 0.9)
+
+
+def test_controller_on_a_circle_steers_the_tyres_steady_turn() -> None:
+    r, v = 8.0, 7.0  # 6.1 m/s², 0.7 g: the tyres slip, the body points into the turn
+    line = circle_line(r, v)
+    steady = HANDLING.steady(v, 1 / r)
+    # On the circle, its nose turned in by the steady body slip: on its course.
+    pose = se2.pose(r, 0.0, math.pi / 2 - steady.body_slip)
+    tracker = Tracker(line, CFG.car.wheelbase)
+    tracker.yaw.r = v / r  # turning as steadily as the circle (no yaw to damp)
+    cmd = tracker.command(pose, v, HANDLING, LIMIT, PursuitGains(delay=0.0), 0.0)
+    # The steering of the steady turn (well above the kinematic atan(L / r)) ...
+    assert cmd.steering == pytest.approx(steady.steering, abs=0.004)
+    assert cmd.steering > math.atan(CFG.car.wheelbase / r) + 0.01
+    # ... and the slip the course was taken with is the steady one (nose in: < 0).
+    assert cmd.body_slip == pytest.approx(steady.body_slip, abs=1e-6) and cmd.body_slip < -0.05
+
+
+def test_steady_turns_match_circles_driven_in_the_simulator() -> None:
+    # Identify the tyres as on the car: hold a steering angle and a speed, read the yaw
+    # rate and the body slip once the turn has settled; the model must agree.
+    from carctl.sim.vehicle import Vehicle
+
+    for steer_deg, speed in ((3.0, 6.0), (4.5, 7.0), (8.0, 4.5)):
+        car = Vehicle(CFG.car, CFG.sim, 0.9)
+        car.reset(0.0, 0.0, 0.0)
+        car.state.vx = speed
+        car.set_drive(MotorDemand("rpm", CFG.car.speed_to_erpm(speed)))
+        car.set_servo(CFG.car.steering_to_servo(math.radians(steer_deg)))
+        for _ in range(2000):  # 4 s
+            car.step(0.002)
+        s = car.state
+        kappa = s.yaw_rate / s.speed
+        model = HANDLING.steady(s.speed, kappa)
+        assert math.degrees(model.steering) == pytest.approx(steer_deg, abs=0.4)
+        assert math.degrees(model.body_slip) == pytest.approx(
+            math.degrees(math.atan2(s.vy, s.vx)), abs=0.15
+        )
+
+
+def test_controller_laps_a_circle_at_the_friction_limit() -> None:
+    # The car's own model (the simulator's), true pose, the actuation delay and servo slew:
+    # the tracker must hold a circle at 95 % of the speed its tyres can hold there (0.86
+    # of the friction circle sideways, the drive against drag besides), for two laps.
+    from carctl.sim.vehicle import Vehicle
+
+    r = 6.0
+    grip = HANDLING.grip_table(0.95, Stability(4.0, -4.0))
+    v = 0.95 * float(np.sqrt(grip.lateral_max(np.array(6.0)) * r))
+    line = circle_line(r, v)
+    tracker = Tracker(line, CFG.car.wheelbase)
+    car = Vehicle(CFG.car, CFG.sim, 0.9)
+    steady = HANDLING.steady(v, 1 / r)  # already in the turn, as it settles
+    car.reset(r, 0.0, math.pi / 2 - steady.body_slip)
+    car.state.vx = v * math.cos(steady.body_slip)
+    car.state.vy = v * math.sin(steady.body_slip)
+    car.state.yaw_rate = tracker.yaw.r = v / r
+    car.state.steering = steady.steering
+    errors, t, cmd_speed = [], 0.0, v
+    for scan in range(int(2 * 2 * math.pi * r / v / 0.025)):
+        s = car.state
+        cmd = tracker.command(
+            se2.pose(s.x, s.y, s.yaw), s.speed, HANDLING, LIMIT, PursuitGains(), t
+        )
+        cmd_speed = cmd.speed
+        car.command(
+            MotorCommand(
+                servo=CFG.car.steering_to_servo(cmd.steering),
+                erpm=CFG.car.speed_to_erpm(cmd_speed),
+            )
+        )
+        for _ in range(int(0.025 / 0.002)):
+            car.step(0.002)
+        t += 0.025
+        errors.append(abs(math.hypot(car.state.x, car.state.y) - r))
+        assert not car.state.sliding
+    assert max(errors[40:]) < 0.05  # after the first second
+    assert car.state.speed == pytest.approx(v, rel=0.05)
 
 
 def true_map(track_name: str = "seed") -> tuple[RaceMap, World]:
@@ -192,20 +270,29 @@ def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -
     race_map, world = true_map()
     store = ParamStore()
     store.set("general.driver", "race")
-    store.set("race.race_speed_scale", 0.7)  # the fallback is under test, not the limit
     driver = RaceDriver(CFG.car, race_map)
     stack = FastStack(world, CFG, store, driver=driver)
     session = stack.session(2, track_name="seed")
     seen: list[tuple[float, str, str, float]] = []
+    pose_errors: list[tuple[float, float]] = []  # time, m between the raced pose and the car
+    origin = np.array(world.lidar_pose())
     kidnap_at: float | None = None
-    while not session.done and world.time < 12.0:
+    while not session.done and (kidnap_at is None or world.time < kidnap_at + 3.0):
         session.step()
         req = stack.core.request
         if req is None:
             continue
         race = req.debug.get("race", {})
         seen.append((world.time, race.get("phase", ""), req.limited_by, race.get("inliers", 0.0)))
-        if kidnap_at is None and driver.phase is Phase.RACING and world.time > 6.0:
+        if req.limited_by == "raceline":
+            est = se2.transform(origin, np.array([race["pose"][:2]]))[0]
+            pose_errors.append(
+                (world.time, math.hypot(est[0] - world.state.x, est[1] - world.state.y))
+            )
+        # On the start straight in the second lap, at speed: 2 m along a featureless
+        # straight, where the scan alone looks the same.
+        on_straight = -5.0 < world.state.x < -2.0 and world.state.y < 0.5
+        if kidnap_at is None and driver.phase is Phase.RACING and world.timer.laps and on_straight:
             s, _ = world.track.progress(world.state.x, world.state.y)
             p, t = world.track.point_at(s + 2.0)  # 2 m on along the track, same heading
             st = world.state
@@ -219,6 +306,11 @@ def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -
     # Every raceline request was made on a trusted pose.
     racing = [inl for _, _, why, inl in seen if why == "raceline"]
     assert racing and min(racing) >= store.current.race.min_inliers
+    # Before the kidnap and once it was found, the raceline was driven on the car's pose
+    # (to within the distance the car covers between a scan and the next control tick).
+    found = lost[0]
+    assert max(e for t, e in pose_errors if t < kidnap_at or t > found) < 0.3
+    assert any(t > found for t, _ in pose_errors)  # and it raced again
 
 
 def test_map_file_round_trip(tmp_path: Path) -> None:
@@ -272,3 +364,93 @@ def test_bad_map_files_are_refused_with_file_and_reason(
     assert exc.value.source == str(path) and exc.value.key == key and exc.value.reason
     assert main(["map", "show", str(path)]) == 2
     assert str(path) in capsys.readouterr().err
+
+
+def test_box_least_squares_agrees_with_lsq_linear() -> None:
+    from scipy import sparse
+    from scipy.optimize import lsq_linear
+
+    from carctl.pipeline.race.raceline import box_least_squares
+
+    rng = np.random.default_rng(3)
+    n = 60
+    a = sparse.diags(
+        [rng.normal(size=n - 1), 2.0 + rng.random(n), rng.normal(size=n - 1)], [-1, 0, 1]
+    )
+    b = rng.normal(size=n) * 3.0
+    lo, hi = -np.full(n, 0.5), np.full(n, 0.3)
+    ours = box_least_squares(sparse.csc_matrix(a), b, lo, hi)
+    ref = lsq_linear(a.toarray(), b, bounds=(lo, hi), method="bvls").x
+    assert np.allclose(ours, ref, atol=1e-7)
+    assert ((ours >= lo - 1e-12) & (ours <= hi + 1e-12)).all()
+    assert 0 < int(((ours <= lo + 1e-9) | (ours >= hi - 1e-9)).sum()) < n  # bounds bind
+
+
+def test_race_profile_holds_its_turns_and_brakes_in_a_straight_line() -> None:
+    from carctl.pipeline.speed_profile import friction_profile, grip_profile
+
+    corridor = oval(20.0, 5.0, 1.0)
+    limits = CarLimits.of(CFG.car, CFG.sim)
+    line = plan_raceline(corridor, 0.25, 0.9, limits)
+    grip = HANDLING.grip_table(0.95, Stability(4.0, -4.0), 0.85)
+    plain = friction_profile(line.kappa, line.ds, 0.9, limits)
+    race = grip_profile(line.kappa, line.ds, limits, grip)
+    assert (race <= plain + 1e-9).all() and race.mean() < plain.mean()
+    # Every turn is one the tyres hold at that speed, with the drive against the drag.
+    a_lat = race**2 * np.abs(line.kappa)
+    for v, y in zip(race[::40], a_lat[::40], strict=True):
+        hold = HANDLING.tyre_accel(0.0, float(v)) + HANDLING.cornering_drag(float(y))
+        assert max(HANDLING.usage(float(y), hold)) <= 0.95 + 1e-3
+    # Braking into a bend unloads the rear: at speed the car turns oversteer.
+    assert HANDLING.yaw_growth(8.5, 5.0, -5.0) > HANDLING.yaw_growth(8.5, 5.0, 0.0) + 3.0
+    assert grip.room(6.0, 8.5)[1] < grip.room(0.0, 8.5)[1] - 2.0
+
+
+def test_plan_slows_where_the_emergency_stop_would_fire() -> None:
+    from carctl.config import SafetyConfig
+    from carctl.pipeline.race.clearance import request_caps, turn_in
+    from carctl.pipeline.sweep import STRAIGHT, Sweep, stopping_distance
+
+    # A straight that ends in a wall 20 m on: 10 m/s all the way would hit it.
+    x = np.arange(0.0, 20.0, 0.05)
+    path = np.column_stack((x, np.zeros_like(x)))
+    line = Raceline(path, np.zeros(len(x)), np.full(len(x), 10.0), 0.05, 0.9)
+    wall = np.column_stack((np.full(41, 21.0), np.linspace(-1.0, 1.0, 41)))
+    safety = SafetyConfig()
+    sweep = Sweep(CFG.car, CFG.lidar.mount_x, safety.estop_side_margin)
+    caps = request_caps(line, line.v, wall, HANDLING, sweep, safety.estop_margin)
+    i = int(np.argmin(np.abs(x - 15.0)))
+    free = 21.0 - 15.0 - CFG.car.length / 2.0
+    assert caps[i] < 10.0
+    assert stopping_distance(caps[i], 0.9, safety.estop_margin) == pytest.approx(free, abs=0.1)
+    assert not np.isfinite(caps[: int(np.argmin(np.abs(x - 5.0)))]).any()  # far away: free
+    # Turning in: a dip under the stop's straight on becomes a hair into the bend.
+    assert turn_in(0.005, 0.1) == pytest.approx(1.1 * STRAIGHT)
+    assert turn_in(0.005, -0.1) == pytest.approx(-1.1 * STRAIGHT)
+    assert turn_in(0.005, 0.0) == 0.005 and turn_in(0.05, 0.1) == 0.05
+
+
+def test_yaw_observer_follows_the_car_through_a_steering_step() -> None:
+    from carctl.pipeline.race.yaw import YawObserver
+    from carctl.sim.vehicle import Vehicle
+
+    speed = 7.0
+    car = Vehicle(CFG.car, CFG.sim, 0.9)
+    car.reset(0.0, 0.0, 0.0)
+    car.state.vx = speed
+    car.set_drive(MotorDemand("rpm", CFG.car.speed_to_erpm(speed)))
+    observer = YawObserver()
+    observer.advance(0.0, speed, HANDLING, 0.0)
+    steer = math.radians(4.5)
+    car.set_servo(CFG.car.steering_to_servo(steer))  # acts after the actuation delay
+    observer.command(0.0, steer)
+    peak_car = peak_model = 0.0
+    for k in range(1, 41):  # 1 s of scans, no correction from headings
+        for _ in range(int(0.025 / 0.002)):
+            car.step(0.002)
+        observer.advance(0.025 * k, car.state.speed, HANDLING, 0.0)
+        peak_car, peak_model = max(peak_car, car.state.yaw_rate), max(peak_model, observer.r)
+        assert observer.r == pytest.approx(car.state.yaw_rate, abs=0.15)
+    # The overshoot the damping is there for: the peak well above the settled rate.
+    assert peak_model == pytest.approx(peak_car, rel=0.1)
+    assert peak_car > 1.2 * car.state.yaw_rate

@@ -59,6 +59,16 @@ drives the raceline on a pose it does not trust)."""
 CONFIRM = 10
 """Trusted scans in a row before racing resumes after a fallback (0.25 s)."""
 
+WATCH_EVERY = 8
+WATCH_WINDOW = Window(
+    half_xy=2.5, step_xy=0.15, half_theta=math.radians(3.0), step_theta=math.radians(3.0)
+)
+WATCH_JUMP = 0.5
+WATCH_MARGIN = 0.03
+"""While racing, a correlative search around the pose runs every 8 scans (0.2 s) in the
+background; a pose more than 0.5 m away where 3 % more of the scan lies on the map's walls
+means the car is not where it thinks (a kidnap along a straight)."""
+
 RELOCALISE_DELAY = 0.1
 """s after which the fast simulator takes a correlative search's result (lockstep)."""
 
@@ -217,6 +227,9 @@ class RaceDriver:
             lockstep_delay=RELOCALISE_DELAY
         )
         self._since_search = se2.pose(0.0, 0.0, 0.0)
+        self._watches: Background[tuple[Match | None]] = Background(lockstep_delay=RELOCALISE_DELAY)
+        self._since_watch = se2.pose(0.0, 0.0, 0.0)
+        self._watch_scans = 0
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -238,13 +251,15 @@ class RaceDriver:
 
     @lockstep.setter
     def lockstep(self, value: bool) -> None:
-        self._jobs.lockstep = self._replans.lockstep = self._searches.lockstep = value
+        for jobs in (self._jobs, self._replans, self._searches, self._watches):
+            jobs.lockstep = value
 
     @property
     def waited(self) -> float:
         """s of wall time scan steps spent waiting for background results (lockstep only:
         the fast simulator's clock stands still meanwhile)."""
-        return self._jobs.waited + self._replans.waited + self._searches.waited
+        jobs = (self._jobs, self._replans, self._searches, self._watches)
+        return sum(j.waited for j in jobs)
 
     def reset(self) -> None:
         self._wf5.reset()
@@ -387,6 +402,8 @@ class RaceDriver:
             self._pose = predicted
             self._good = 0
             self._bad += 1
+        if self.phase is Phase.RACING and self._watch(plan, points, motion, scan.stamp, fix):
+            self._good, self._bad = 0, LOST_AFTER  # a better pose elsewhere: not this one
         if self.phase is Phase.RACING and self._bad >= LOST_AFTER:
             self.phase = Phase.LOST
             self._lost_scans = 0
@@ -461,9 +478,7 @@ class RaceDriver:
                 best, free = angle, path
         return min(speed, speed_for_path(free, mu, margin)), best
 
-    def _relocalise(
-        self, plan: Plan, points: FloatArray, motion: FloatArray, stamp: float
-    ) -> None:
+    def _relocalise(self, plan: Plan, points: FloatArray, motion: FloatArray, stamp: float) -> None:
         """The correlative search (tens of milliseconds and more) runs off the scan path;
         its pose, carried on by the odometry since its scan, is taken when it is done."""
         self._since_search = se2.compose(self._since_search, motion)
@@ -476,6 +491,30 @@ class RaceDriver:
             reloc, pts, centre = plan.reloc, points.copy(), self._pose.copy()
             self._searches.submit(stamp, lambda: (reloc.search(pts, centre, Window()),))
             self._since_search = se2.pose(0.0, 0.0, 0.0)
+
+    def _watch(
+        self, plan: Plan, points: FloatArray, motion: FloatArray, stamp: float, fix: Fix
+    ) -> bool:
+        """Whether a correlative search around the pose (off the scan path, every few
+        scans) found the scan fitting the map clearly better somewhere else: a car moved
+        along a featureless straight keeps a match that looks right where it is not."""
+        self._since_watch = se2.compose(self._since_watch, motion)
+        moved = False
+        done = self._watches.poll(stamp)
+        if done is not None and done[0] is not None:
+            found = done[0]
+            pose = se2.compose(found.pose, self._since_watch)
+            far = float(np.hypot(*(pose[:2] - self._pose[:2]))) > WATCH_JUMP
+            if far and found.inliers >= fix.match.inliers + WATCH_MARGIN:
+                self._pose = pose
+                moved = True
+        self._watch_scans += 1
+        if not self._watches.busy and self._watch_scans >= WATCH_EVERY:
+            self._watch_scans = 0
+            reloc, pts, centre = plan.reloc, points.copy(), self._pose.copy()
+            self._watches.submit(stamp, lambda: (reloc.search(pts, centre, WATCH_WINDOW),))
+            self._since_watch = se2.pose(0.0, 0.0, 0.0)
+        return moved
 
     def _near_line(self, tracker: Tracker) -> bool:
         car = self.car_pose()

@@ -85,6 +85,7 @@ class Tracker:
         self._heading = np.arctan2(t[:, 1], t[:, 0])
         self._a_long = 0.0  # m/s², the tyres' longitudinal acceleration last asked
         self.yaw = YawObserver()
+        self._scale = 1.0
 
     def reset(self) -> None:
         self._index = -1
@@ -149,6 +150,7 @@ class Tracker:
         bound = gains.lateral_share * handling.mu * G / (v * v)
         kappa = max(-bound, min(bound, kappa))
         v_plan = float(line.v[k]) * gains.speed_scale
+        self._scale = gains.speed_scale
         lead = (k + round(v * gains.speed_lead / line.ds)) % n
         early = (k + round(v * gains.brake_lead / line.ds)) % n
         request = min(float(line.v[lead]), float(line.v[early])) * gains.speed_scale
@@ -184,11 +186,17 @@ class Tracker:
         kappa: float | None = None,
     ) -> float:
         """``request`` bounded so the speed loop (``loop_gain`` × (request − speed)) asks no
-        more accelerating or braking than ``grip`` allows beside a turn of ``kappa`` (the
-        line's here when not given)."""
+        more driving than ``grip`` allows beside a turn of ``kappa`` (the line's here when
+        not given), and no more braking than it allows at the planned speed in the line's
+        turn: a car too fast for the turn must still slow down (the room at its own speed
+        would be none, and it would run wide)."""
         v = max(speed, 0.5)
-        turn = float(self.line.kappa[max(self._index, 0)]) if kappa is None else kappa
-        accel, brake = grip.room(v * v * turn, v)
+        k = max(self._index, 0)
+        line_turn = abs(float(self.line.kappa[k]))
+        turn = line_turn if kappa is None else abs(kappa)
+        accel, _ = grip.room(v * v * turn, v)
+        v_brake = min(v, float(self.line.v[k]) * self._scale)
+        _, brake = grip.room(v_brake * v_brake * line_turn, v_brake)
         return max(v - brake / loop_gain, min(v + accel / loop_gain, request))
 
 
