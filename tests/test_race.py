@@ -12,15 +12,15 @@ import pytest
 from carctl.cli import main
 from carctl.config import Config
 from carctl.errors import UsageError
-from carctl.messages import MotorCommand, MotorDemand
 from carctl.maps.mapfile import MapFileError, decode, encode, load_map, save_map
+from carctl.messages import MotorCommand, MotorDemand
 from carctl.params import ParamStore
 from carctl.pipeline import geometry as geo
 from carctl.pipeline.race import se2
 from carctl.pipeline.race.driver import Phase, RaceDriver
 from carctl.pipeline.race.gridmap import Occupancy
-from carctl.pipeline.race.posegraph import Edge, optimise
 from carctl.pipeline.race.handling import Handling, Stability
+from carctl.pipeline.race.posegraph import Edge, optimise
 from carctl.pipeline.race.pursuit import PursuitGains, Tracker
 from carctl.pipeline.race.raceline import Corridor, Raceline, plan_raceline, plan_speeds
 from carctl.pipeline.race.racemap import RaceMap
@@ -231,7 +231,7 @@ def test_controller_laps_a_circle_at_the_friction_limit() -> None:
     car.state.yaw_rate = tracker.yaw.r = v / r
     car.state.steering = steady.steering
     errors, t, cmd_speed = [], 0.0, v
-    for scan in range(int(2 * 2 * math.pi * r / v / 0.025)):
+    for _ in range(int(2 * 2 * math.pi * r / v / 0.025)):
         s = car.state
         cmd = tracker.command(
             se2.pose(s.x, s.y, s.yaw), s.speed, HANDLING, LIMIT, PursuitGains(), t
