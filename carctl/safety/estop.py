@@ -8,7 +8,8 @@ corridor would brake for the outer wall in every curve, and at turn-in the reque
 still points at it, so the stop fires only if every arc from straight on to the tightest
 the tyres allow on the requested side is blocked. The stop holds
 until the corridor has been clear for a hold time, so a flickering return cannot make the
-car lurch.
+car lurch. The corridor's geometry is :mod:`carctl.pipeline.sweep`, which the race driver
+uses to slow down before the stop would have to.
 """
 
 from __future__ import annotations
