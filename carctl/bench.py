@@ -102,6 +102,9 @@ def race_chain(config: Config, params: LiveParams) -> Chain:
     for _ in range(40):  # relocalise, confirm, rejoin the line
         driver.step(scan, params, VehicleEstimate(0.0))
     assert driver.phase is Phase.RACING, driver.phase
+    # Timed as on the car: background work (the kidnap watch) runs beside the scan steps
+    # instead of the simulator's lockstep waits for it.
+    driver.lockstep = False
     return driver, scan, params
 
 

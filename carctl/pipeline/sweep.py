@@ -81,8 +81,23 @@ class Sweep:
     def free_path_points(
         self, x: FloatArray, y: FloatArray, speed: float, mu: float, steering: float
     ) -> float:
-        """:meth:`free_path` for points (x forward, y left of the centre of mass)."""
-        return max(self.nearest_point(x, y, a) for a in self.arcs(speed, mu, steering))
+        """:meth:`free_path` for points (x forward, y left of the centre of mass): every
+        arc at once."""
+        if len(x) == 0:
+            return float("inf")
+        half = self.car.width / 2.0 + self.side_margin
+        curv = np.tan(np.asarray(self.arcs(speed, mu, steering)))[:, None] / self.car.wheelbase
+        straight = np.abs(curv) < 1e-3
+        radius = 1.0 / np.where(straight, 1.0, np.abs(curv))
+        side = np.where(curv > 0, y[None, :], -y[None, :])  # mirror right turns onto left
+        along = np.where(straight, x[None, :], np.arctan2(x[None, :], radius - side) * radius)
+        lateral = np.where(
+            straight, np.abs(y[None, :]), np.abs(np.hypot(x[None, :], side - radius) - radius)
+        )
+        along = along - self.car.length / 2.0
+        inside = (lateral <= half) & (along > 0.0)
+        nearest = np.where(inside, along, np.inf).min(axis=1)
+        return float(nearest.max())
 
     def arcs(self, speed: float, mu: float, steering: float) -> list[float]:
         """The steering angles whose arcs are tried."""
