@@ -59,15 +59,14 @@ drives the raceline on a pose it does not trust)."""
 CONFIRM = 10
 """Trusted scans in a row before racing resumes after a fallback (0.25 s)."""
 
-WATCH_EVERY = 8
-WATCH_WINDOW = Window(
-    half_xy=2.5, step_xy=0.15, half_theta=math.radians(3.0), step_theta=math.radians(3.0)
-)
+WATCH_EVERY = 4
+WATCH_HALF = 2.5
+WATCH_STEP = 0.05
 WATCH_JUMP = 0.5
 WATCH_MARGIN = 0.03
-"""While racing, a correlative search around the pose runs every 8 scans (0.2 s) in the
-background; a pose more than 0.5 m away where 3 % more of the scan lies on the map's walls
-means the car is not where it thinks (a kidnap along a straight)."""
+"""While racing, a search along the car's heading (±2.5 m every 5 cm) runs every 4 scans
+(0.1 s) in the background; a pose more than 0.5 m away where 3 % more of the scan lies on
+the map's walls means the car is not where it thinks (a kidnap along a straight)."""
 
 RELOCALISE_DELAY = 0.1
 """s after which the fast simulator takes a correlative search's result (lockstep)."""
@@ -512,7 +511,9 @@ class RaceDriver:
         if not self._watches.busy and self._watch_scans >= WATCH_EVERY:
             self._watch_scans = 0
             reloc, pts, centre = plan.reloc, points.copy(), self._pose.copy()
-            self._watches.submit(stamp, lambda: (reloc.search(pts, centre, WATCH_WINDOW),))
+            self._watches.submit(
+                stamp, lambda: (reloc.search_along(pts, centre, WATCH_HALF, WATCH_STEP),)
+            )
             self._since_watch = se2.pose(0.0, 0.0, 0.0)
         return moved
 

@@ -89,6 +89,37 @@ class Relocaliser:
         # Blurred by a cell's worth so a pose between two grid steps still scores.
         self.score = ndimage.maximum_filter(like, size=3)
 
+    def search_along(
+        self, points: FloatArray, centre: FloatArray, half: float, step: float
+    ) -> Match | None:
+        """The best pose on the line through ``centre`` along its heading (± ``half`` m
+        every ``step``), refined by matching: where a car moved along a featureless
+        straight really is (sideways and in heading the scan pins it anyway)."""
+        if len(points) < 20:
+            return None
+        pick = np.linspace(0, len(points) - 1, min(self.POINTS, len(points))).astype(int)
+        c, s = math.cos(centre[2]), math.sin(centre[2])
+        wx = c * points[pick, 0] - s * points[pick, 1] + centre[0]
+        wy = s * points[pick, 0] + c * points[pick, 1] + centre[1]
+        offsets = np.arange(-half, half + 1e-9, step)
+        spec = self.field.spec
+        col = np.floor((wx[None, :] + c * offsets[:, None] - spec.origin_x) / spec.resolution)
+        row = np.floor((wy[None, :] + s * offsets[:, None] - spec.origin_y) / spec.resolution)
+        ci = np.clip(col.astype(np.int64), 0, spec.width - 1)
+        ri = np.clip(row.astype(np.int64), 0, spec.height - 1)
+        scores = self.score[ri, ci].mean(axis=1)
+        # The far end of a straight moves the score only a little, and the best scores lie
+        # together: refine the best of each metre.
+        bins = np.floor((offsets + half) / 1.0).astype(np.int64)
+        picks = [int(np.flatnonzero(bins == b)[np.argmax(scores[bins == b])]) for b in set(bins)]
+        refined: Match | None = None
+        for k in picks:
+            guess = se2.pose(centre[0] + c * offsets[k], centre[1] + s * offsets[k], centre[2])
+            m = align(points, self.field, guess)
+            if refined is None or (m.inliers, -m.rms) > (refined.inliers, -refined.rms):
+                refined = m
+        return refined
+
     def search(self, points: FloatArray, centre: FloatArray, window: Window) -> Match | None:
         """The best pose in ``window`` around ``centre`` for these sensor-frame points."""
         if len(points) < 20:
