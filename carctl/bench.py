@@ -24,14 +24,31 @@ from carctl.sim.track import Track, load_track
 from carctl.sim.world import World
 from carctl.stack.fast import FastStack
 
-SHARED_TRACKS = Path(__file__).resolve().parents[2] / "shared" / "tracks" / "f1tenth_racetracks"
+CHECKOUT = Path(__file__).resolve().parents[1]
+TRACKS_IN_SHARED = Path("shared") / "tracks" / "f1tenth_racetracks"
+SHARED_TRACKS = CHECKOUT.parent / TRACKS_IN_SHARED
+
+
+def shared_tracks_candidates(checkout: Path = CHECKOUT) -> list[Path]:
+    """Where the f1tenth tracks (GPL-3.0, never shipped) are looked for: ``$CARCTL_TRACKS``
+    alone when set; else ``../shared`` beside the checkout and, when it is a git worktree,
+    beside its main checkout (whose ``.git`` the worktree's ``.git`` file points into)."""
+    env = os.environ.get("CARCTL_TRACKS")
+    if env:
+        return [Path(env)]
+    found = [checkout.parent / TRACKS_IN_SHARED]
+    git = checkout / ".git"
+    if git.is_file():  # "gitdir: <main checkout>/.git/worktrees/<name>"
+        text = git.read_text(encoding="utf-8", errors="replace").strip()
+        if text.startswith("gitdir:"):
+            main = Path(text.removeprefix("gitdir:").strip()).parents[2]
+            found.append(main.parent / TRACKS_IN_SHARED)
+    return found
 
 
 def shared_tracks_dir() -> Path | None:
-    """The f1tenth tracks beside the checkout (``../shared``), or ``$CARCTL_TRACKS``."""
-    env = os.environ.get("CARCTL_TRACKS")
-    path = Path(env) if env else SHARED_TRACKS
-    return path if path.is_dir() else None
+    """The f1tenth tracks folder, or None (see :func:`shared_tracks_candidates`)."""
+    return next((path for path in shared_tracks_candidates() if path.is_dir()), None)
 
 
 def _bench_tracks() -> list[Track]:
@@ -42,9 +59,20 @@ def _bench_tracks() -> list[Track]:
     return tracks
 
 
-def lidar_throughput(track: Track, n: int) -> float:
-    """Scans per second of 1081 beams, cast from poses spread along the centerline."""
-    caster = RayCaster(track.wall_segments)
+def split_segments(segments: np.ndarray, parts: int) -> np.ndarray:
+    """Each segment cut into ``parts`` collinear pieces: the same walls in ``parts`` times
+    as many segments, for the question whether ray casting's cost grows with their count."""
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    f = np.arange(parts + 1) / parts
+    a, b = seg[:, None, :2], seg[:, None, 2:]
+    pts = a + (b - a) * f[None, :, None]
+    return np.concatenate((pts[:, :-1], pts[:, 1:]), axis=2).reshape(-1, 4)
+
+
+def lidar_throughput(track: Track, n: int, segments: np.ndarray | None = None) -> float:
+    """Scans per second of 1081 beams, cast from poses spread along the centerline
+    (against ``segments``, the track's walls by default)."""
+    caster = RayCaster(track.wall_segments if segments is None else segments)
     idx = np.linspace(0, len(track.centerline) - 1, n).astype(int)
     pts = track.centerline[idx]
     nxt = track.centerline[(idx + 5) % len(track.centerline)]
@@ -108,17 +136,169 @@ def race_chain(config: Config, params: LiveParams) -> Chain:
     return driver, scan, params
 
 
-def closed_loop(config: Config, driver: str, laps: int) -> dict[str, float]:
-    track = load_track("seed")
-    world = World(track, config, seed=0)
+def _stack(config: Config, track: Track, driver: str, seed: int = 0) -> FastStack:
+    """The car's fast-mode stack, supervisor included (every figure here has it)."""
+    world = World(track, config, seed=seed)
     store = ParamStore(LiveParams().model_copy())
     store.set("general.driver", driver)
-    result = FastStack(world, config, store).run(laps, track_name=track.name)
+    return FastStack(world, config, store)
+
+
+def closed_loop(
+    config: Config, driver: str, laps: int, track: Track | None = None
+) -> dict[str, float]:
+    """Fast mode's real-time factor: simulated seconds per wall-clock second of stepping
+    (the world is built before the clock starts; see ``trial_startup_s`` for that)."""
+    track = track or load_track("seed")
+    stack = _stack(config, track, driver)
+    cpu0 = time.process_time()
+    result = stack.run(laps, track_name=track.name)
+    cpu = time.process_time() - cpu0
     return {
         "realtime_factor": result.sim_time_s / result.wall_time_s,
+        # Simulated seconds per second of this process's CPU time: what the factor would
+        # be with the CPU to itself (a shared machine's other jobs lower the wall one).
+        "cpu_factor": result.sim_time_s / max(cpu, 1e-9),
         "sim_time_s": result.sim_time_s,
+        "wall_time_s": result.wall_time_s,
         "completed": result.completed,
     }
+
+
+class _Stopwatches:
+    """Wall time spent in named callables, by replacing them on their objects with timed
+    wrappers (a wrapper costs ~0.2 µs a call; nested ones are subtracted by the caller)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+
+    def wrap(self, owner: object, attr: str, label: str) -> None:
+        inner = getattr(owner, attr)
+        clock = time.perf_counter
+        seconds, calls = self.seconds, self.calls
+        seconds.setdefault(label, 0.0)
+        calls.setdefault(label, 0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = clock()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                seconds[label] += clock() - t0
+                calls[label] += 1
+
+        setattr(owner, attr, timed)
+
+
+SIM_COMPONENTS = (
+    "driver",
+    "supervisor",
+    "lidar",
+    "vehicle",
+    "collision",
+    "laptimer",
+    "control",
+    "referee",
+)
+"""The shares ``component_profile`` reports; "other" is the rest of the session's step."""
+
+
+def component_profile(
+    config: Config, driver: str, laps: int, track: Track | None = None
+) -> dict[str, Any]:
+    """Where a fast-mode run's wall time goes, per component: share of the stepping time
+    and milliseconds per simulated second. Timed with wrappers around each component's
+    entry point on this world (driver step, scan, vehicle sub-steps, collision check, lap
+    timer, the supervisor's and the control step's parts of a tick, referee), so the
+    figures add up to the run."""
+    from carctl.sim.runner import run_session
+
+    track = track or load_track("seed")
+    stack = _stack(config, track, driver)
+    world, core = stack.world, stack.core
+    session = stack.session(laps, track_name=track.name)
+    watch = _Stopwatches()
+    watch.wrap(core.stepper.driver, "step", "driver")
+    watch.wrap(core.supervisor, "step", "supervisor")
+    watch.wrap(world, "scan", "lidar")
+    watch.wrap(world.vehicle, "advance", "vehicle")
+    watch.wrap(world, "collides", "collision")
+    watch.wrap(world.timer, "update", "laptimer")
+    watch.wrap(core.controller, "tick", "control")
+    watch.wrap(session.referee, "check", "referee")
+    t0 = time.perf_counter()
+    result = run_session(session)
+    total = time.perf_counter() - t0
+    sim_s = max(result.sim_time_s, 1e-9)
+    parts = {k: watch.seconds.get(k, 0.0) for k in SIM_COMPONENTS}
+    parts["other"] = max(0.0, total - sum(parts.values()))
+    return {
+        "wall_time_s": total,
+        "sim_time_s": result.sim_time_s,
+        "share": {k: v / total for k, v in parts.items()},
+        "ms_per_sim_s": {k: 1e3 * v / sim_s for k, v in parts.items()},
+        "calls": dict(watch.calls),
+    }
+
+
+def supervisor_tick_cost(config: Config, laps: int, track: Track | None = None) -> dict[str, float]:
+    """Cost of the safety supervisor at every control tick of a WF5 fast-mode run, as the
+    car's core steps it (newest scan and request, commanded speed and steering, the VESC
+    state; emergency stop on, autodrive holding the dead-man). Microseconds per tick, of
+    which the emergency stop's, and ms per simulated second."""
+    from carctl.sim.runner import run_session
+
+    safety = config.safety.model_copy(update={"emergency_stop": True})
+    config = config.model_copy(update={"safety": safety})
+    track = track or load_track("seed")
+    stack = _stack(config, track, "wf5")
+    watch = _Stopwatches()
+    watch.wrap(stack.core.supervisor, "step", "supervisor")
+    watch.wrap(stack.core.supervisor.estop, "update", "estop")
+    result = run_session(stack.session(laps, track_name=track.name))
+    n = max(watch.calls["supervisor"], 1)
+    return {
+        "us_per_tick": 1e6 * watch.seconds["supervisor"] / n,
+        "estop_us_per_tick": 1e6 * watch.seconds["estop"] / n,
+        "ms_per_sim_s": 1e3 * watch.seconds["supervisor"] / max(result.sim_time_s, 1e-9),
+    }
+
+
+def scaled_track(path: Path, factor: float) -> Track:
+    """A centerline track with its layout scaled by ``factor`` and its widths kept: a
+    track ``factor`` times as long with ``factor`` times the wall segments' span, for the
+    question whether ray casting's cost grows with the track."""
+    from carctl.sim.track import track_from_csv_text
+
+    rows = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        parts = [p.strip() for p in line.split(",")]
+        if not line.strip() or line.lstrip().startswith("#") or len(parts) < 4:
+            continue
+        x, y, wr, wl = (float(p) for p in parts[:4])
+        rows.append(f"{x * factor},{y * factor},{wr},{wl}")
+    name = f"{path.stem.removesuffix('_centerline')}x{factor:g}"
+    return track_from_csv_text("\n".join(rows), f"{path} scaled {factor:g}", name)
+
+
+def trial_startup_s(track: str | Path, driver: str, trials: int) -> dict[str, float]:
+    """Seconds from a trial's spec to its first simulated step in a warm tuning worker
+    (imports done, one :class:`~carctl.sim.batch.WorldFactory` for all trials): the
+    world, driver, pilot and session. ``first_s`` includes loading the track and
+    compiling what the process compiles once; ``median_s`` is what each later trial pays.
+    """
+    from carctl.stack.batch import RunSpec, WorldFactory
+
+    factory = WorldFactory()
+    times = []
+    for k in range(trials):
+        t0 = time.perf_counter()
+        session = factory.session(RunSpec(track=track, driver=driver, seed=k))
+        session.step()
+        times.append(time.perf_counter() - t0)
+    later = times[1:] or times
+    return {"first_s": times[0], "median_s": float(np.median(later)), "max_s": max(later)}
 
 
 LAP_BOXES = "auto:4:0"
@@ -218,15 +398,19 @@ def run_benchmarks(quick: bool = False) -> dict[str, Any]:
     by_track = {t.name: lidar_throughput(t, 300 if quick else 2000) for t in _bench_tracks()}
     loops = {
         name: closed_loop(config, name, 1 if quick else 3)
-        for name in ("disparity", "wf5")
+        for name in ("disparity", "wf5", "wf2")
         if name in DRIVERS
     }
+    shares = component_profile(config, "wf5", 1, load_track("seed"))["share"]
+    supervisor = supervisor_tick_cost(config, 1)
     report: dict[str, Any] = {
         "latency_ms": latency,
         "lidar_scans_per_s": min(by_track.values()),
         "lidar_scans_per_s_by_track": by_track,
         "realtime_factor": loops["disparity"]["realtime_factor"],
         "closed_loop": loops,
+        "component_share": shares,
+        "supervisor_tick": supervisor,
     }
     if not quick:
         report["headless_10_laps_rss_mb"] = headless_rss_mb(10)
@@ -246,7 +430,18 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"  {name:<28} {v:9.0f} scans/s")
     lines.append("Fast-mode closed loop (seed track)")
     for name, data in report["closed_loop"].items():
-        lines.append(f"  {name:<28} {data['realtime_factor']:7.1f}x real time")
+        cpu = f"  ({data['cpu_factor']:.1f}x per CPU second)" if "cpu_factor" in data else ""
+        lines.append(f"  {name:<28} {data['realtime_factor']:7.1f}x real time{cpu}")
+    if "component_share" in report:
+        lines.append("Fast-mode time by component (WF5, seed track, one lap)")
+        for comp, share in sorted(report["component_share"].items(), key=lambda kv: -kv[1]):
+            lines.append(f"  {comp:<28} {100 * share:7.1f} %")
+    if "supervisor_tick" in report:
+        sup = report["supervisor_tick"]
+        lines.append(
+            f"Supervisor.step per control tick (WF5 run): {sup['us_per_tick']:.1f} us, emergency"
+            f" stop {sup['estop_us_per_tick']:.1f} us ({sup['ms_per_sim_s']:.2f} ms per sim s)"
+        )
     if "headless_10_laps_rss_mb" in report:
         lines.append(f"Headless 10-lap run peak RSS     {report['headless_10_laps_rss_mb']:.0f} MB")
     return "\n".join(lines)

@@ -68,7 +68,7 @@ def test_a_blocked_track_trips_it_and_the_run_reports_where() -> None:
     trips = result.safety_trips
     assert trips["count"] >= 1
     first = trips["first"][0]
-    assert first["kind"] == "estop" and first["reason"].startswith("emergency stop")
+    assert first["kind"] == "estop" and first["reason"].startswith("STOP (object")
     # On the car's way to the box, before it, while still moving.
     assert 0.3 < math.hypot(first["x"] - box.x, first["y"] - box.y) < 2.0
     assert first["time"] < 3.0 and first["speed"] > CFG.safety.estop_min_speed

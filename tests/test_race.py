@@ -13,7 +13,7 @@ from carctl.cli import main
 from carctl.config import Config
 from carctl.errors import UsageError
 from carctl.maps.mapfile import MapFileError, decode, encode, load_map, save_map
-from carctl.messages import MotorCommand, MotorDemand
+from carctl.messages import MotorCommand, MotorDemand, SpeedLimit
 from carctl.params import ParamStore
 from carctl.pipeline import geometry as geo
 from carctl.pipeline.race import se2
@@ -284,7 +284,7 @@ def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -
             continue
         race = req.debug.get("race", {})
         seen.append((world.time, race.get("phase", ""), req.limited_by, race.get("inliers", 0.0)))
-        if req.limited_by == "raceline":
+        if req.limited_by == SpeedLimit.RACELINE:
             est = se2.transform(origin, np.array([race["pose"][:2]]))[0]
             pose_errors.append(
                 (world.time, math.hypot(est[0] - world.state.x, est[1] - world.state.y))
@@ -304,7 +304,7 @@ def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -
     lost = [t for t, phase, _, _ in seen if phase == "lost" and t > kidnap_at]
     assert lost and lost[0] - kidnap_at <= 0.5
     # Every raceline request was made on a trusted pose.
-    racing = [inl for _, _, why, inl in seen if why == "raceline"]
+    racing = [inl for _, _, why, inl in seen if why == SpeedLimit.RACELINE]
     assert racing and min(racing) >= store.current.race.min_inliers
     # Before the kidnap and once it was found, the raceline was driven on the car's pose
     # (to within the distance the car covers between a scan and the next control tick).

@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from carctl.messages import DriveRequest
 from carctl.params import GROUPS
 from carctl.web.api import flat_values
 from tests.browser import CHROMIUM, CHROMIUM_ARGS, missing, open_page
@@ -139,17 +140,46 @@ async def test_hold_to_drive_beats_and_release_stops(tmp_path: Path) -> None:
         assert len(hud.beats) == stopped
 
 
-async def test_wrong_token_refused(tmp_path: Path) -> None:
-    async with hud_page(tmp_path, "wrong-token") as (hud, page):
+async def test_wrong_token_gets_nothing(tmp_path: Path) -> None:
+    """A wrong token: the page is told so, nothing is streamed, nothing drives or changes."""
+    async with running_hud(tmp_path) as hud:
         before = hud.store.current
-        await drag_slider(page, 0.2)
-        await page.wait_for_selector("#toast.bad:not([hidden])")
-        assert "token" in (await page.text_content("#toast") or "")
-        await hud_hold(page, 0.3)
+        publisher = asyncio.create_task(publish_forever(hud.hub, hz=25.0))
+        try:
+            async with open_page(f"{hud.base}#token=wrong-token") as page:
+                await page.wait_for_selector("body[data-auth='refused']")
+                await page.wait_for_selector("#toast.bad:not([hidden])")
+                assert "token" in (await page.text_content("#toast") or "")
+                assert await page.text_content("#conn") == "no access"
+                await hud_hold(page, 0.3)
+                # Nothing reached the page: no live value, no parameter panel, no events.
+                assert await page.text_content("#speed") == "0.00"
+                assert await page.locator("#param-groups details.group").count() == 0
+                assert hud.hub.counters.frames_sent == 0
+                assert hud.hub.counters.auth_refused >= 1
+        finally:
+            publisher.cancel()
         assert hud.beats == []
         assert hud.store.current == before
-        # The page shows the server's value again, not the refused one.
-        await box_shows(page, before.wall_following.max_speed)
+
+
+async def test_spectator_watches_and_cannot_drive(tmp_path: Path) -> None:
+    from tests.hud_fixtures import SPECTATOR
+
+    async with hud_page(tmp_path, SPECTATOR) as (hud, page):
+        await page.wait_for_selector("body.spectator")
+        assert await page.text_content("#conn") == "live · spectator"
+        first = await page.text_content("#speed")
+        for _ in range(100):  # the values are live: a new row changes the speed
+            if await page.text_content("#speed") != first:
+                break
+            await asyncio.sleep(0.05)
+        assert await page.text_content("#speed") != first
+        assert await page.locator("#hold").is_disabled()
+        await page.keyboard.down("Space")  # the key is no way around the button
+        await asyncio.sleep(0.2)
+        await page.keyboard.up("Space")
+        assert hud.beats == []
 
 
 async def hud_hold(page: Any, seconds: float) -> None:
@@ -159,6 +189,16 @@ async def hud_hold(page: Any, seconds: float) -> None:
     await page.mouse.up()
 
 
+def asks_for(request: DriveRequest | None, max_speed: float) -> bool:
+    """The driver's request is ``max_speed``, limited by that parameter (WF5's term)."""
+    return (
+        request is not None
+        and request.limited_by.split("+")[0] == "max_speed"
+        and abs(request.speed - max_speed) < 1e-9
+    )
+
+
+@pytest.mark.realtime
 async def test_hold_to_drive_moves_the_simulated_car() -> None:
     """The whole stack as `carctl sim` runs it: simulator, runtime, safety supervisor, the
     HUD it serves, Chromium."""
@@ -222,13 +262,19 @@ async def test_hold_to_drive_moves_the_simulated_car() -> None:
                 await eventually(lambda: runtime.status.mode == "LOCKED")
                 assert world.state.speed < 0.05  # nobody holds the dead-man: the car stands
 
-                await drag_slider(page, 0.3)  # max_speed, read by the running driver
-                await eventually(lambda: runtime.store.current.wall_following.max_speed < 9.0)
+                await drag_slider(page, 0.1)  # max_speed: about 2 m/s, below every curve's
+                shown = float(await page.input_value(SLIDER))
+                await eventually(lambda: runtime.store.current.wall_following.max_speed == shown)
+                assert 0.5 < shown < 9.0
 
                 await page.locator("#hold").hover()
                 await page.mouse.down()
                 await eventually(lambda: world.state.speed > 0.5)
                 assert runtime.status.mode == "AUTONOMOUS"
+                # The running driver read the slider: it asks for the slider's speed, and
+                # says that is what limits it.
+                await eventually(lambda: asks_for(runtime.request, shown))
+                assert world.state.speed < shown + 0.3
                 await page.mouse.up()
                 await eventually(lambda: runtime.status.mode == "LOCKED")
                 await eventually(lambda: world.state.speed < 0.1)  # releasing brakes

@@ -18,8 +18,8 @@ import numpy as np
 import numpy.typing as npt
 
 from carctl.errors import UsageError
+from carctl.files import write_atomically
 from carctl.messages import FloatArray
-from carctl.params import write_atomically
 from carctl.pipeline.race.gridmap import GridSpec, Occupancy
 from carctl.pipeline.race.raceline import Corridor
 from carctl.pipeline.race.racemap import RaceMap

@@ -3,7 +3,7 @@
 The emergency stop (:mod:`carctl.safety.estop`) brakes when every arc the car could take is
 blocked inside its stopping distance; a driver that races close to the walls (the race
 driver) asks the same question of the same scan, so it can slow down before the stop
-would have to.
+would have to. One implementation serves both, so they never disagree.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import numpy as np
 from carctl.config import CarConfig
 from carctl.messages import FloatArray, Scan
 from carctl.pipeline.physics import G, steering_limit
+from carctl.pipeline.points import beam_trig
 
 STRAIGHT = 0.02  # rad: a request this small is driving straight on
 TIGHTER_ARCS = 6  # arcs tried from straight on to the tyres' limit
@@ -34,30 +35,69 @@ class Sweep:
     mount_x: float
     side_margin: float
 
-    def nearest_on_arc(self, scan: Scan, steering: float) -> float:
-        """Path distance from the front bumper to the closest return inside the corridor."""
+    def returns(self, scan: Scan, reach: float = math.inf) -> tuple[FloatArray, FloatArray]:
+        """The valid returns in the car frame (x forward from the centre of mass, y left)
+        that can stand in a corridor: none behind the centre of mass (their angle along
+        every arc is negative) and, for a finite ``reach``, none so far that it could not
+        be nearer than the reach."""
         valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
-        r = np.where(valid, scan.ranges, 0.0)
-        x = r * np.cos(scan.angles) + self.mount_x
-        y = r * np.sin(scan.angles)
-        return self.nearest_point(x[valid], y[valid], steering)
+        if math.isfinite(reach):
+            valid &= scan.ranges <= reach + self.car.length + self.car.width + self.mount_x
+        r = scan.ranges[valid]
+        cos, sin = beam_trig(scan)
+        x = r * cos[valid] + self.mount_x
+        y = r * sin[valid]
+        ahead = x >= 0.0
+        return x[ahead], y[ahead]
 
-    def nearest_point(self, x: FloatArray, y: FloatArray, steering: float) -> float:
-        """The same for points (x forward, y left of the centre of mass)."""
+    def nearest_on_arcs(self, x: FloatArray, y: FloatArray, steerings: list[float]) -> list[float]:
+        """Per steering angle, the path distance from the front bumper to the closest point
+        inside its corridor (inf when clear), for points in the car frame. The lateral
+        offsets of all arcs come in one pass and the angle along an arc only for the points
+        within the corridor's width (the only ones that can count); the result is, to the
+        bit, that of testing every point against one arc at a time."""
         half = self.car.width / 2.0 + self.side_margin
-        curvature = math.tan(steering) / self.car.wheelbase
-        if abs(curvature) < 1e-3:
-            along, lateral = x, np.abs(y)
-        else:
-            radius = 1.0 / abs(curvature)
-            side = y if curvature > 0 else -y  # mirror right turns onto left ones
-            along = np.arctan2(x, radius - side) * radius
-            lateral = np.abs(np.hypot(x, side - radius) - radius)
-        along = along - self.car.length / 2.0
-        inside = (lateral <= half) & (along > 0.0)
-        if not np.any(inside):
-            return float("inf")
-        return float(np.min(along[inside]))
+        bumper = self.car.length / 2.0
+        out = [math.inf] * len(steerings)
+        curved: list[int] = []
+        for i, steering in enumerate(steerings):
+            if abs(math.tan(steering) / self.car.wheelbase) >= 1e-3:
+                curved.append(i)
+                continue
+            along = x[np.abs(y) <= half] - bumper
+            ahead = along[along > 0.0]
+            out[i] = float(ahead.min()) if ahead.shape[0] else math.inf
+        if not curved or x.shape[0] == 0:
+            return out
+        curvature = np.array([math.tan(steerings[i]) / self.car.wheelbase for i in curved])
+        radius = 1.0 / np.abs(curvature)
+        sign = np.where(curvature > 0, 1.0, -1.0)
+        if bool((sign == sign[0]).all()):
+            # All arcs turn one way: a point more than the half width on the other side is
+            # outside every corridor (its distance from the centre exceeds r + half).
+            keep = sign[0] * y >= -half - 1e-9
+            x, y = x[keep], y[keep]
+        # Right turns mirrored onto left ones, as a row per arc.
+        across = sign[:, None] * y - radius[:, None]
+        # Within the corridor, |hypot(x, across) - r| <= half. np.hypot is slow, so the
+        # squared distance first keeps a ring a little wider than the corridor (never
+        # narrower, whatever the rounding), and the test proper runs on that ring alone.
+        d2 = x * x + across * across
+        slack = 1e-9 * (radius + half)
+        inner = np.maximum(radius - half - slack, 0.0) ** 2
+        outer = (radius + half + slack) ** 2
+        arc, ret = ((d2 >= inner[:, None]) & (d2 <= outer[:, None])).nonzero()
+        lateral = np.abs(np.hypot(x[ret], across[arc, ret]) - radius[arc])
+        band = lateral <= half
+        arc, ret = arc[band], ret[band]
+        # radius - side, as (side - radius) negated: the same bits.
+        along = np.arctan2(x[ret], -across[arc, ret]) * radius[arc] - bumper
+        keep = along > 0.0
+        nearest = np.full(len(curved), np.inf)
+        np.minimum.at(nearest, arc[keep], along[keep])
+        for j, i in enumerate(curved):
+            out[i] = float(nearest[j])
+        return out
 
     def free_path(
         self, scan: Scan, speed: float, mu: float, steering: float, reach: float = math.inf
@@ -66,38 +106,14 @@ class Sweep:
         to the tightest the tyres allow on that side: the driver's steering is a momentary
         correction, not a promise to hold one arc for metres. Returns farther than
         ``reach`` are left out (a path that long is free enough for the caller)."""
-        valid = np.isfinite(scan.ranges) & (scan.ranges >= scan.range_min)
-        if math.isfinite(reach):
-            # A return past the reach, plus the car's half length and width, never stands
-            # in the corridor nearer than the reach.
-            valid &= scan.ranges <= reach + self.car.length + self.car.width + self.mount_x
-        r = scan.ranges[valid]
-        x = r * np.cos(scan.angles[valid]) + self.mount_x
-        y = r * np.sin(scan.angles[valid])
-        ahead = x > 0.0
-        x, y = x[ahead], y[ahead]
+        x, y = self.returns(scan, reach)
         return self.free_path_points(x, y, speed, mu, steering)
 
     def free_path_points(
         self, x: FloatArray, y: FloatArray, speed: float, mu: float, steering: float
     ) -> float:
-        """:meth:`free_path` for points (x forward, y left of the centre of mass): every
-        arc at once."""
-        if len(x) == 0:
-            return float("inf")
-        half = self.car.width / 2.0 + self.side_margin
-        curv = np.tan(np.asarray(self.arcs(speed, mu, steering)))[:, None] / self.car.wheelbase
-        straight = np.abs(curv) < 1e-3
-        radius = 1.0 / np.where(straight, 1.0, np.abs(curv))
-        side = np.where(curv > 0, y[None, :], -y[None, :])  # mirror right turns onto left
-        along = np.where(straight, x[None, :], np.arctan2(x[None, :], radius - side) * radius)
-        lateral = np.where(
-            straight, np.abs(y[None, :]), np.abs(np.hypot(x[None, :], side - radius) - radius)
-        )
-        along = along - self.car.length / 2.0
-        inside = (lateral <= half) & (along > 0.0)
-        nearest = np.where(inside, along, np.inf).min(axis=1)
-        return float(nearest.max())
+        """:meth:`free_path` for points (x forward, y left of the centre of mass)."""
+        return max(self.nearest_on_arcs(x, y, self.arcs(speed, mu, steering)))
 
     def arcs(self, speed: float, mu: float, steering: float) -> list[float]:
         """The steering angles whose arcs are tried."""
@@ -108,4 +124,4 @@ class Sweep:
         car = self.car
         limit = min(car.max_steering_angle, steering_limit(speed, mu, car.wheelbase))
         tightest = math.copysign(max(limit, abs(steering)), steering)
-        return [steering, *np.linspace(0.0, tightest, TIGHTER_ARCS).tolist()]
+        return [steering, *(float(a) for a in np.linspace(0.0, tightest, TIGHTER_ARCS))]

@@ -14,7 +14,7 @@ import asyncio
 import contextlib
 import ipaddress
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 from carctl.clock import Clock
 from carctl.config import Config
@@ -108,14 +108,31 @@ class Runtime:
     def driver(self) -> Driver:
         return self.core.driver
 
-    def latest_scan(self) -> Scan | None:
-        return self.lidar.latest
-
-    def safety_events(self) -> Sequence[SafetyEvent]:
-        return self.core.events
+    # --- what the HUD reads (carctl.web.car_view.CarView) ----------------------------------
 
     def telemetry_frame(self) -> TelemetryFrame:
         return self.core.telemetry_frame(self.clock.now(), self.vesc.latest)
+
+    def safety_filters(self) -> Mapping[str, str]:
+        return self.status.filters
+
+    def latest_scan(self) -> Scan | None:
+        return self.lidar.latest
+
+    def latest_request(self) -> DriveRequest | None:
+        return self.core.request
+
+    def hold_deadman(self, client: str, now: float) -> bool:
+        return self.core.heartbeat.beat(client, now)
+
+    def release_deadman(self, client: str) -> None:
+        self.core.heartbeat.release(client)
+
+    def record_switch(self) -> RunRecorder:
+        return self.recorder
+
+    def safety_events(self) -> Sequence[SafetyEvent]:
+        return self.core.events
 
     # --- life cycle --------------------------------------------------------------------------
 

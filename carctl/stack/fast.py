@@ -150,13 +150,13 @@ class FastStack:
         self, session: SimSession, on_lap: Callable[[str], None] | None = None
     ) -> None:
         """Step ``session`` until it ends or the supervisor trips (which ends it)."""
-        events = self.core.events
-        start = events.total
+        trips = self.pilot.trips  # counted after every control tick
+        start = trips.count
         while not session.done:
             for event in session.step():
                 if on_lap is not None:
                     on_lap(lap_line(event, session.world.timer.laps))
-            if events.total > start:
+            if trips.count > start:
                 session.referee.ended = SAFETY_TRIP
 
     def finish(self, result: RunResult) -> RunResult:

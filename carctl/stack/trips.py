@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from carctl.safety.events import SafetyEvent, SafetyLog
+from carctl.safety.events import SafetyEvent, SafetyEventLog
 from carctl.sim.world import World
 
 TRIPS_SHOWN = 5  # trips reported in full (all are counted)
@@ -28,7 +28,7 @@ class TripAt:
     def to_json(self) -> dict[str, Any]:
         return {
             "time": round(self.event.time, 3),
-            "kind": str(self.event.kind),
+            "kind": self.event.kind.value,
             "reason": self.event.reason,
             "x": round(self.x, 3),
             "y": round(self.y, 3),
@@ -37,24 +37,28 @@ class TripAt:
 
 
 class TripWatch:
-    """Pairs each new event of ``log`` with the world's pose when :meth:`look` sees it."""
+    """Counts each new trip of ``log`` and pairs the first few with the world's pose when
+    :meth:`look` sees them (low-battery warnings are events, not trips)."""
 
-    def __init__(self, log: SafetyLog, world: World) -> None:
+    def __init__(self, log: SafetyEventLog, world: World) -> None:
         self.log = log
         self.world = world
         self.trips: list[TripAt] = []
+        self.count = 0
         self._seen = 0
 
     def look(self) -> None:
         log = self.log
-        if log.total == self._seen:
+        if len(log) == self._seen:
             return
-        s = self.world.state
-        if len(self.trips) < TRIPS_SHOWN:
-            new = log[min(self._seen, len(log)) : TRIPS_SHOWN]
-            self.trips += [TripAt(e, s.x, s.y, s.speed) for e in new]
-        self._seen = log.total
+        new = [e for e in log.since(self._seen) if e.trips]
+        self._seen = len(log)
+        self.count += len(new)
+        room = TRIPS_SHOWN - len(self.trips)
+        if new and room > 0:
+            s = self.world.state
+            self.trips += [TripAt(e, s.x, s.y, s.speed) for e in new[:room]]
 
     def to_json(self) -> dict[str, Any]:
         self.look()
-        return {"count": self.log.total, "first": [t.to_json() for t in self.trips]}
+        return {"count": self.count, "first": [t.to_json() for t in self.trips]}

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from carctl.config import CarConfig, LidarConfig, SafetyConfig, SimConfig
-from carctl.messages import DriveRequest, FloatArray, Scan
+from carctl.messages import DriveRequest, FloatArray, Scan, SpeedLimit
 from carctl.params import LiveParams
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.physics import G
@@ -454,7 +454,9 @@ class RaceDriver:
             arc=round(cmd.arc, 4),
             a_long=round(cmd.a_long, 3),
         )
-        return DriveRequest(speed, steering, scan.stamp, speed, "raceline", {"race": debug})
+        return DriveRequest(
+            speed, steering, scan.stamp, speed, SpeedLimit.RACELINE, {"race": debug}
+        )
 
     def _clear(
         self, scan: Scan, speed: float, steering: float, kappa: float, mu: float
@@ -547,7 +549,9 @@ class RaceDriver:
     ) -> DriveRequest:
         req = self._wf5.step(scan, params, state)
         if req.speed > cap:
-            return dataclasses.replace(req, speed=cap, speed_limit=cap, limited_by="race cap")
+            return dataclasses.replace(
+                req, speed=cap, speed_limit=cap, limited_by=SpeedLimit.RACE_CAP
+            )
         return req
 
     @staticmethod
