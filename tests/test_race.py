@@ -332,6 +332,7 @@ def test_map_file_round_trip(tmp_path: Path) -> None:
         ("version", "version"),
         ("widths", "width_left"),
         ("missing", "center"),
+        ("twice", "cells"),
     ],
 )
 def test_bad_map_files_are_refused_with_file_and_reason(
@@ -351,6 +352,8 @@ def test_bad_map_files_are_refused_with_file_and_reason(
             data["version"] = np.array(99)
         elif damage == "widths":
             data["width_left"] = -data["width_left"]
+        elif damage == "twice":
+            data["cells"][1] = data["cells"][0]
         else:
             del data["center"]
         buf = io.BytesIO()
@@ -454,3 +457,30 @@ def test_yaw_observer_follows_the_car_through_a_steering_step() -> None:
     # The overshoot the damping is there for: the peak well above the settled rate.
     assert peak_model == pytest.approx(peak_car, rel=0.1)
     assert peak_car > 1.2 * car.state.yaw_rate
+
+
+def test_the_wall_field_pairs_each_cell_with_its_nearest_wall_cell_within_reach() -> None:
+    from scipy.spatial import cKDTree
+
+    from carctl.pipeline.race.gridmap import FIELD_REACH, TILE_ROWS, field_from_points
+
+    rng = np.random.default_rng(5)
+    # Wall points on a few segments over an area taller than a tile of the transform.
+    ends = rng.uniform([0.0, 0.0], [25.0, 40.0], size=(8, 2, 2))
+    t = np.linspace(0.0, 1.0, 400)[:, None]
+    pts = np.vstack([a + t * (b - a) for a, b in ends])
+    field = field_from_points(pts)
+    spec = field.spec
+    assert spec.height > 2 * TILE_ROWS
+    col, row, _ = spec.cells(pts)
+    wall_cells = cKDTree(np.column_stack((row, col)).astype(float))
+    cells = rng.integers([0, 0], [spec.height, spec.width], size=(4000, 2))
+    d, _ = wall_cells.query(cells.astype(float))
+    d *= spec.resolution
+    near = field.nearest[cells[:, 0], cells[:, 1]]
+    within = d <= FIELD_REACH
+    assert within.sum() > 200 and (~within).sum() > 200
+    assert (near[~within] == -1).all()
+    assert np.allclose(field.distance[cells[within, 0], cells[within, 1]], d[within], atol=1e-5)
+    owner = np.column_stack((row, col))[near[within]]
+    assert np.allclose(np.hypot(*(owner - cells[within]).T) * spec.resolution, d[within])

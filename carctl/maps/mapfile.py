@@ -37,10 +37,9 @@ class MapFileError(UsageError):
 
 def encode(race_map: RaceMap) -> bytes:
     occ = race_map.occupancy
-    flat = np.flatnonzero(occ.hits.ravel())
+    flat = occ.cells
     hits = occ.hits.ravel()[flat]
-    n = hits.astype(np.float64)
-    mean = np.column_stack((occ.sum_x.ravel()[flat] / n, occ.sum_y.ravel()[flat] / n))
+    mean = occ.mean
     spec = occ.spec
     arrays: dict[str, Any] = {
         "format": np.array(FORMAT),
@@ -116,13 +115,11 @@ def _occupancy(data: Any, source: str) -> Occupancy:
         raise MapFileError(source, "cell_hits", "expected one count per cell")
     if len(cells) and (cells.min() < 0 or cells.max() >= w * h):
         raise MapFileError(source, "cells", "cell index outside the grid")
-    size = w * h
-    flat_hits = np.zeros(size, dtype=np.uint16)
-    flat_hits[cells] = hits
-    n = hits.astype(np.float64)
-    sx, sy = np.zeros(size), np.zeros(size)
-    sx[cells], sy[cells] = mean[:, 0] * n, mean[:, 1] * n
-    return Occupancy(spec, flat_hits.reshape(h, w), sx.reshape(h, w), sy.reshape(h, w))
+    order = np.argsort(cells, kind="stable")
+    cells, hits, mean = cells[order], hits[order], mean[order]
+    if len(cells) > 1 and (np.diff(cells) == 0).any():
+        raise MapFileError(source, "cells", "a cell is listed twice")
+    return Occupancy.from_cells(spec, cells, hits.astype(np.uint16), mean)
 
 
 def _corridor(data: Any, source: str) -> Corridor:

@@ -24,6 +24,10 @@ REACH = 5.0
 """m searched along each normal for a wall; a side open farther counts this wide."""
 
 
+CHUNK = 512
+"""Loop points probed at a time (the probes of all of them would be tens of MB)."""
+
+
 def side_distances(
     loop: FloatArray, walls: npt.NDArray[np.bool_], spec: GridSpec, reach: float = REACH
 ) -> tuple[FloatArray, FloatArray]:
@@ -32,13 +36,15 @@ def side_distances(
     steps = np.arange(0.0, reach, spec.resolution / 2.0)
     out = []
     for side in (1.0, -1.0):
-        probe = loop[:, None, :] + side * nrm[:, None, :] * steps[None, :, None]
-        flat = probe.reshape(-1, 2)
-        col, row, inside = spec.cells(flat)
-        flat_hit = np.zeros(len(flat), dtype=bool)
-        flat_hit[inside] = walls[row[inside], col[inside]]
-        hit = flat_hit.reshape(len(loop), len(steps))
-        first = np.where(hit.any(axis=1), hit.argmax(axis=1), len(steps) - 1)
+        first = np.empty(len(loop), dtype=np.int64)
+        for a in range(0, len(loop), CHUNK):
+            b = min(len(loop), a + CHUNK)
+            probe = loop[a:b, None, :] + side * nrm[a:b, None, :] * steps[None, :, None]
+            col, row, inside = spec.cells(probe.reshape(-1, 2))
+            flat_hit = np.zeros(len(col), dtype=bool)
+            flat_hit[inside] = walls[row[inside], col[inside]]
+            hit = flat_hit.reshape(b - a, len(steps))
+            first[a:b] = np.where(hit.any(axis=1), hit.argmax(axis=1), len(steps) - 1)
         out.append(steps[first])
     return out[0], out[1]
 

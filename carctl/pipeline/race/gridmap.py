@@ -77,39 +77,46 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class Occupancy:
-    """Hit counts per cell and the mean hit position of each cell."""
+    """Hit counts per cell (a uint16 grid) and, for the cells that were hit only, the mean
+    hit position: a 400 m track's grid has millions of cells and a few tens of thousands
+    hit, so full-grid sums would be most of the map's memory."""
 
     spec: GridSpec
     hits: npt.NDArray[np.uint16]  # (height, width)
-    sum_x: FloatArray  # (height, width), summed hit x
-    sum_y: FloatArray
+    cells: IntArray  # (k,) flat indices (row × width + column) of the hit cells, ascending
+    mean: FloatArray  # (k, 2) mean hit position of each of those cells
 
     @classmethod
     def from_points(cls, points: FloatArray, spec: GridSpec | None = None) -> Occupancy:
         spec = spec or GridSpec.around(points)
         col, row, inside = spec.cells(points)
         flat = row[inside] * spec.width + col[inside]
-        size = spec.width * spec.height
-        hits = np.bincount(flat, minlength=size)
-        sx = np.bincount(flat, weights=points[inside, 0], minlength=size)
-        sy = np.bincount(flat, weights=points[inside, 1], minlength=size)
-        shape = (spec.height, spec.width)
-        return cls(
-            spec,
-            np.minimum(hits, 65535).astype(np.uint16).reshape(shape),
-            sx.astype(np.float64).reshape(shape),
-            sy.astype(np.float64).reshape(shape),
+        cells, which = np.unique(flat, return_inverse=True)
+        count = np.bincount(which, minlength=len(cells))
+        mean = np.column_stack(
+            (
+                np.bincount(which, weights=points[inside, 0], minlength=len(cells)) / count,
+                np.bincount(which, weights=points[inside, 1], minlength=len(cells)) / count,
+            )
         )
+        return cls.from_cells(spec, cells, np.minimum(count, 65535).astype(np.uint16), mean)
+
+    @classmethod
+    def from_cells(
+        cls, spec: GridSpec, cells: IntArray, hits: npt.NDArray[np.uint16], mean: FloatArray
+    ) -> Occupancy:
+        """From the hit cells (distinct flat indices, ascending), their counts and means."""
+        grid = np.zeros(spec.width * spec.height, dtype=np.uint16)
+        grid[cells] = hits
+        return cls(spec, grid.reshape(spec.height, spec.width), cells, mean)
 
     def walls(self, min_hits: int = MIN_HITS) -> npt.NDArray[np.bool_]:
         out: npt.NDArray[np.bool_] = self.hits >= min_hits
         return out
 
     def wall_points(self, min_hits: int = MIN_HITS) -> FloatArray:
-        """One point per wall cell: the mean of its hits."""
-        row, col = np.nonzero(self.walls(min_hits))
-        n = self.hits[row, col].astype(np.float64)
-        out: FloatArray = np.column_stack((self.sum_x[row, col] / n, self.sum_y[row, col] / n))
+        """One point per wall cell: the mean of its hits (row by row, as the grid)."""
+        out: FloatArray = self.mean[self.hits.ravel()[self.cells] >= min_hits]
         return out
 
 
@@ -128,6 +135,11 @@ def wall_normals(points: FloatArray, radius: float = NORMAL_RADIUS) -> FloatArra
     return out
 
 
+TILE_ROWS = 256
+"""Rows of the grid whose nearest walls are found at a time: the distance transform's
+indices and distances are a few times the tile's size, never the whole grid's."""
+
+
 class WallField:
     """Nearest wall point and normal for every cell: each pairing is a lookup."""
 
@@ -136,15 +148,25 @@ class WallField:
         self.points = points
         self.normals = normals
         col, row, inside = spec.cells(points)
-        seeds = np.ones((spec.height, spec.width), dtype=bool)
-        seeds[row[inside], col[inside]] = False
         owner = np.full((spec.height, spec.width), -1, dtype=np.int32)
         owner[row[inside], col[inside]] = np.flatnonzero(inside).astype(np.int32)
-        dist, (ir, ic) = ndimage.distance_transform_edt(seeds, return_indices=True)
-        near = owner[ir, ic]
+        self.nearest: npt.NDArray[np.int32] = np.full_like(owner, -1)
+        self.distance: npt.NDArray[np.float32] = np.full(owner.shape, FIELD_REACH, np.float32)
+        # A wall within the reach of a cell lies within as many rows of it: each tile is
+        # transformed with that many rows of its neighbours around it.
         reach = FIELD_REACH / spec.resolution
-        self.nearest: npt.NDArray[np.int32] = np.where(dist <= reach, near, -1).astype(np.int32)
-        self.distance: npt.NDArray[np.float32] = (dist * spec.resolution).astype(np.float32)
+        margin = int(np.ceil(reach)) + 1
+        for top in range(0, spec.height, TILE_ROWS):
+            bottom = min(spec.height, top + TILE_ROWS)
+            lo, hi = max(0, top - margin), min(spec.height, bottom + margin)
+            block = owner[lo:hi]
+            if not (block >= 0).any():
+                continue
+            dist, (ir, ic) = ndimage.distance_transform_edt(block < 0, return_indices=True)
+            keep = slice(top - lo, bottom - lo)
+            d, near = dist[keep], block[ir[keep], ic[keep]]
+            self.nearest[top:bottom] = np.where(d <= reach, near, -1)
+            self.distance[top:bottom] = np.minimum(d * spec.resolution, FIELD_REACH)
 
     def correspond(self, points: FloatArray, gate: float) -> Correspondence:
         col, row, inside = self.spec.cells(points)
