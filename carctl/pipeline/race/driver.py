@@ -64,14 +64,18 @@ WATCH_HALF = 2.5
 WATCH_STEP = 0.05
 WATCH_JUMP = 0.5
 WATCH_MARGIN = 0.03
+WATCH_KIDNAP = 1.0
 """While racing, a search along the car's heading (±2.5 m every 5 cm) runs every 4 scans
 (0.1 s) in the background; a pose more than 0.5 m away where 3 % more of the scan lies on
-the map's walls means the car is not where it thinks (a kidnap along a straight)."""
+the map's walls means the car is not where it thinks. Up to 1 m away that is the
+tracking's lag along a long straight whose length the map has a little wrong (the scan
+pins the position along it only by its far end): the pose is corrected and racing goes
+on. Farther, the car was moved (a kidnap): it falls back."""
 
 RELOCALISE_DELAY = 0.1
 """s after which the fast simulator takes a correlative search's result (lockstep)."""
 
-REJOIN_LATERAL = 0.3
+REJOIN_LATERAL = 0.8
 REJOIN_HEADING = 0.5
 """m and rad off the line within which racing resumes."""
 
@@ -229,6 +233,7 @@ class RaceDriver:
         self._watches: Background[tuple[Match | None]] = Background(lockstep_delay=RELOCALISE_DELAY)
         self._since_watch = se2.pose(0.0, 0.0, 0.0)
         self._watch_scans = 0
+        self.corrections = 0  # poses the watch corrected in place while racing
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -497,18 +502,19 @@ class RaceDriver:
         self, plan: Plan, points: FloatArray, motion: FloatArray, stamp: float, fix: Fix
     ) -> bool:
         """Whether a correlative search around the pose (off the scan path, every few
-        scans) found the scan fitting the map clearly better somewhere else: a car moved
-        along a featureless straight keeps a match that looks right where it is not."""
+        scans) found the scan fitting the map clearly better far from here (the car was
+        moved); a better fit nearer corrects the pose in place."""
         self._since_watch = se2.compose(self._since_watch, motion)
         moved = False
         done = self._watches.poll(stamp)
         if done is not None and done[0] is not None:
             found = done[0]
             pose = se2.compose(found.pose, self._since_watch)
-            far = float(np.hypot(*(pose[:2] - self._pose[:2]))) > WATCH_JUMP
-            if far and found.inliers >= fix.match.inliers + WATCH_MARGIN:
+            jump = float(np.hypot(*(pose[:2] - self._pose[:2])))
+            if jump > WATCH_JUMP and found.inliers >= fix.match.inliers + WATCH_MARGIN:
                 self._pose = pose
-                moved = True
+                moved = jump > WATCH_KIDNAP
+                self.corrections += 0 if moved else 1
         self._watch_scans += 1
         if not self._watches.busy and self._watch_scans >= WATCH_EVERY:
             self._watch_scans = 0
