@@ -484,3 +484,41 @@ def test_the_wall_field_pairs_each_cell_with_its_nearest_wall_cell_within_reach(
     assert np.allclose(field.distance[cells[within, 0], cells[within, 1]], d[within], atol=1e-5)
     owner = np.column_stack((row, col))[near[within]]
     assert np.allclose(np.hypot(*(owner - cells[within]).T) * spec.resolution, d[within])
+
+
+def test_a_pose_lagging_along_a_straight_is_corrected_in_place_without_falling_back() -> None:
+    race_map, world = true_map()
+    store = ParamStore()
+    store.set("general.driver", "race")
+    driver = RaceDriver(CFG.car, race_map)
+    stack = FastStack(world, CFG, store, driver=driver)
+    session = stack.session(2, track_name="seed")
+    origin = np.array(world.lidar_pose())
+    moved_at: float | None = None
+    phases: list[tuple[float, str]] = []
+    errors: list[tuple[float, float]] = []
+    while not session.done and (moved_at is None or world.time < moved_at + 1.5):
+        session.step()
+        req = stack.core.request
+        if req is None:
+            continue
+        race = req.debug.get("race", {})
+        phases.append((world.time, race.get("phase", "")))
+        if "pose" in race:
+            est = se2.transform(origin, np.array([race["pose"][:2]]))[0]
+            errors.append((world.time, math.hypot(est[0] - world.state.x, est[1] - world.state.y)))
+        # The car 0.7 m on along the start straight in the second lap: what the tracking's
+        # lag along a straight the map has a little too long looks like.
+        on_straight = -5.0 < world.state.x < -2.0 and world.state.y < 0.5
+        if moved_at is None and driver.phase is Phase.RACING and world.timer.laps and on_straight:
+            s, _ = world.track.progress(world.state.x, world.state.y)
+            p, t = world.track.point_at(s + 0.7)
+            vx = world.state.vx
+            world.vehicle.reset(float(p[0]), float(p[1]), math.atan2(t[1], t[0]))
+            world.vehicle.state.vx = vx
+            moved_at = world.time
+    assert session.result().crashes == 0
+    assert moved_at is not None, "the driver never raced on the true map"
+    assert driver.corrections >= 1
+    assert all(phase == "racing" for t, phase in phases if t >= moved_at)
+    assert max(e for t, e in errors if t > moved_at + 0.5) < 0.2
