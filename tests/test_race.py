@@ -95,6 +95,44 @@ def test_loop_closure_spreads_a_synthetic_drift() -> None:
     assert after < 0.05
 
 
+def test_pose_graph_reaches_the_least_squares_optimum() -> None:
+    from scipy.optimize import least_squares
+
+    from carctl.pipeline.race.posegraph import cost
+
+    # A noisy open lap of 80 nodes, closed by a looser loop edge.
+    rng = np.random.default_rng(2)
+    n = 80
+    truth = np.array([[8.0 * math.sin(t), 5.0 * math.sin(2 * t), t] for t in np.linspace(0, 6, n)])
+    edges = [
+        Edge(k - 1, k, se2.between(truth[k - 1], truth[k]) + rng.normal(0, [0.02, 0.02, 0.004]))
+        for k in range(1, n)
+    ]
+    edges.append(Edge(0, n - 1, se2.between(truth[0], truth[n - 1]), 0.05, 0.01))
+    poses = [truth[0]]
+    for e in edges[:-1]:
+        poses.append(se2.compose(poses[-1], e.z))
+    guess = np.array(poses)
+    ours = optimise(guess, edges)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        p = np.vstack((guess[:1], x.reshape(-1, 3)))
+        return np.concatenate([_edge_residual(p, e) for e in edges])
+
+    ref = least_squares(residuals, guess[1:].ravel(), xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    theirs = np.vstack((guess[:1], ref.x.reshape(-1, 3)))
+    assert cost(ours, edges) <= cost(theirs, edges) * (1 + 1e-6)
+    assert np.abs(ours[:, :2] - theirs[:, :2]).max() < 1e-5
+    assert ours[0].tolist() == guess[0].tolist()
+
+
+def _edge_residual(p: np.ndarray, e: Edge) -> np.ndarray:
+    """One edge's weighted residual, written out plainly (the reference's)."""
+    d = se2.between(p[e.i], p[e.j]) - e.z
+    d[2] = se2.wrap(float(d[2]))
+    return d / np.array([e.sigma_xy, e.sigma_xy, e.sigma_theta])
+
+
 def ring(r_mid: float, half_width: float, n: int = 2000) -> Corridor:
     t = np.linspace(0, 2 * math.pi, n, endpoint=False)
     center = np.column_stack((r_mid * np.cos(t), r_mid * np.sin(t)))

@@ -4,9 +4,11 @@ Nodes are poses along the mapping lap; edges are relative poses measured by scan
 between consecutive nodes and, once, between the last node and the first when the car is
 back at its start (the loop closure). Each edge's residual is the SE(2) difference between
 the measured and the predicted relative pose, weighted by its standard deviations; the
-first node is held fixed and ``scipy.optimize.least_squares`` (with the Jacobian's sparsity
-given, so a lap of a thousand nodes solves in a second or two) spreads the loop's error
-over the lap.
+first node is held fixed. Gauss-Newton on the sparse normal equations (the Jacobian is
+analytic and has two 3 × 3 blocks per edge; ``scipy.sparse.linalg.spsolve``) spreads the
+loop's error over the lap in a few steps: 0.2 s for Budapest's 1,153 nodes, where
+``scipy.optimize.least_squares`` with the Jacobian's sparsity (finite differences, LSMR
+steps) took 7–22 s to a slightly higher cost (tests/test_race.py compares the two).
 """
 
 from __future__ import annotations
@@ -14,10 +16,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from scipy import sparse
-from scipy.optimize import least_squares
+from scipy.sparse.linalg import spsolve
 
 from carctl.messages import FloatArray
+
+MAX_STEPS = 20
+STEP_TOL = 1e-9
+"""Gauss-Newton steps at most, and the largest change (m or rad) that ends them early."""
 
 
 @dataclass(frozen=True)
@@ -36,18 +43,54 @@ def _wrap(a: FloatArray) -> FloatArray:
     return out
 
 
-def _residuals(
-    x: FloatArray, fixed: FloatArray, ii: np.ndarray, jj: np.ndarray, z: FloatArray, w: FloatArray
-) -> FloatArray:
-    poses = np.vstack((fixed[None], x.reshape(-1, 3)))
-    pi, pj = poses[ii], poses[jj]
-    c, s = np.cos(pi[:, 2]), np.sin(pi[:, 2])
-    dx, dy = pj[:, 0] - pi[:, 0], pj[:, 1] - pi[:, 1]
-    ex = c * dx + s * dy - z[:, 0]
-    ey = -s * dx + c * dy - z[:, 1]
-    et = _wrap(pj[:, 2] - pi[:, 2] - z[:, 2])
-    out: FloatArray = (np.column_stack((ex, ey, et)) * w).ravel()
-    return out
+@dataclass(frozen=True)
+class _Graph:
+    ii: npt.NDArray[np.int64]
+    jj: npt.NDArray[np.int64]
+    z: FloatArray  # (m, 3)
+    w: FloatArray  # (m, 3): 1 / sigma per residual component
+
+    @classmethod
+    def of(cls, edges: list[Edge]) -> _Graph:
+        return cls(
+            np.array([e.i for e in edges], dtype=np.int64),
+            np.array([e.j for e in edges], dtype=np.int64),
+            np.array([e.z for e in edges], dtype=np.float64),
+            np.array([[1 / e.sigma_xy, 1 / e.sigma_xy, 1 / e.sigma_theta] for e in edges]),
+        )
+
+    def residuals(self, poses: FloatArray) -> FloatArray:
+        """(m, 3) weighted residuals: the measured relative pose less the predicted one."""
+        pi, pj = poses[self.ii], poses[self.jj]
+        c, s = np.cos(pi[:, 2]), np.sin(pi[:, 2])
+        dx, dy = pj[:, 0] - pi[:, 0], pj[:, 1] - pi[:, 1]
+        ex = c * dx + s * dy - self.z[:, 0]
+        ey = -s * dx + c * dy - self.z[:, 1]
+        et = _wrap(pj[:, 2] - pi[:, 2] - self.z[:, 2])
+        out: FloatArray = np.column_stack((ex, ey, et)) * self.w
+        return out
+
+    def jacobian(self, poses: FloatArray) -> sparse.csr_matrix:
+        """d residuals / d poses of nodes 1..n-1 (node 0 is held), sparse."""
+        n, m = len(poses), len(self.ii)
+        pi, pj = poses[self.ii], poses[self.jj]
+        c, s = np.cos(pi[:, 2]), np.sin(pi[:, 2])
+        dx, dy = pj[:, 0] - pi[:, 0], pj[:, 1] - pi[:, 1]
+        zero, one = np.zeros(m), np.ones(m)
+        # Rows (ex, ey, eθ) by columns (x, y, θ) of node i, then of node j.
+        block_i = np.stack(
+            (-c, -s, -s * dx + c * dy, s, -c, -c * dx - s * dy, zero, zero, -one), axis=1
+        )
+        block_j = np.stack((c, s, zero, -s, c, zero, zero, zero, one), axis=1)
+        weight = np.repeat(self.w, 3, axis=1)  # each row's weight, per entry of the block
+        rows = np.repeat(3 * np.arange(m)[:, None] + np.arange(3)[None, :], 3, axis=1)
+        cols = np.arange(3)[None, :].repeat(3, axis=0).ravel()[None, :]
+        data = np.concatenate((block_i * weight, block_j * weight), axis=1).ravel()
+        r = np.concatenate((rows, rows), axis=1).ravel()
+        col = np.concatenate((3 * self.ii[:, None] + cols, 3 * self.jj[:, None] + cols), axis=1)
+        full = sparse.csr_matrix((data, (r, col.ravel())), shape=(3 * m, 3 * n))
+        out: sparse.csr_matrix = full[:, 3:]
+        return out
 
 
 def optimise(poses: FloatArray, edges: list[Edge]) -> FloatArray:
@@ -55,33 +98,22 @@ def optimise(poses: FloatArray, edges: list[Edge]) -> FloatArray:
     n = len(poses)
     if n < 2 or not edges:
         return poses.copy()
-    ii = np.array([e.i for e in edges])
-    jj = np.array([e.j for e in edges])
-    z = np.array([e.z for e in edges], dtype=np.float64)
-    w = np.array([[1 / e.sigma_xy, 1 / e.sigma_xy, 1 / e.sigma_theta] for e in edges])
-    m = len(edges)
-    # Each residual row depends on the unknowns of its two nodes (node 0 is not unknown).
-    rows, cols = [], []
-    for k, (a, b) in enumerate(zip(ii, jj, strict=True)):
-        for node in (a, b):
-            if node == 0:
-                continue
-            for r in range(3):
-                for c in range(3):
-                    rows.append(3 * k + r)
-                    cols.append(3 * (node - 1) + c)
-    pattern = sparse.coo_matrix(
-        (np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * (n - 1))
-    ).tocsr()
-    res = least_squares(
-        _residuals,
-        poses[1:].ravel(),
-        jac_sparsity=pattern,
-        method="trf",
-        x_scale="jac",
-        args=(poses[0], ii, jj, z, w),
-        max_nfev=50,
-    )
-    out = np.vstack((poses[:1], res.x.reshape(-1, 3)))
-    out[:, 2] = _wrap(out[:, 2])
-    return out
+    graph = _Graph.of(edges)
+    x = poses.astype(np.float64).copy()
+    for _ in range(MAX_STEPS):
+        jac = graph.jacobian(x)
+        r = graph.residuals(x).ravel()
+        normal = (jac.T @ jac).tocsc()
+        step = np.asarray(spsolve(normal, -(jac.T @ r)), dtype=np.float64)
+        if not np.all(np.isfinite(step)):
+            break  # a graph that does not pin every node: keep the last poses
+        x[1:] += step.reshape(-1, 3)
+        x[:, 2] = _wrap(x[:, 2])
+        if float(np.abs(step).max()) < STEP_TOL:
+            break
+    return x
+
+
+def cost(poses: FloatArray, edges: list[Edge]) -> float:
+    """The weighted sum of squared residuals the correction minimises."""
+    return float(np.sum(_Graph.of(edges).residuals(poses) ** 2))
