@@ -453,7 +453,7 @@ class RaceParams(ParamGroup):
     """The race driver (docs/race.md): mapping lap, raceline, localisation and tracking."""
 
     race_speed_scale: float = param(
-        0.75,
+        1.0,
         "Share of the raceline's friction-limited speed profile driven",
         ge=0.1,
         le=1.2,
@@ -498,13 +498,12 @@ class RaceParams(ParamGroup):
         step=0.005,
         unit="s",
     )
-    understeer: float = param(
-        0.003,
-        "Steering added per m/s² of the line's lateral acceleration",
-        ge=0.0,
-        le=0.05,
-        step=0.0005,
-        unit="rad/(m/s²)",
+    race_grip: float = param(
+        0.95,
+        "Share of each axle's friction circle (with load transfer) the race profile plans",
+        ge=0.5,
+        le=1.0,
+        step=0.01,
     )
     min_inliers: float = param(
         0.6,

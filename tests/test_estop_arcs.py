@@ -1,5 +1,6 @@
-"""The emergency stop's corridor test over several arcs at once gives, to the bit, what
-the corridor test of one arc at a time gave (its reference is kept here)."""
+"""The emergency stop's corridor test over several arcs at once (carctl/pipeline/sweep.py)
+gives, to the bit, what the corridor test of one arc at a time gave (its reference is kept
+here)."""
 
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ def test_arcs_at_once_equal_one_arc_at_a_time() -> None:
         scan = world.scan()
         one_way = [float(a) for a in np.linspace(0.0, rng.uniform(-0.4, 0.4), 6)]
         for arcs in (one_way, [0.3, -0.2, 0.0, 0.001], [rng.uniform(-0.4, 0.4)]):
-            got = stop._nearest_on_arcs(scan, arcs)
+            got = stop.sweep.nearest_on_arcs(*stop.sweep.returns(scan), arcs)
             want = [_one_arc(stop, scan, a) for a in arcs]
             assert got == want
             checked += sum(math.isfinite(v) for v in want)

@@ -10,7 +10,8 @@ import numpy as np
 
 from carctl.config import Config, SafetyConfig
 from carctl.messages import Scan
-from carctl.safety.estop import EmergencyStop, supported_returns
+from carctl.pipeline.sweep import supported_returns
+from carctl.safety.estop import EmergencyStop
 
 CFG = Config()
 N = 1081
