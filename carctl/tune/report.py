@@ -13,18 +13,14 @@ from datetime import UTC, datetime
 from html import escape
 from typing import Any
 
+from carctl.report.style import BASE_CSS
 from carctl.tune.objective import RunOutcome
 
-_CSS = """
-body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:960px;color:#222}
-h1{font-size:1.5em}h2{margin-top:2em;border-bottom:1px solid #ccc}
-table{border-collapse:collapse;margin:.5em 0}
-td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f4f4f4}
-td.name,th.name{text-align:left}tr.pass td{background:#eefbea}tr.fail td{background:#fdecec}
-svg{display:block;margin:.8em 0;font-size:11px;background:#fff}
-svg .frame{fill:none;stroke:#888}svg .grid{stroke:#e4e4e4}svg text{fill:#333}
-pre{background:#f6f6f6;padding:.6em;white-space:pre-wrap}.note{color:#666;font-size:.9em}
-"""
+_CSS = BASE_CSS + (
+    "tr.pass td{background:#eefbea}tr.fail td{background:#fdecec}\n"
+    "svg{display:block;margin:.8em 0;font-size:11px;background:#fff}\n"
+    "pre{background:#f6f6f6;padding:.6em;white-space:pre-wrap}\n"
+)
 _W, _H, _L, _R, _T, _B = 900, 300, 60, 14, 14, 40
 COLORS = {"COMPLETE": "#1f77b4", "PRUNED": "#bbbbbb", "best": "#d62728"}
 
