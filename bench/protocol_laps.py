@@ -47,8 +47,9 @@ def main() -> int:
     real = run(True, args.laps, args.driver, args.seed)
     f_laps = [float(x) for x in fast["laps"]]  # type: ignore[attr-defined]
     r_laps = [float(x) for x in real["laps"]]  # type: ignore[attr-defined]
-    print(f"fast mode     laps {f_laps} crashes {fast['crashes']}")
-    print(f"protocol mode laps {r_laps} crashes {real['crashes']}")
+    for name, r, laps in (("fast mode    ", fast, f_laps), ("protocol mode", real, r_laps)):
+        trips = r["safety_trips"]
+        print(f"{name} laps {laps} crashes {r['crashes']} safety trips {trips}")
     if f_laps and r_laps:
         fa, ra = sum(f_laps) / len(f_laps), sum(r_laps) / len(r_laps)
         print(
