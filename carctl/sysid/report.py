@@ -9,7 +9,7 @@ simulator's replay (and the configured one's, to show what the fit changed).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from html import escape
 from pathlib import Path
@@ -69,59 +69,54 @@ def _gapped(parts: Sequence[tuple[FloatArray, FloatArray]]) -> tuple[FloatArray,
     return np.concatenate(xs), np.concatenate(ys)
 
 
-def _plots(replays: Sequence[Replay], configured: Sequence[Replay] | None, prefix: str) -> str:
-    if not replays:
-        return '<p class="note">No segments.</p>'
+Pick = Callable[[Replay], tuple[FloatArray, FloatArray]]
 
-    def series(pick_rec: str, pick_model: str) -> list[Series]:
-        out = [
-            Series(
-                "recording (scan matching)",
-                *_gapped([(r.t, getattr(r, pick_rec)) for r in replays]),
-                RECORDED,
-                1.6,
-            ),
-            Series(
-                "fitted simulator",
-                *_gapped([(r.t, getattr(r, pick_model)) for r in replays]),
-                FITTED,
-            ),
-        ]
-        if configured:
-            out.append(
-                Series(
-                    "configured simulator",
-                    *_gapped([(r.t, getattr(r, pick_model)) for r in configured]),
-                    CONFIGURED,
-                    1.0,
-                    0.7,
-                )
-            )
-        return out
 
-    paths = [
+def _lines(
+    replays: Sequence[Replay],
+    configured: Sequence[Replay] | None,
+    recorded: Pick,
+    modelled: Pick,
+) -> list[Series]:
+    """The recording, the fitted simulator and (when given) the configured one, each as
+    one line over all segments."""
+    out = [
         Series(
-            "recording (scan matching)",
-            *_gapped([(r.path[:, 0], r.path[:, 1]) for r in replays]),
-            RECORDED,
-            1.6,
+            "recording (scan matching)", *_gapped([recorded(r) for r in replays]), RECORDED, 1.6
         ),
-        Series(
-            "fitted simulator",
-            *_gapped([(r.model_path[:, 0], r.model_path[:, 1]) for r in replays]),
-            FITTED,
-        ),
+        Series("fitted simulator", *_gapped([modelled(r) for r in replays]), FITTED),
     ]
     if configured:
-        paths.append(
+        out.append(
             Series(
                 "configured simulator",
-                *_gapped([(r.model_path[:, 0], r.model_path[:, 1]) for r in configured]),
+                *_gapped([modelled(r) for r in configured]),
                 CONFIGURED,
                 1.0,
                 0.7,
             )
         )
+    return out
+
+
+def _plots(replays: Sequence[Replay], configured: Sequence[Replay] | None, prefix: str) -> str:
+    if not replays:
+        return '<p class="note">No segments.</p>'
+
+    def series(rec: str, model: str) -> list[Series]:
+        return _lines(
+            replays,
+            configured,
+            lambda r: (r.t, getattr(r, rec)),
+            lambda r: (r.t, getattr(r, model)),
+        )
+
+    paths = _lines(
+        replays,
+        configured,
+        lambda r: (r.path[:, 0], r.path[:, 1]),
+        lambda r: (r.model_path[:, 0], r.model_path[:, 1]),
+    )
     return "".join(
         (
             line_plot(
