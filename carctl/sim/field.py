@@ -22,7 +22,7 @@ import numpy as np
 from carctl.messages import CONTROL_DT, FloatArray
 from carctl.sim import footprint as fp
 from carctl.sim.laptimer import LapEvent
-from carctl.sim.runner import Pilot, Referee, RunResult
+from carctl.sim.runner import EventClock, Pilot, Referee, RunResult
 from carctl.sim.track import Track
 from carctl.sim.world import Crash, World
 
@@ -392,9 +392,7 @@ class FieldSession:
         self.referee = Referee(
             world, laps, track_name=track_name, driver_name=driver_name, max_sim_time=max_sim_time
         )
-        self._scan_dt = 1.0 / world.config.sim.lidar_rate
-        self._next_scan = world.time
-        self._next_tick = world.time
+        self._events = EventClock.starting(world)
 
     @property
     def done(self) -> bool:
@@ -412,21 +410,18 @@ class FieldSession:
     def step(self) -> list[LapEvent]:
         """The events due now for every car still moving, then one advance of the field.
         Returns car 0's lap events."""
-        eps = 1e-9
+        clock = self._events
         now = self.world.time
         cars = self._moving()
-        if self._next_scan <= now + eps:
+        if clock.scan_due(now):
             for w, p in cars:
                 p.on_scan(w)
-            self._next_scan += self._scan_dt
-        if self._next_tick <= now + eps:
+        if clock.tick_due(now):
             for w, p in cars:
                 w.command(p.on_tick(w, CONTROL_DT))
-            self._next_tick += CONTROL_DT
             if self.observer is not None:
                 self.observer(self.field)
-        dt = max(min(self._next_scan, self._next_tick) - self.world.time, eps)
-        events = self.field.advance(dt)
+        events = self.field.advance(clock.until_next(now))
         self.referee.check()
         return events[0]
 

@@ -153,6 +153,40 @@ class Referee:
         )
 
 
+@dataclass
+class EventClock:
+    """When a stepped run's next LiDAR scan and next control tick fall due: the run
+    advances the world from one of these events to the next, never by a fixed step."""
+
+    scan_dt: float
+    next_scan: float
+    next_tick: float
+
+    EPS = 1e-9  # s: events this close to now are due now
+
+    @classmethod
+    def starting(cls, world: World) -> EventClock:
+        return cls(1.0 / world.config.sim.lidar_rate, world.time, world.time)
+
+    def scan_due(self, now: float) -> bool:
+        """True (and the next scan scheduled) when a scan falls due at ``now``."""
+        if self.next_scan > now + self.EPS:
+            return False
+        self.next_scan += self.scan_dt
+        return True
+
+    def tick_due(self, now: float) -> bool:
+        """True (and the next tick scheduled) when a control tick falls due at ``now``."""
+        if self.next_tick > now + self.EPS:
+            return False
+        self.next_tick += CONTROL_DT
+        return True
+
+    def until_next(self, now: float) -> float:
+        """How far to advance the world from ``now`` to the next event."""
+        return max(min(self.next_scan, self.next_tick) - now, self.EPS)
+
+
 class SimSession:
     """One simulated run, advanced event by event (scans, control ticks) in time order.
 
@@ -183,9 +217,7 @@ class SimSession:
             max_sim_time=max_sim_time,
             watch_progress=watch_progress,
         )
-        self._scan_dt = 1.0 / world.config.sim.lidar_rate
-        self._next_scan = world.time
-        self._next_tick = world.time
+        self._events = EventClock.starting(world)
 
     @property
     def done(self) -> bool:
@@ -197,19 +229,15 @@ class SimSession:
 
     def step(self) -> list[LapEvent]:
         """Handle the events due now, then advance the world to the next one."""
-        world = self.world
-        eps = 1e-9
+        world, clock = self.world, self._events
         now = world.time
-        if self._next_scan <= now + eps:
+        if clock.scan_due(now):
             self.pilot.on_scan(world)
-            self._next_scan += self._scan_dt
-        if self._next_tick <= now + eps:
+        if clock.tick_due(now):
             world.command(self.pilot.on_tick(world, CONTROL_DT))
-            self._next_tick += CONTROL_DT
             if self.observer is not None:
                 self.observer(world)
-        dt = max(min(self._next_scan, self._next_tick) - world.time, eps)
-        events = world.advance(dt)
+        events = world.advance(clock.until_next(now))
         self.referee.check()
         return events
 
