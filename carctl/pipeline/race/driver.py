@@ -478,8 +478,9 @@ class RaceDriver:
         margin = cfg.estop_margin + ESTOP_GUARD
         reach = stopping_distance(speed, mu, margin)
         best, free = steering, -math.inf
+        x, y = self._sweep.returns(scan, reach)  # once for both arcs tried
         for angle in dict.fromkeys((steering, turn_in(steering, kappa))):
-            path = self._sweep.free_path(scan, speed, mu, angle, reach)
+            path = self._sweep.free_path_points(x, y, speed, mu, angle)
             if path >= reach:
                 return speed, angle
             if path > free:
