@@ -355,9 +355,9 @@ class DriveClient(Protocol):
 
 @dataclass(frozen=True)
 class _Start:
-    """An episode's starting point: the simulated car, the gates, and how many sectors."""
+    """An episode's starting point: the run (its world is ``session.world``), its pilot as
+    the stack it is, the gates, and how many sectors."""
 
-    world: World
     pilot: StackPilot
     clock: GateClock
     session: SimSession
@@ -443,7 +443,8 @@ class Trainer:
         ti = int(rng.integers(0, len(self.tracks))) if len(self.tracks) > 1 else 0
         ref = self.refs[(ti, self.train_seeds[int(rng.integers(0, len(self.train_seeds)))])]
         begin = self._start(phase, ti, ref)
-        world, pilot, clock, session = begin.world, begin.pilot, begin.clock, begin.session
+        pilot, clock, session = begin.pilot, begin.clock, begin.session
+        world = session.world
         base, n_sectors = begin.base, begin.sectors
         total = 0.0
         prev: tuple[FloatArray, int] | None = None
@@ -510,7 +511,7 @@ class Trainer:
             base = pilot.core.driver
             assert isinstance(base, Wf5Driver)
             n_sectors = min(cur.sectors_per_episode, len(ref.times) - 1 - snap.index)
-            return _Start(session.world, pilot, clock, session, base, n_sectors)
+            return _Start(pilot, clock, session, base, n_sectors)
         track = self.tracks[ti]
         world = World(track, self.config, seed=ref.seed)
         base = Wf5Driver(self.config.car)
@@ -518,7 +519,7 @@ class Trainer:
         clock = GateClock(track.gates())
         n_sectors = len(clock.gates) * (1 if phase == Phase.LAP else 3)
         session = SimSession(world, pilot, 1, track_name=track.name, driver_name="ql")
-        return _Start(world, pilot, clock, session, base, n_sectors)
+        return _Start(pilot, clock, session, base, n_sectors)
 
     def meta(self, margin: float) -> dict[str, Any]:
         """The model file's meta as it would be saved now: with the feature box seen so far,
