@@ -10,7 +10,7 @@ import numpy as np
 
 from carctl.config import Config, SafetyConfig
 from carctl.messages import Scan
-from carctl.pipeline.sweep import supported_returns
+from carctl.pipeline.sweep import stopping_distance, supported_returns
 from carctl.safety.estop import EmergencyStop
 
 CFG = Config()
@@ -75,12 +75,12 @@ def test_a_thin_pole_ahead_still_stops_the_car() -> None:
 def test_spurious_beams_at_two_per_cent_never_stop_a_car_on_an_empty_straight() -> None:
     rng = np.random.default_rng(7)
     stop = _stop(CFG.safety.estop_min_beams)
-    trips = 0
+    reach = stopping_distance(6.0, 0.9, stop.config.estop_margin)
+    hits = 0
     for k in range(2000):
         ranges = np.full(N, np.inf)
         stray = rng.random(N) < 0.02
         ranges[stray] = rng.uniform(0.1, 3.0, int(stray.sum()))
-        scan = Scan(ranges, AMIN, INC, float(k) / 40.0)
-        stop._last_hit = -math.inf
-        trips += stop.update(scan, 6.0, 0.9, float(k) / 40.0)
-    assert trips == 0
+        stop.update(Scan(ranges, AMIN, INC, float(k) / 40.0), 6.0, 0.9, float(k) / 40.0)
+        hits += stop.nearest < reach  # each scan on its own, whatever the hold does
+    assert hits == 0 and not stop.active
