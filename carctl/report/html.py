@@ -83,104 +83,101 @@ def summary_rows(summary: RunSummary) -> list[tuple[str, str, str]]:
 
 def _run_section(index: int, run: Run, summary: RunSummary) -> str:
     rid = f"run{index + 1}"
-    t = run.column("Time")
-    d = run.column("Distance")
-    speed = run.column("Speed")
-    smooth = _smooth_window(run)
     table = "".join(
         f'<tr><th class="name">{label}</th><td class="{key}">{escape(value)}</td></tr>'
         for key, label, value in summary_rows(summary)
     )
+    files = ", ".join(escape(p.name) for p in run.paths)
+    return (
+        f'<section class="run" id="{rid}"><h2>{escape(run.name)}</h2>'
+        f'<p class="note">{files}</p><table class="summary">{table}</table>'
+        + "".join(_run_plots(rid, run))
+        + "</section>"
+    )
+
+
+def _run_plots(rid: str, run: Run) -> list[str]:
+    """Each quantity over time and, beside it, over distance; the steering; the path."""
+    t = run.column("Time")
+    d = run.column("Distance")
+    speed = run.column("Speed")
+    smooth = _smooth_window(run)
     speed_lines = [Series("v commanded", t, speed, PALETTE[0])]
     if run.has("SpeedMeasured"):
         speed_lines.append(Series("v measured", t, run.column("SpeedMeasured"), PALETTE[2]))
     if run.has("SimSpeed"):
         speed_lines.append(Series("v true (sim)", t, run.column("SimSpeed"), PALETTE[4]))
-
-    def over_d(lines: list[Series]) -> list[Series]:
-        return [Series(s.label, d, s.y, s.color, s.width, s.opacity) for s in lines]
-
-    limit_lines = [
-        Series("v", t, speed, PALETTE[0]),
-        Series("v_max (driver)", t, run.column("Maxspeed"), PALETTE[1]),
-    ]
-    accel_lines = [
-        Series("a", t, run.column("Acceleration"), PALETTE[0], 1.0, 0.45),
-        Series(f"a smoothed ({smooth})", t, run.column("AccelerationSmooth"), PALETTE[3], 1.6),
-    ]
-    plots = [
-        line_plot(
-            f"{rid}-speed-t", "Speed v over time t", "t (s)", "v (m/s)", speed_lines, kind="speed-t"
-        ),
-        line_plot(
-            f"{rid}-speed-d",
-            "Speed v over distance d",
-            "d (m)",
+    pairs = [
+        ("speed", "Speed v over", "v (m/s)", speed_lines),
+        (
+            "limit",
+            "Speed v and the driver's max speed over",
             "v (m/s)",
-            over_d(speed_lines),
-            kind="speed-d",
+            [
+                Series("v", t, speed, PALETTE[0]),
+                Series("v_max (driver)", t, run.column("Maxspeed"), PALETTE[1]),
+            ],
         ),
-        line_plot(
-            f"{rid}-limit-t",
-            "Speed v and the driver's max speed over t",
-            "t (s)",
-            "v (m/s)",
-            limit_lines,
-            kind="limit-t",
-        ),
-        line_plot(
-            f"{rid}-limit-d",
-            "Speed v and the driver's max speed over d",
-            "d (m)",
-            "v (m/s)",
-            over_d(limit_lines),
-            kind="limit-d",
-        ),
-        line_plot(
-            f"{rid}-accel-t",
-            "Acceleration a over t, raw and smoothed",
-            "t (s)",
+        (
+            "accel",
+            "Acceleration a over",
             "a (m/s²)",
-            accel_lines,
-            kind="accel-t",
+            [
+                Series("a", t, run.column("Acceleration"), PALETTE[0], 1.0, 0.45),
+                Series(
+                    f"a smoothed ({smooth})", t, run.column("AccelerationSmooth"), PALETTE[3], 1.6
+                ),
+            ],
         ),
-        line_plot(
-            f"{rid}-accel-d",
-            "Acceleration a over d, raw and smoothed",
-            "d (m)",
-            "a (m/s²)",
-            over_d(accel_lines),
-            kind="accel-d",
-        ),
+    ]
+    plots: list[str] = []
+    for key, title, ylabel, lines in pairs:
+        over_d = [Series(s.label, d, s.y, s.color, s.width, s.opacity) for s in lines]
+        # The time plot's title says "over time t" for speed, "over t" for the others.
+        when = "time t" if key == "speed" else "t"
+        suffix = ", raw and smoothed" if key == "accel" else ""
+        plots.append(
+            line_plot(
+                f"{rid}-{key}-t", f"{title} {when}{suffix}", "t (s)", ylabel, lines, kind=f"{key}-t"
+            )
+        )
+        where = "distance d" if key == "speed" else "d"
+        plots.append(
+            line_plot(
+                f"{rid}-{key}-d",
+                f"{title} {where}{suffix}",
+                "d (m)",
+                ylabel,
+                over_d,
+                kind=f"{key}-d",
+            )
+        )
+    steering = [Series("steering", t, run.column("Angle"), PALETTE[5])]
+    plots.append(
         line_plot(
             f"{rid}-steering-t",
             "Steering angle over t",
             "t (s)",
             "angle (°)",
-            [Series("steering", t, run.column("Angle"), PALETTE[5])],
+            steering,
             kind="steering-t",
-        ),
-    ]
+        )
+    )
     if run.has("SimX") and run.has("SimY"):
+        path = [Series("path", run.column("SimX"), run.column("SimY"), PALETTE[0])]
         plots.append(
             line_plot(
                 f"{rid}-path",
                 "Trajectory (simulator)",
                 "x (m)",
                 "y (m)",
-                [Series("path", run.column("SimX"), run.column("SimY"), PALETTE[0])],
+                path,
                 kind="path",
                 height=500,
                 equal_aspect=True,
             )
         )
-    files = ", ".join(escape(p.name) for p in run.paths)
-    return (
-        f'<section class="run" id="{rid}"><h2>{escape(run.name)}</h2>'
-        f'<p class="note">{files}</p><table class="summary">{table}</table>'
-        + "".join(plots)
-        + "</section>"
-    )
+    return plots
 
 
 def _comparison(runs: list[Run], summaries: list[RunSummary]) -> str:
