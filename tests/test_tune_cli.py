@@ -10,7 +10,9 @@ from pathlib import Path
 import optuna
 import pytest
 
-from carctl.cli import main
+from carctl.cli import build_parser, main
+from carctl.cli.tune import _validation_runs, build_spec, slick_mus
+from carctl.config import Config
 from carctl.params import LiveParams, read_params_file
 from tests.tune_track import write_oval
 
@@ -127,3 +129,33 @@ def test_validation_never_writes_a_set_that_crashes(
     assert "no candidate passed the validation: nothing written" in err
     assert not out.exists()
     assert "nothing (no candidate passed)" in (tmp_path / "r.html").read_text()
+
+
+def test_validation_adds_a_slicker_floor_first_and_can_be_turned_off() -> None:
+    assert slick_mus([0.8, 0.9], 0.05) == [0.76, 0.855, 0.8, 0.9]
+    assert slick_mus([0.9], 0.0) == [0.9]
+    # A slick floor that is also a searched one is driven once.
+    assert slick_mus([0.855, 0.9], 0.05) == [0.812, 0.855, 0.9]
+
+
+def test_validation_drives_every_track_and_seed_on_the_slick_floor_too(oval: str) -> None:
+    args = build_parser().parse_args(
+        [*TINY, "--tracks", oval, "--mu", "0.9", "--validate-seeds", "2", "--validate-laps", "3"]
+    )
+    spec = build_spec(args, Config())
+    runs = _validation_runs(spec, args)
+    assert [(r.mu, r.seed, r.laps) for r in runs] == [
+        (0.855, 101, 3),
+        (0.855, 102, 3),
+        (0.9, 101, 3),
+        (0.9, 102, 3),
+    ]
+
+
+@pytest.mark.parametrize("value", ["-0.1", "0.5"])
+def test_a_bad_slick_fraction_is_refused(
+    value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    db = tmp_path / "s.db"
+    assert main(["tune", "--validate-slick", value, "--storage", f"sqlite:///{db}"]) == 2
+    assert "--validate-slick" in capsys.readouterr().err and not db.exists()

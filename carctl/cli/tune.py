@@ -75,6 +75,13 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--validate-seeds", type=int, default=5, help="unseen seeds per track")
     p.add_argument("--validate-laps", type=int, default=10, help="laps per validation run")
     p.add_argument("--validate-top", type=int, default=3, help="best trials validated")
+    p.add_argument(
+        "--validate-slick",
+        type=float,
+        default=0.05,
+        metavar="FRACTION",
+        help="also validate on a floor this much slicker than each searched mu (0: off)",
+    )
     p.add_argument("--out", type=Path, default=None, help="parameter file (default: STUDY.json)")
     p.add_argument("--preset", default=None, help="also save it as this HUD preset")
     p.add_argument("--report", type=Path, default=None, help="write the HTML report here")
@@ -108,6 +115,8 @@ def _checks(args: argparse.Namespace) -> None:
             raise UsageError(flag, str(value), f"must be at least {least}")
     if not 0.0 <= args.margin <= 1.0:
         raise UsageError("--margin", str(args.margin), "must be in [0, 1] m")
+    if not 0.0 <= args.validate_slick < 0.5:
+        raise UsageError("--validate-slick", str(args.validate_slick), "must be in [0, 0.5)")
     if args.preset is not None and not PRESET_NAME.match(args.preset):
         raise UsageError("--preset", args.preset, "1-40 letters, digits, '-' or '_'")
     for mu in args.mu or ():
@@ -278,9 +287,22 @@ def _validation_runs(spec: SearchSpec, args: argparse.Namespace) -> list[Any]:
     from carctl.tune.objective import RunSpec
 
     tracks = sorted({r.track for r in spec.runs}, key=[r.track for r in spec.runs].index)
-    mus = sorted({r.mu for r in spec.runs})
+    mus = slick_mus(sorted({r.mu for r in spec.runs}), args.validate_slick)
     seeds = range(VALIDATION_SEED0 + 1, VALIDATION_SEED0 + 1 + args.validate_seeds)
-    return [RunSpec(t, s, mu, args.validate_laps) for t in tracks for mu in mus for s in seeds]
+    return [RunSpec(t, s, mu, args.validate_laps) for mu in mus for t in tracks for s in seeds]
+
+
+def slick_mus(mus: list[float], slick: float) -> list[float]:
+    """The validation's floors: each searched μ and, first, one ``slick`` slicker.
+
+    A set tuned at the edge of the searched floor's grip drives its tracks cleanly and
+    crashes on the first corner elsewhere that asks for a little more (Spielberg +
+    Oschersleben's best set on Budapest). The driver's own friction stays as the set says,
+    so the slick runs ask whether it keeps a reserve. They go first: they fail first, and a
+    failure cancels the candidate's remaining runs.
+    """
+    slicker = [round(mu * (1.0 - slick), 3) for mu in mus] if slick > 0.0 else []
+    return [m for m in slicker if m not in mus] + list(mus)
 
 
 def _write(args: argparse.Namespace, spec: SearchSpec, config: Config, chosen: Candidate) -> str:
@@ -319,6 +341,8 @@ def _report(
 
     last = VALIDATION_SEED0 + args.validate_seeds
     v = f"{args.validate_laps} laps on seeds {VALIDATION_SEED0 + 1}..{last}"
+    if args.validate_slick > 0.0:
+        v += f", at each mu and {args.validate_slick:.0%} below it"
     rep = build_report(spec, study, candidates, written, command, chosen, v)
     write_atomically(args.report, render(rep))
     _say(f"report: {args.report}")
