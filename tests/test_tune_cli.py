@@ -159,3 +159,24 @@ def test_a_bad_slick_fraction_is_refused(
     db = tmp_path / "s.db"
     assert main(["tune", "--validate-slick", value, "--storage", f"sqlite:///{db}"]) == 2
     assert "--validate-slick" in capsys.readouterr().err and not db.exists()
+
+
+def test_ctrl_c_in_the_validation_writes_nothing_and_says_how_to_go_on(
+    tmp_path: Path, oval: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from contextlib import nullcontext
+
+    from carctl.tune import cluster, search
+
+    def stop(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cluster, "connect", lambda *_: nullcontext(None))
+    monkeypatch.setattr(cluster, "slots", lambda _: 2)
+    monkeypatch.setattr(search, "optimise", lambda *_: search.SearchResult())
+    monkeypatch.setattr(search, "validate", stop)
+    out = tmp_path / "tuned.json"
+    argv = [*TINY, "--tracks", oval, "--trials", "1", "--out", str(out)]
+    assert main([*argv, "--storage", f"sqlite:///{tmp_path / 's.db'}"]) == 130
+    assert "validation stopped: nothing written" in capsys.readouterr().err
+    assert not out.exists()

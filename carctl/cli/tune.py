@@ -231,7 +231,14 @@ def run(args: argparse.Namespace) -> int:
             f"validating {len(candidates)} candidates on {len(vruns)} runs each "
             f"(seeds {VALIDATION_SEED0 + 1}..{VALIDATION_SEED0 + args.validate_seeds})"
         )
-        search.validate(client, spec.scenario, candidates, vruns, say)
+        try:
+            search.validate(client, spec.scenario, candidates, vruns, say)
+        except KeyboardInterrupt:
+            say(
+                f"validation stopped: nothing written; the study {spec.study} is kept, and the "
+                "same command with --resume validates again"
+            )
+            return 130
     chosen = search.choose(candidates, spec.penalties)
     if chosen is None:
         say("no candidate passed the validation: nothing written")
