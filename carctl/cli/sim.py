@@ -12,6 +12,7 @@ import argparse
 import asyncio
 import json
 import sys
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
@@ -26,7 +27,12 @@ from carctl.record.recorder import check_record_path
 from carctl.telemetry.sink import TelemetrySink
 
 if TYPE_CHECKING:
+    from carctl.params import ParamStore
+    from carctl.pipeline.base import Driver
+    from carctl.sim.obstacles import Box
     from carctl.sim.runner import RunResult
+    from carctl.sim.track import Track
+    from carctl.sim.world import World
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -100,24 +106,25 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What every mode of one ``carctl sim`` run shares."""
+
+    config: Config
+    store: ParamStore
+    track: Track
+    world: World
+    obstacles: list[Box]
+    mu: float
+    laps: int
+    driver: Driver | None
+    interactive: bool
+    out: TextIO
+
+
 def run(args: argparse.Namespace) -> int:
-    # Imported here: `carctl run` builds the same parser and must never load the simulator.
-    from carctl.sim.obstacles import parse_obstacles
-    from carctl.sim.runner import Referee
-    from carctl.sim.track import load_track
-    from carctl.sim.world import World
-    from carctl.stack.fast import FastOptions, FastStack
-    from carctl.stack.field import FieldStack, build_field, car_grid, parse_opponent, plan_grid
-
     configure_logging(args.log_level or "warning")
-    config = load_config(args.config)
-    if args.mu_map is not None:
-        from carctl.sim.friction import read_mu_map
-
-        patches = read_mu_map(args.mu_map)
-        config = config.model_copy(
-            update={"sim": config.sim.model_copy(update={"mu_patches": patches})}
-        )
+    config = _config(args)
     if args.calibrate:
         from carctl.cli.calibrate import simulate
 
@@ -126,6 +133,28 @@ def run(args: argparse.Namespace) -> int:
         return drive_only(args, config)
     if args.record is not None:
         check_record_path(args.record)
+    setup = _setup(args, config)
+    if args.headless and not args.protocol:
+        return _fast(args, setup)
+    return _real_time(args, setup)
+
+
+def _config(args: argparse.Namespace) -> Config:
+    config = load_config(args.config)
+    if args.mu_map is None:
+        return config
+    from carctl.sim.friction import read_mu_map
+
+    patches = read_mu_map(args.mu_map)
+    return config.model_copy(update={"sim": config.sim.model_copy(update={"mu_patches": patches})})
+
+
+def _setup(args: argparse.Namespace, config: Config) -> _Setup:
+    # Imported here: `carctl run` builds the same parser and must never load the simulator.
+    from carctl.sim.obstacles import parse_obstacles
+    from carctl.sim.track import load_track
+    from carctl.sim.world import World
+
     # Tuning from the HUD in the interactive simulator is kept across runs, like on the
     # car but in a file of its own; headless runs start from the defaults, reproducibly.
     interactive = not (args.headless or args.devices_only) and config.web.enabled
@@ -141,80 +170,97 @@ def run(args: argparse.Namespace) -> int:
     if args.lidar_port and not 0 < args.lidar_port < 65536:
         raise UsageError("--lidar-port", str(args.lidar_port), "must be a TCP port (1-65535)")
     world = World(track, config, obstacles, mu=mu, seed=args.seed)
-    out = sys.stderr if args.json else sys.stdout
     driver = None
     if args.map is not None:
         from carctl.maps.store import loaded_driver
 
         store.set("general.driver", "race", "--map")
         driver = loaded_driver(args.map, config)
+    out = sys.stderr if args.json else sys.stdout
+    return _Setup(config, store, track, world, obstacles, mu, laps, driver, interactive, out)
+
+
+def _fast(args: argparse.Namespace, su: _Setup) -> int:
+    """Fast mode: one car, or a field of cars when there are opponents."""
+    from carctl.stack.fast import FastOptions, FastStack
+    from carctl.stack.field import FieldStack, parse_opponent, plan_grid
+
     opponents = [parse_opponent(text) for text in args.opponents]
-    if opponents and "racing.enabled" not in overrides(args):
-        store.set("racing.enabled", True, "--opponents")  # race them unless told not to
-    if args.headless and not args.protocol and opponents:
-        plan = plan_grid(opponents, args.start_gap, track, config.car.length)
-        options = FastOptions(telemetry=args.telemetry, record=args.record)
+    _race_them(args, su.store, bool(opponents))
+    options = FastOptions(telemetry=args.telemetry, record=args.record)
+    out = su.out
+    if opponents:
+        plan = plan_grid(opponents, args.start_gap, su.track, su.config.car.length)
         field = FieldStack(
-            track, config, store, plan, obstacles=obstacles, mu=mu, seed=args.seed,
-            driver=driver, options=options,
+            su.track, su.config, su.store, plan, obstacles=su.obstacles, mu=su.mu,
+            seed=args.seed, driver=su.driver, options=options,
         )  # fmt: skip
         result = field.run(
-            laps, track_name=track.name, on_lap=lambda line: print(line, file=out, flush=True)
+            su.laps, track_name=su.track.name, on_lap=lambda line: print(line, file=out, flush=True)
         )
-        report(result, args.json, out)
-        return 0
-    if args.headless and not args.protocol:
-        options = FastOptions(telemetry=args.telemetry, record=args.record)
-        stack = FastStack(world, config, store, driver=driver, options=options)
+    else:
+        stack = FastStack(su.world, su.config, su.store, driver=su.driver, options=options)
         result = stack.run(
-            laps, track_name=track.name, on_lap=lambda line: print(line, file=out, flush=True)
+            su.laps, track_name=su.track.name, on_lap=lambda line: print(line, file=out, flush=True)
         )
-        report(result, args.json, out)
-        return 0
+    report(result, args.json, out)
+    return 0
+
+
+def _race_them(args: argparse.Namespace, store: ParamStore, opponents: bool) -> None:
+    if opponents and "racing.enabled" not in overrides(args):
+        store.set("racing.enabled", True, "--opponents")  # race them unless told not to
+
+
+def _real_time(args: argparse.Namespace, su: _Setup) -> int:
+    """The car's stack in real time against the fake devices, or the devices alone."""
+    from carctl.sim.runner import Referee
+    from carctl.stack.field import build_field, car_grid, parse_opponent
+    from carctl.stack.simulated import RealTimeOptions, run_field_devices, run_protocol
+
+    _race_them(args, su.store, bool([parse_opponent(text) for text in args.opponents]))
     autodrive = args.autodrive or args.headless
-    if not (autodrive or interactive or args.devices_only):
+    if not (autodrive or su.interactive or args.devices_only):
         print(
             "carctl sim: [web] enabled = false and no --autodrive: nothing can hold the "
             "dead-man, so the car would stay LOCKED",
             file=sys.stderr,
         )
         return 2
-    from carctl.stack.simulated import RealTimeOptions, run_field_devices, run_protocol
-
-    driver_name = store.current.general.driver
+    track, out = su.track, su.out
+    driver_name = su.store.current.general.driver
     if not args.headless:
         what: str = "devices only" if args.devices_only else driver_name
-        if interactive and not autodrive:
+        if su.interactive and not autodrive:
             what += ", drives while the HUD's hold-to-drive is held"
         print(
-            f"Simulating {track.name} ({track.length:.1f} m), {what}, mu={mu}; Ctrl-C stops",
+            f"Simulating {track.name} ({track.length:.1f} m), {what}, mu={su.mu}; Ctrl-C stops",
             file=out,
             flush=True,
         )
-    sink = TelemetrySink(config, args.telemetry, datetime.now()) if args.telemetry else None
+    sink = TelemetrySink(su.config, args.telemetry, datetime.now()) if args.telemetry else None
     opts = RealTimeOptions(
         autodrive=autodrive,  # the simulator holds the dead-man (simulation only)
         devices_only=args.devices_only,
         until_done=args.headless or args.laps is not None,
         lidar_port=args.lidar_port,
         status=not args.headless,
-        hud=interactive,
+        hud=su.interactive,
         record=args.record,
         telemetry=sink,
         out=out,
-        driver=driver,
+        driver=su.driver,
     )
     if args.cars > 1:
         if not args.devices_only:
             raise UsageError("--cars", str(args.cars), "only with --devices-only")
-        grid = car_grid(args.cars, args.start_gap, track, config.car.length)
-        served = build_field(track, config, grid, obstacles, mu=mu, seed=args.seed)
-        referee = Referee(served.worlds[0], laps, track_name=track.name, driver_name="outside")
+        grid = car_grid(args.cars, args.start_gap, track, su.config.car.length)
+        served = build_field(track, su.config, grid, su.obstacles, mu=su.mu, seed=args.seed)
+        referee = Referee(served.worlds[0], su.laps, track_name=track.name, driver_name="outside")
         result = asyncio.run(run_field_devices(served, referee, opts))
-        report(result, args.json, out)
-        return 0
-    referee = Referee(world, laps, track_name=track.name, driver_name=driver_name)
-    result = asyncio.run(run_protocol(world, config, store, referee, opts))
+    else:
+        referee = Referee(su.world, su.laps, track_name=track.name, driver_name=driver_name)
+        result = asyncio.run(run_protocol(su.world, su.config, su.store, referee, opts))
     report(result, args.json, out)
     return 0
 
