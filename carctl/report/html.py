@@ -99,19 +99,44 @@ def _run_section(index: int, run: Run, summary: RunSummary) -> str:
 def _run_plots(rid: str, run: Run) -> list[str]:
     """Each quantity over time and, beside it, over distance; the steering; the path."""
     t = run.column("Time")
-    d = run.column("Distance")
+    plots: list[str] = []
+    for key, (t_title, d_title), ylabel, lines in _paired_series(run):
+        d = run.column("Distance")
+        over_d = [Series(s.label, d, s.y, s.color, s.width, s.opacity) for s in lines]
+        plots.append(line_plot(f"{rid}-{key}-t", t_title, "t (s)", ylabel, lines, kind=f"{key}-t"))
+        plots.append(line_plot(f"{rid}-{key}-d", d_title, "d (m)", ylabel, over_d, kind=f"{key}-d"))
+    steering = [Series("steering", t, run.column("Angle"), PALETTE[5])]
+    title = "Steering angle over t"
+    plots.append(
+        line_plot(f"{rid}-steering-t", title, "t (s)", "angle (°)", steering, kind="steering-t")
+    )
+    if run.has("SimX") and run.has("SimY"):
+        path = [Series("path", run.column("SimX"), run.column("SimY"), PALETTE[0])]
+        title = "Trajectory (simulator)"
+        plots.append(
+            line_plot(f"{rid}-path", title, "x (m)", "y (m)", path, kind="path", height=500,
+                      equal_aspect=True)
+        )  # fmt: skip
+    return plots
+
+
+def _paired_series(run: Run) -> list[tuple[str, tuple[str, str], str, list[Series]]]:
+    """(key, (title over t, title over d), y label, series over t) of the paired plots."""
+    t = run.column("Time")
     speed = run.column("Speed")
-    smooth = _smooth_window(run)
     speed_lines = [Series("v commanded", t, speed, PALETTE[0])]
     if run.has("SpeedMeasured"):
         speed_lines.append(Series("v measured", t, run.column("SpeedMeasured"), PALETTE[2]))
     if run.has("SimSpeed"):
         speed_lines.append(Series("v true (sim)", t, run.column("SimSpeed"), PALETTE[4]))
-    pairs = [
-        ("speed", "Speed v over", "v (m/s)", speed_lines),
+    limit = "Speed v and the driver's max speed over"
+    accel = "Acceleration a over"
+    smoothed = f"a smoothed ({_smooth_window(run)})"
+    return [
+        ("speed", ("Speed v over time t", "Speed v over distance d"), "v (m/s)", speed_lines),
         (
             "limit",
-            "Speed v and the driver's max speed over",
+            (f"{limit} t", f"{limit} d"),
             "v (m/s)",
             [
                 Series("v", t, speed, PALETTE[0]),
@@ -120,64 +145,14 @@ def _run_plots(rid: str, run: Run) -> list[str]:
         ),
         (
             "accel",
-            "Acceleration a over",
+            (f"{accel} t, raw and smoothed", f"{accel} d, raw and smoothed"),
             "a (m/s²)",
             [
                 Series("a", t, run.column("Acceleration"), PALETTE[0], 1.0, 0.45),
-                Series(
-                    f"a smoothed ({smooth})", t, run.column("AccelerationSmooth"), PALETTE[3], 1.6
-                ),
+                Series(smoothed, t, run.column("AccelerationSmooth"), PALETTE[3], 1.6),
             ],
         ),
     ]
-    plots: list[str] = []
-    for key, title, ylabel, lines in pairs:
-        over_d = [Series(s.label, d, s.y, s.color, s.width, s.opacity) for s in lines]
-        # The time plot's title says "over time t" for speed, "over t" for the others.
-        when = "time t" if key == "speed" else "t"
-        suffix = ", raw and smoothed" if key == "accel" else ""
-        plots.append(
-            line_plot(
-                f"{rid}-{key}-t", f"{title} {when}{suffix}", "t (s)", ylabel, lines, kind=f"{key}-t"
-            )
-        )
-        where = "distance d" if key == "speed" else "d"
-        plots.append(
-            line_plot(
-                f"{rid}-{key}-d",
-                f"{title} {where}{suffix}",
-                "d (m)",
-                ylabel,
-                over_d,
-                kind=f"{key}-d",
-            )
-        )
-    steering = [Series("steering", t, run.column("Angle"), PALETTE[5])]
-    plots.append(
-        line_plot(
-            f"{rid}-steering-t",
-            "Steering angle over t",
-            "t (s)",
-            "angle (°)",
-            steering,
-            kind="steering-t",
-        )
-    )
-    if run.has("SimX") and run.has("SimY"):
-        path = [Series("path", run.column("SimX"), run.column("SimY"), PALETTE[0])]
-        plots.append(
-            line_plot(
-                f"{rid}-path",
-                "Trajectory (simulator)",
-                "x (m)",
-                "y (m)",
-                path,
-                kind="path",
-                height=500,
-                equal_aspect=True,
-            )
-        )
-    return plots
 
 
 def _comparison(runs: list[Run], summaries: list[RunSummary]) -> str:
