@@ -169,18 +169,26 @@ def trace_centre(
         return CentrePreview(
             np.asarray(xs), np.asarray(ys), np.zeros(1), np.zeros(1), half, one, one.copy()
         )
+    # The loop's passes write into arrays made once, with q held in 0-d arrays: numpy
+    # converts a Python float operand anew on every call, which costs more than a pass
+    # over a few hundred points. Same operations on the same values: the same bits.
+    sub, mul, add = np.subtract, np.multiply, np.add
     d2 = np.empty_like(px)
     tmp = np.empty_like(px)
+    d2_left, d2_right = d2[:n_left], d2[n_left:]
+    q_x, q_y = np.empty(()), np.empty(())
     hx, hy = 1.0, 0.0
     for _ in range(steps):
         qx, qy = xs[-1] + step * hx, ys[-1] + step * hy
-        np.subtract(px, qx, out=d2)
-        np.multiply(d2, d2, out=d2)
-        np.subtract(py, qy, out=tmp)
-        np.multiply(tmp, tmp, out=tmp)
-        np.add(d2, tmp, out=d2)
-        kl = int(d2[:n_left].argmin())
-        kr = n_left + int(d2[n_left:].argmin())
+        q_x[()] = qx
+        q_y[()] = qy
+        sub(px, q_x, d2)
+        mul(d2, d2, d2)
+        sub(py, q_y, tmp)
+        mul(tmp, tmp, tmp)
+        add(d2, tmp, d2)
+        kl = int(d2_left.argmin())
+        kr = n_left + int(d2_right.argmin())
         lx, ly, dl = float(px[kl]), float(py[kl]), float(d2[kl])
         rx, ry, dr = float(px[kr]), float(py[kr]), float(d2[kr])
         # A wall point counts where it lies beside q, not behind it (the apex once passed).
