@@ -67,23 +67,16 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     if n < 2:
         return 0 if n and points.angles[0] > 0.0 else n
     half = math.radians(detection_range_deg) / 2.0
-    gaps = np.hypot(np.diff(points.x), np.diff(points.y))
-    inside = (np.abs(points.angles[:-1]) <= half) & (np.abs(points.angles[1:]) <= half)
+    x, y, angles = points.x, points.y, points.angles
+    gaps = np.hypot(x[1:] - x[:-1], y[1:] - y[:-1])
+    in_window = np.abs(angles) <= half
+    candidate = in_window[:-1] & in_window[1:] & (gaps <= MAX_TRACK_GAP)
     # A gap this wide opens onto another part of the track (the other leg past a divider's
-    # end), not onto a wall just behind a box: only such a gap is judged by the two rules.
-    open_gap = gaps > FAR_SIDE_GAP
-    ahead = (points.x[:-1] > MIN_EDGE_AHEAD) | (points.x[1:] > MIN_EDGE_AHEAD) | ~open_gap
-    # The near end of an edge between the walls is a corner of the wall on its own side:
-    # of the right wall when it comes first in the sweep, of the left one when it comes
-    # last. A near end first in the sweep but well off to the car's left is the left
-    # wall's end hiding what lies beyond it (a divider's end, the other leg behind it),
-    # and mirrored.
-    near_first = points.ranges[:-1] < points.ranges[1:]
-    a_near = np.where(near_first, points.angles[:-1], points.angles[1:])
-    r_near = np.minimum(points.ranges[:-1], points.ranges[1:])
-    wrong = np.where(near_first, a_near > WRONG_SIDE_ANGLE, a_near < -WRONG_SIDE_ANGLE)
-    own_side = ~(wrong & (r_near < WRONG_SIDE_RANGE) & open_gap)
-    candidate = inside & ahead & own_side & (gaps <= MAX_TRACK_GAP)
+    # end), not onto a wall just behind a box: only such a gap is judged by the two rules
+    # of :func:`_far_side_edge`. There are a few per scan, so they are judged one by one.
+    for j in np.flatnonzero(candidate & (gaps > FAR_SIDE_GAP)).tolist():
+        if not _far_side_edge(points, j):
+            candidate[j] = False
     if not candidate.any():
         return _one_side(points)
     neighbour = np.zeros_like(gaps)
@@ -98,6 +91,21 @@ def split_index(points: Points, detection_range_deg: float) -> int:
     window = np.concatenate([idx, idx[-1:] + 1])
     far = int(window[int(np.argmax(points.ranges[window]))])
     return far if points.angles[far] > 0.0 else far + 1
+
+
+def _far_side_edge(points: Points, j: int) -> bool:
+    """Whether the wide gap from point ``j`` to ``j + 1`` may be the edge between the
+    walls: one end ahead of the LiDAR, and its near end, a corner of the wall on its own
+    side, not well off to the other side. The near end comes first in the sweep when it
+    is the right wall's corner and last when it is the left one's; one first in the sweep
+    but well off to the car's left is the left wall's end hiding what lies beyond it (a
+    divider's end, the other leg behind it), and mirrored."""
+    x, a, r = points.x, points.angles, points.ranges
+    if not (x[j] > MIN_EDGE_AHEAD or x[j + 1] > MIN_EDGE_AHEAD):
+        return False
+    near_first = r[j] < r[j + 1]
+    wrong = a[j] > WRONG_SIDE_ANGLE if near_first else a[j + 1] < -WRONG_SIDE_ANGLE
+    return not bool(wrong and min(float(r[j]), float(r[j + 1])) < WRONG_SIDE_RANGE)
 
 
 def _one_side(points: Points) -> int:
