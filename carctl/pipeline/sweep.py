@@ -32,15 +32,19 @@ def supported_returns(
     ranges agree: a surface. A lone return (dust, a cable, a reflection; a LiDAR with 2 %
     spurious beams has one in the corridor in most scans) must not stop the car at speed,
     while anything the car can hit spans several beams (0.25° apart: 1.3 cm at 3 m)."""
-    if min_beams <= 1:
+    if min_beams <= 1 or ranges.shape[0] == 0:
         return valid
     r = np.where(valid, ranges, np.nan)
-    step = np.abs(np.diff(r))
+    step = np.abs(r[1:] - r[:-1])
     tol = AGREE_ABS + AGREE_REL * np.fmin(r[:-1], r[1:])
-    joined = step <= tol  # NaN (a beam without a return) never joins
-    # Runs of joined beams: a run starts where the previous pair is not joined.
-    starts = np.concatenate(([True], ~joined))
-    run = np.cumsum(starts) - 1
+    # Runs of joined beams: a run starts where the previous pair is not joined. NaN (a
+    # beam without a return) never joins.
+    starts = np.empty(r.shape[0], dtype=np.bool_)
+    starts[0] = True
+    breaks = starts[1:]
+    np.less_equal(step, tol, out=breaks)  # the pairs joined ...
+    np.logical_not(breaks, out=breaks)  # ... and where a run starts
+    run = np.cumsum(starts)  # runs numbered from 1: bincount's slot 0 stays empty
     length = np.bincount(run)
     keep: npt.NDArray[np.bool_] = valid & (length[run] >= min_beams)
     return keep
