@@ -453,21 +453,28 @@ class Wf5Driver:
         self.state.reset()
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
-        self.plan(scan, params, state)
+        self._trace(scan, params, state)  # plan() without the line no one asks for here
         return self.drive(FREE)
 
     def plan(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> LineAhead | None:
         """Perceive the scan and trace the centre ahead: the line :meth:`drive` follows,
         for a behaviour layer to place the car beside it (None without walls)."""
+        preview = self._trace(scan, params, state)
+        if preview is None:
+            return None
+        return line_ahead(preview, params.wall_following.max_speed, params.general.dynamic_friction)
+
+    def _trace(
+        self, scan: Scan, params: LiveParams, state: VehicleEstimate
+    ) -> CentrePreview | None:
+        """Perceive the scan and trace the centre ahead, for :meth:`drive`."""
         seen = self._perceive(scan, params)
         preview = None
         if seen.curve.left.valid or seen.curve.right.valid:
             preview = trace_centre(seen.walls)
             self.probe.mark("preview")
         self._planned = _Planned(scan, params, state, seen, preview)
-        if preview is None:
-            return None
-        return line_ahead(preview, params.wall_following.max_speed, params.general.dynamic_friction)
+        return preview
 
     def drive(self, guidance: Guidance) -> DriveRequest:
         """The request for the scan :meth:`plan` perceived, ``guidance.offset`` m left of
