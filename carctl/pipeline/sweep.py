@@ -154,4 +154,12 @@ class Sweep:
         car = self.car
         limit = min(car.max_steering_angle, steering_limit(speed, mu, car.wheelbase))
         tightest = math.copysign(max(limit, abs(steering)), steering)
-        return [steering, *(float(a) for a in np.linspace(0.0, tightest, TIGHTER_ARCS))]
+        return [steering, *spaced_from_zero(tightest, TIGHTER_ARCS)]
+
+
+def spaced_from_zero(stop: float, n: int) -> list[float]:
+    """``np.linspace(0.0, stop, n)`` as floats, the same to the bit (i × (stop / (n - 1))
+    + 0.0, the last one ``stop`` itself) without its per-call cost, for ``n`` >= 2 and a
+    ``stop`` whose step is not zero."""
+    step = stop / (n - 1)
+    return [*(i * step + 0.0 for i in range(n - 1)), stop]
