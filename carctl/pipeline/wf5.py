@@ -302,7 +302,11 @@ def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: flo
 
 def _thin(x: FloatArray, y: FloatArray) -> list[list[float]]:
     step = max(1, x.shape[0] // DEBUG_POINTS)
-    return np.column_stack((x[::step], y[::step])).tolist()  # type: ignore[no-any-return]
+    xs = x[::step]
+    pairs = np.empty((xs.shape[0], 2))  # what np.column_stack builds, without its wrapper
+    pairs[:, 0] = xs
+    pairs[:, 1] = y[::step]
+    return pairs.tolist()
 
 
 def solid_points(rec: Recognition, points: Points) -> Points:
