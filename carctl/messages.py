@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Flag, StrEnum, auto
-from functools import cached_property
+from functools import cache, cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -118,6 +118,7 @@ class DriveRequest:
         return request_label(self.limited_by, self.adjusted)
 
 
+@cache  # a few dozen pairs at most; walking the flags costs µs on every scan
 def request_label(limit: SpeedLimit, adjusted: SpeedAdjust) -> str:
     flags = [f.name.lower() for f in SpeedAdjust if f in adjusted and f.name]
     return "+".join([limit.value, *flags])
