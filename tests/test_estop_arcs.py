@@ -10,6 +10,7 @@ import numpy as np
 
 from carctl.config import Config
 from carctl.messages import Scan
+from carctl.pipeline.sweep import TIGHTER_ARCS, spaced_from_zero
 from carctl.safety.estop import EmergencyStop
 from carctl.sim.obstacles import auto_obstacles
 from carctl.sim.track import load_track
@@ -56,3 +57,13 @@ def test_arcs_at_once_equal_one_arc_at_a_time() -> None:
             assert got == want
             checked += sum(math.isfinite(v) for v in want)
     assert checked > 100  # most corridors had a return in them
+
+
+def test_tighter_arcs_are_linspace_to_the_bit() -> None:
+    """The arcs the stop tries are np.linspace's angles, without its per-call cost."""
+    rng = np.random.default_rng(1)
+    limits = [0.02, -0.02, 0.35, -0.35, 1.0 / 3.0, *rng.uniform(-0.6, 0.6, 2000)]
+    for stop in limits:
+        want = np.linspace(0.0, float(stop), TIGHTER_ARCS)
+        got = np.asarray(spaced_from_zero(float(stop), TIGHTER_ARCS))
+        assert got.tobytes() == want.tobytes()
