@@ -302,7 +302,11 @@ def steering_bound(p: WallFollowingParams, car: CarConfig, speed: float, mu: flo
 
 def _thin(x: FloatArray, y: FloatArray) -> list[list[float]]:
     step = max(1, x.shape[0] // DEBUG_POINTS)
-    return np.column_stack((x[::step], y[::step])).tolist()  # type: ignore[no-any-return]
+    xs = x[::step]
+    pairs = np.empty((xs.shape[0], 2))  # what np.column_stack builds, without its wrapper
+    pairs[:, 0] = xs
+    pairs[:, 1] = y[::step]
+    return pairs.tolist()
 
 
 def solid_points(rec: Recognition, points: Points) -> Points:
@@ -453,21 +457,28 @@ class Wf5Driver:
         self.state.reset()
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
-        self.plan(scan, params, state)
+        self._trace(scan, params, state)  # plan() without the line no one asks for here
         return self.drive(FREE)
 
     def plan(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> LineAhead | None:
         """Perceive the scan and trace the centre ahead: the line :meth:`drive` follows,
         for a behaviour layer to place the car beside it (None without walls)."""
+        preview = self._trace(scan, params, state)
+        if preview is None:
+            return None
+        return line_ahead(preview, params.wall_following.max_speed, params.general.dynamic_friction)
+
+    def _trace(
+        self, scan: Scan, params: LiveParams, state: VehicleEstimate
+    ) -> CentrePreview | None:
+        """Perceive the scan and trace the centre ahead, for :meth:`drive`."""
         seen = self._perceive(scan, params)
         preview = None
         if seen.curve.left.valid or seen.curve.right.valid:
             preview = trace_centre(seen.walls)
             self.probe.mark("preview")
         self._planned = _Planned(scan, params, state, seen, preview)
-        if preview is None:
-            return None
-        return line_ahead(preview, params.wall_following.max_speed, params.general.dynamic_friction)
+        return preview
 
     def drive(self, guidance: Guidance) -> DriveRequest:
         """The request for the scan :meth:`plan` perceived, ``guidance.offset`` m left of
