@@ -229,6 +229,27 @@ def one(
     defaults = fitted_config(base, current_values(base.car, base.sim), args.noise, args.dropout)
     lap_fit = drive_lap(fitted, seed + 1, None)
     lap_def = drive_lap(defaults, seed + 1, None)
+    # The floor of the closed-loop comparison: the true car itself, driven again with
+    # other LiDAR noise (WF5 reacts to it), against its first lap.
+    lap_again = drive_lap(world_cfg, seed + 2, None)
+    res = ident.result
+    sigma = dict(res.sigma)
+    sigma["rear_mu"] = float(
+        np.hypot(
+            res.values["rear_grip"] * sigma.get("mu", 0.0),
+            res.values["mu"] * sigma.get("rear_grip", 0.0),
+        )
+    )
+    identified = dict(res.identified)
+    identified["rear_mu"] = bool(identified.get("mu")) and bool(identified.get("rear_grip"))
+    in_sigma = {}
+    for name, e in err.items():
+        sg = sigma.get(name, float("nan"))
+        if name == "servo_center":
+            sg = sg / base.car.servo_gain
+        elif name not in ("mu", "rear_mu"):
+            sg = sg / truth[name]
+        in_sigma[name] = abs(e) / sg if identified.get(name) and sg > 0 else None
     return {
         "draw": k,
         "drive": {
@@ -241,7 +262,11 @@ def one(
         "truth": truth,
         "fitted": ident.result.values,
         "sigma": ident.result.sigma,
+        "identified": identified,
+        "at_limit_s": list(res.at_limit),
+        "notes": res.notes,
         "error": err,
+        "error_in_sigma": in_sigma,
         "all_within": all(within(n, e, args.scale) for n, e in err.items()),
         "outside": [n for n, e in err.items() if not within(n, e, args.scale)],
         "held_segments": {"n": len(segs), "fitted": seg_fit, "defaults": seg_cfg},
@@ -252,7 +277,9 @@ def one(
             "defaults_lap_s": lap_def.lap,
             "fitted": compare(true_lap, lap_fit),
             "defaults": compare(true_lap, lap_def),
-            "crashed": [true_lap.crashed, lap_fit.crashed, lap_def.crashed],
+            "true_again": compare(true_lap, lap_again),
+            "true_again_lap_s": lap_again.lap,
+            "crashed": [true_lap.crashed, lap_fit.crashed, lap_def.crashed, lap_again.crashed],
         },
         "seconds": {"drive": round(t_drive, 1), "fit": round(t_fit, 1)},
         "nfev": ident.result.nfev,
@@ -270,6 +297,9 @@ def show(r: dict[str, object], scale: float) -> None:
         parts.append(f"{name} {shown}{flag}")
     print(f"draw {r['draw']}: drive {r['drive']}", file=sys.stderr)
     print("  " + ", ".join(parts), file=sys.stderr)
+    print(f"  identified {r['identified']}, at limit {r['at_limit_s']} s", file=sys.stderr)
+    print(f"  |error| / sigma {r['error_in_sigma']}", file=sys.stderr)
+    print(f"  notes {r['notes']}", file=sys.stderr)
     print(f"  held segments {r['held_segments']}", file=sys.stderr)
     print(f"  from the truth {r['held_segments_truth']}", file=sys.stderr)
     print(f"  held lap {r['held_lap']}  ({r['seconds']})", file=sys.stderr)
@@ -298,8 +328,16 @@ def main() -> int:
     }
     held = [r["held_lap"] for r in results]
     segs = [r["held_segments"] for r in results]
+    ratios = [
+        float(v)
+        for r in results
+        for v in r["error_in_sigma"].values()  # type: ignore[attr-defined]
+        if v is not None
+    ]
     out = {
         "draws": len(results),
+        "identified_within_1_sigma": sum(v <= 1.0 for v in ratios) / max(1, len(ratios)),
+        "identified_within_2_sigma": sum(v <= 2.0 for v in ratios) / max(1, len(ratios)),
         "noise": args.noise,
         "dropout": args.dropout,
         "bound_scale": args.scale,
@@ -317,6 +355,10 @@ def main() -> int:
         ),
         "segment_speed_rms_max": max(s["fitted"]["speed_rms"] for s in segs),  # type: ignore[index]
         "segment_path_rms_max": max(s["fitted"]["path_rms"] for s in segs),  # type: ignore[index]
+        "segment_wheel_speed_rms_max": max(
+            s["fitted"]["wheel_speed_rms"]  # type: ignore[index]
+            for s in segs
+        ),
     }
     print(json.dumps(out, indent=1))
     if args.json is not None:

@@ -176,6 +176,14 @@ class MuPatch(_Section):
     y: float = Field(description="m")
     radius: float = Field(gt=0.0, le=1000.0, description="m")
     mu: float = Field(gt=0.0, le=2.0, description="friction coefficient inside")
+    start: float = Field(0.0, ge=0.0, description="s of simulated time the patch appears at")
+    end: float | None = Field(None, gt=0.0, description="s it is gone at (None: never)")
+
+    @model_validator(mode="after")
+    def _ends_after_start(self) -> MuPatch:
+        if self.end is not None and self.end <= self.start:
+            raise ValueError(f"end ({self.end}) must be after start ({self.start})")
+        return self
 
 
 class SimConfig(_Section):

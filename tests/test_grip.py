@@ -65,7 +65,9 @@ def test_the_friction_never_rises_above_the_configured_one_unless_allowed() -> N
     steer = math.atan(lateral_09 / speed**2 * CFG.car.wheelbase)
     for above, cap in ((False, 0.9), (True, 1.2)):
         est = _estimator()
-        p = GripParams(adapt_friction=True, adapt_friction_above=above, grip_max=1.2)
+        p = GripParams(
+            adapt_friction=True, adapt_friction_above=above, grip_max=1.2, grip_rate_up=0.02
+        )
         trace = _drive(est, 60.0, speed=speed, steering=steer, yaw_share=1.0, configured=0.9, p=p)
         assert max(u for _, u in trace) <= cap + 1e-12
         steps = [b[1] - a[1] for a, b in itertools.pairwise(trace)]
@@ -122,3 +124,29 @@ def test_a_yaw_rate_off_the_steering_at_low_lateral_acceleration_is_no_slide() -
     _drive(est, 1.0, speed=speed, steering=steer, yaw_share=0.375, configured=0.9, p=p)
     assert est.used == pytest.approx(0.9)
     assert est.estimate == pytest.approx(0.9)
+
+
+def test_a_short_slide_moves_the_estimate_most_of_the_way() -> None:
+    # A corner's slide lasts a few tenths of a second; on a 0.5 floor a driver told 0.9
+    # must come out of the first one planning near 0.5, not 0.8 (it crashes next corner).
+    est = _estimator()
+    p = GripParams(adapt_friction=True)
+    _drive(est, 0.3, speed=4.0, steering=0.3, yaw_share=0.6, configured=0.9, p=p)
+    reached = 0.6 * 4.0 * est.predicted_yaw_rate(4.0, 0.3) / G
+    assert est.estimate is not None
+    assert est.estimate - reached < 0.15 * (0.9 - reached)
+
+
+def test_after_a_slide_the_friction_creeps_up_by_at_most_the_rate_over_a_lap() -> None:
+    # The default grip_rate_up: a 20 s lap without a slide gives back at most 0.1, so a
+    # driver that slid at 0.5 is not back near 0.9 by the next lap (it crashed at 0.02/s).
+    est = _estimator()
+    p = GripParams(adapt_friction=True)
+    _drive(est, 2.0, speed=3.0, steering=0.3, yaw_share=0.6, configured=0.9, p=p)
+    low = est.used
+    assert low is not None and low < 0.6
+    trace = _drive(est, 20.0, speed=3.0, steering=0.0, yaw_share=1.0, configured=0.9, p=p, t0=2.0)
+    assert trace[-1][1] - low <= p.grip_rate_up * 20.0 + 1e-9
+    assert trace[-1][1] - low <= 0.1
+    steps = [b[1] - a[1] for a, b in itertools.pairwise(trace)]
+    assert max(steps) <= p.grip_rate_up * DT + 1e-12

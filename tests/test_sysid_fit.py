@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from carctl.config import Config
-from carctl.sysid.fit import FitOptions, fit
+from carctl.sysid.fit import MIN_AT_LIMIT, FitOptions, fit
 from carctl.sysid.model import PARAMS, configs, current_values
 from tests.sysid_data import MOUNT_X, constructed
 
@@ -110,3 +110,29 @@ def test_an_unknown_constant_is_refused() -> None:
     segments = constructed(CFG.car, CFG.sim, dict(DEFAULTS))[:1]
     with pytest.raises(ValueError, match="not a fitted constant: grip"):
         fit(segments, CFG.car, CFG.sim, MOUNT_X, FitOptions(free=("grip",)))
+
+
+def _slippery() -> dict[str, float]:
+    return {**DEFAULTS, "mu": 0.75, "rear_grip": 1.2}
+
+
+def test_friction_no_tyre_reached_is_not_identified_and_kept() -> None:
+    """Circles well below the limit: the tyres' friction hardly changes the motion, so
+    neither axle's may be reported as found, whatever σ the fit computes."""
+    segments = constructed(CFG.car, CFG.sim, _slippery())[3:4]  # 2 m/s, 0.4 g
+    r = fit(segments, CFG.car, CFG.sim, MOUNT_X, FitOptions(max_nfev=15, free=("mu", "rear_grip")))
+    assert max(r.at_limit) < MIN_AT_LIMIT
+    assert not r.identified["mu"] and not r.identified["rear_grip"]
+    assert r.values["mu"] == DEFAULTS["mu"] and r.values["rear_grip"] == DEFAULTS["rear_grip"]
+    assert any("front tyres were at their limit" in n for n in r.notes)
+    assert any("rear tyres" in n for n in r.notes)
+
+
+def test_a_front_slide_shows_the_front_friction_but_not_the_rear() -> None:
+    truth = _slippery()
+    every = constructed(CFG.car, CFG.sim, truth)
+    segments = [every[4], every[7]]  # past the front's limit both ways; the rear holds
+    r = fit(segments, CFG.car, CFG.sim, MOUNT_X, FitOptions(max_nfev=25, free=("mu", "rear_grip")))
+    assert r.at_limit[0] > 1.0 and r.at_limit[1] == 0.0
+    assert r.identified["mu"] and abs(r.values["mu"] - truth["mu"]) <= 0.03
+    assert not r.identified["rear_grip"] and r.values["rear_grip"] == DEFAULTS["rear_grip"]

@@ -3,13 +3,16 @@
 A wet patch, a dusty corner, a rubbered-in line: regions of ``[sim] mu_patches`` (or
 ``carctl sim --mu-map FILE``) where the tyres grip differently from the rest of the floor.
 The world asks for the μ under the car's centre before each advance (every 5-15 ms of
-simulated time), so a patch takes effect within a few centimetres of its edge. Without
-patches the world never asks, and a run is the same to the bit as it always was.
+simulated time), so a patch takes effect within a few centimetres of its edge. A patch
+may also hold only from ``start`` to ``end`` seconds of simulated time: one as large as
+the track that starts at 60 s is rain beginning mid-run. Without patches the world never
+asks, and a run is the same to the bit as it always was.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -25,12 +28,16 @@ class MuMap:
     def __init__(self, base: float, patches: Sequence[MuPatch]) -> None:
         self.base = base
         # Checked from the last: a later patch lies over an earlier one.
-        self._patches = [(p.x, p.y, p.radius * p.radius, p.mu) for p in reversed(patches)]
+        self._patches = [
+            (p.x, p.y, p.radius * p.radius, p.mu, p.start, math.inf if p.end is None else p.end)
+            for p in reversed(patches)
+        ]
 
-    def at(self, x: float, y: float) -> float:
-        for px, py, r2, mu in self._patches:
+    def at(self, x: float, y: float, t: float = 0.0) -> float:
+        """μ at (x, y) at simulated time ``t``."""
+        for px, py, r2, mu, start, end in self._patches:
             dx, dy = x - px, y - py
-            if dx * dx + dy * dy <= r2:
+            if dx * dx + dy * dy <= r2 and start <= t < end:
                 return mu
         return self.base
 
@@ -39,7 +46,8 @@ _PATCHES = TypeAdapter(list[MuPatch])
 
 
 def read_mu_map(path: Path) -> list[MuPatch]:
-    """A JSON list of ``{"x", "y", "radius", "mu"}``; a bad file stops with the reason."""
+    """A JSON list of ``{"x", "y", "radius", "mu"}`` (optionally ``"start"``, ``"end"``:
+    seconds of simulated time); a bad file stops with the reason."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:

@@ -111,22 +111,33 @@ class Vehicle:
         t = self.time
         demand = _Demand.of(self._drive, k)
         target_delta = self.car.servo_to_steering(self._servo)
-        max_step = k.servo_rate * dt
+        servo_rate = k.servo_rate
         cap_r_share = mu * k.rear_grip
         kin_delta = math.nan  # the wheel angle the kinematic terms below were computed for
         tan_d = cos_beta = vy_share = cd = sd = 0.0
         wheelbase, lf, lr, m = k.wheelbase, k.lf, k.lr, k.mass
-        for _ in range(n):
-            t += dt
-            if pending and pending[0][0] <= t + 1e-12:
-                while pending and pending[0][0] <= t + 1e-12:
-                    _, drive, servo = pending.popleft()
-                    if drive is not None:
-                        self._drive = drive
-                    if servo is not None:
-                        self._servo = servo
-                demand = _Demand.of(self._drive, k)
-                target_delta = self.car.servo_to_steering(self._servo)
+        sub = 0
+        t_end = t + dt
+        h = dt
+        while sub < n:
+            # A command acts from the moment it falls due: a sub-step it falls due inside
+            # is cut there (so the delay is exact, not rounded to a sub-step).
+            if pending and pending[0][0] < t_end - 1e-12:
+                if pending[0][0] <= t + 1e-12:
+                    while pending and pending[0][0] <= t + 1e-12:
+                        _, drive, servo = pending.popleft()
+                        if drive is not None:
+                            self._drive = drive
+                        if servo is not None:
+                            self._servo = servo
+                    demand = _Demand.of(self._drive, k)
+                    target_delta = self.car.servo_to_steering(self._servo)
+                    continue
+                stop = pending[0][0]
+                h = stop - t
+            else:
+                stop = t_end
+            max_step = servo_rate * h
             # Steering servo: rate-limited toward the commanded angle.
             # The builtins' min/max written out, with their exact semantics (min(a, b) is
             # b if b < a else a): a call each costs more than the arithmetic here.
@@ -189,12 +200,12 @@ class Vehicle:
                 ax = (fx_f * cd - fy_f * sd + fx_r) / m - resist + vy * r
                 ay = (fx_f * sd + fy_f * cd + fy_r) / m - vx * r
                 r_dot = (lf * (fx_f * sd + fy_f * cd) - lr * fy_r) / k.yaw_inertia
-                vy_dyn = vy + ay * dt
-                r_dyn = r + r_dot * dt
+                vy_dyn = vy + ay * h
+                r_dyn = r + r_dot * h
             else:
                 ax = (fx_f + fx_r) / m - resist
                 vy_dyn = r_dyn = 0.0
-            vx_new = vx + ax * dt
+            vx_new = vx + ax * h
             if vx != 0.0 and vx_new * vx < 0.0 and demand.stops:
                 vx_new = 0.0  # brakes stop the car, they do not reverse it
             # Kinematic bicycle: no slip, yaw rate from geometry.
@@ -202,12 +213,20 @@ class Vehicle:
             vy_kin = vx_new * vy_share
             vy = w * vy_dyn + (1.0 - w) * vy_kin
             r = w * r_dyn + (1.0 - w) * r_kin
-            ax_last = (vx_new - vx) / dt
+            ax_last = (vx_new - vx) / h
             vx = vx_new
             c, sn = math.cos(yaw), math.sin(yaw)
-            x += (vx * c - vy * sn) * dt
-            y += (vx * sn + vy * c) * dt
-            yaw = (yaw + r * dt + math.pi) % (2.0 * math.pi) - math.pi
+            x += (vx * c - vy * sn) * h
+            y += (vx * sn + vy * c) * h
+            yaw = (yaw + r * h + math.pi) % (2.0 * math.pi) - math.pi
+            if stop == t_end:
+                t = t_end
+                sub += 1
+                t_end = t + dt
+                h = dt
+            else:
+                t = stop
+                h = t_end - t
         self.time = t
         s.x, s.y, s.yaw, s.vx, s.vy, s.yaw_rate = x, y, yaw, vx, vy, r
         s.steering, s.sliding, s.ax = steering, sliding, ax_last

@@ -153,7 +153,7 @@ class World:
         h = dt / n
         x0, y0 = v.state.x, v.state.y
         if self.mu_map is not None:
-            v.mu = self.mu_map.at(x0, y0)
+            v.mu = self.mu_map.at(x0, y0, self.time)
         v.advance(n, h)
         self.time += dt
         s = v.state

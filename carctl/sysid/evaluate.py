@@ -5,7 +5,11 @@ scans show: the car's speed, sideways speed and yaw rate at its first scan are f
 its first ``START_FIT`` seconds with the constants held (differences of scan-matched poses
 are too noisy a start: 1 cm over 25 ms is 0.4 m/s). The replay after that window is
 compared with what the LiDAR saw: forward speed and yaw rate over ``RATE_SPAN`` scan
-intervals of the scan-matched poses (the model's taken the same way), and the path.
+intervals of the scan-matched poses (the model's taken the same way), and the path; and
+the model's wheel speed with the VESC's (both ERPM over the fitted gain). The wheel speed
+is the better speed trace: differencing scan-matched poses 0.1 s apart has errors of
+0.2-0.3 m/s at lap speeds (8 m/s) even for the true car, while the VESC's ERPM is
+exact as long as the wheels do not spin or lock.
 """
 
 from __future__ import annotations
@@ -40,10 +44,17 @@ class Replay:
     model_yaw_rate: FloatArray
     path: FloatArray  # scan-matched LiDAR positions in the recording's frame (n, 2)
     model_path: FloatArray
+    wheel_t: FloatArray  # VESC state times
+    wheel_speed: FloatArray  # recorded ERPM / the fitted gain
+    model_wheel_speed: FloatArray
 
     @property
     def speed_rms(self) -> float:
         return float(np.sqrt(np.mean((self.model_speed - self.speed) ** 2)))
+
+    @property
+    def wheel_speed_rms(self) -> float:
+        return float(np.sqrt(np.mean((self.model_wheel_speed - self.wheel_speed) ** 2)))
 
     @property
     def yaw_rate_rms(self) -> float:
@@ -107,6 +118,8 @@ def replay(
     keep = t >= seg.t0 + START_FIT
     first = int(np.searchsorted(seg.scan_t[:n], seg.t0 + START_FIT))
     origin = seg.origin
+    wheel = seg.vesc_t >= seg.t0 + START_FIT
+    gain = c.speed_to_erpm_gain
     return Replay(
         segment=seg,
         t=t[keep],
@@ -116,6 +129,9 @@ def replay(
         model_yaw_rate=m_yaw[keep],
         path=_place(origin, seg.lidar[first:n]),
         model_path=_place(origin, r.lidar[first:n]),
+        wheel_t=seg.vesc_t[wheel],
+        wheel_speed=seg.vesc_erpm[wheel] / gain,
+        model_wheel_speed=r.erpm[wheel] / gain,
     )
 
 
@@ -128,14 +144,22 @@ def _place(origin: FloatArray, rel: FloatArray) -> FloatArray:
 
 
 def summary(replays: Sequence[Replay]) -> dict[str, float]:
-    """RMS over all the replays' samples: speed (m/s), yaw rate (rad/s), path (m)."""
+    """RMS over all the replays' samples: scan-matched speed (m/s), wheel speed (m/s),
+    yaw rate (rad/s), path (m)."""
     if not replays:
-        return {"speed_rms": math.nan, "yaw_rate_rms": math.nan, "path_rms": math.nan}
+        return {
+            "speed_rms": math.nan,
+            "wheel_speed_rms": math.nan,
+            "yaw_rate_rms": math.nan,
+            "path_rms": math.nan,
+        }
+    ws = np.concatenate([r.model_wheel_speed - r.wheel_speed for r in replays])
     sp = np.concatenate([r.model_speed - r.speed for r in replays])
     yr = np.concatenate([r.model_yaw_rate - r.yaw_rate for r in replays])
     pa = np.concatenate([np.sum((r.model_path - r.path) ** 2, axis=1) for r in replays])
     return {
         "speed_rms": float(np.sqrt(np.mean(sp**2))),
+        "wheel_speed_rms": float(np.sqrt(np.mean(ws**2))) if len(ws) else math.nan,
         "yaw_rate_rms": float(np.sqrt(np.mean(yr**2))),
         "path_rms": float(np.sqrt(np.mean(pa))),
     }

@@ -29,11 +29,15 @@ from carctl.messages import FloatArray
 from carctl.pipeline.race import se2
 from carctl.sysid.model import PARAMS, Param, configs, current_values, rollout
 from carctl.sysid.motion import Segment
+from carctl.sysid.uncertainty import Correlation, Series, covariance
 
 SIGMA_POS = 0.01  # m
 SIGMA_YAW = 0.004  # rad
 SIGMA_SPEED = 0.03  # m/s
 UNIDENTIFIED = 0.5  # relative uncertainty beyond which a constant is not identified
+AT_LIMIT = 1.0  # a tyre's demand over what it has (model.tyre_use): at or past its limit
+MIN_AT_LIMIT = 0.1  # s an axle must spend at its limit for its friction to be shown
+AXLES = {"mu": 0, "rear_grip": 1}  # which axle's slides show which friction constant
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,8 @@ class FitResult:
     segments: int
     nfev: int
     notes: list[str] = field(default_factory=list)
+    # s the fitted model's front and rear tyres spent at their limit over the segments
+    at_limit: tuple[float, float] = (0.0, 0.0)
 
 
 class Problem:
@@ -261,22 +267,64 @@ def _solve(
     return res.x, float(np.sum(res.fun**2)), np.asarray(res.jac), int(res.nfev)
 
 
-def _sigmas(problem: Problem, z: FloatArray, jac: FloatArray) -> dict[str, float]:
-    """One standard deviation of each free constant from s²(JᵀJ)⁻¹ (the segments' own
-    unknowns included, so their correlation with the constants counts)."""
+KINDS = ("x", "y", "yaw", "wheel speed")
+
+
+def residual_series(problem: Problem) -> list[Series]:
+    """Each segment's residual rows by kind, in time order: x, y, yaw at every scan after
+    the first (interleaved in the vector), then the wheel speeds."""
+    out = []
+    for i, seg in enumerate(problem.segments):
+        a, b = int(problem.rows[i]), int(problem.rows[i + 1])
+        n_pose = 3 * (len(seg.scan_t) - 1)
+        for k in range(3):
+            out.append(Series(k, np.arange(a + k, a + n_pose, 3)))
+        out.append(Series(3, np.arange(a + n_pose, b)))
+    return out
+
+
+def _sigmas(
+    problem: Problem, z: FloatArray, jac: FloatArray
+) -> tuple[dict[str, float], dict[int, Correlation]]:
+    """One standard deviation of each free constant: the sandwich covariance of
+    :mod:`carctl.sysid.uncertainty`, which counts the residuals' correlation in time (the
+    segments' own unknowns included, so their correlation with the constants counts)."""
     r = problem.residuals(z)
-    m, n = jac.shape
-    s2 = float(np.sum(r**2)) / max(1, m - n)
-    jtj = jac.T @ jac
     try:
-        cov = np.linalg.pinv(jtj) * s2
+        cov, found = covariance(jac, r, residual_series(problem))
     except np.linalg.LinAlgError:
-        return {p.name: math.inf for p in problem.free}
+        return {p.name: math.inf for p in problem.free}, {}
     out = {}
     for i, p in enumerate(problem.free):
         var = float(cov[i, i])
         out[p.name] = math.sqrt(var) * p.scale if var > 0 else math.inf
-    return out
+    return out, found
+
+
+def _correlation_note(found: dict[int, Correlation]) -> str:
+    parts = [
+        f"{KINDS[k]} over {c.lags} samples (variance ×{c.inflation:.1f})"
+        for k, c in sorted(found.items())
+        if c.lags > 0
+    ]
+    if not parts:
+        return ""
+    return "± counts correlated errors: " + ", ".join(parts)
+
+
+def time_at_limit(problem: Problem, z: FloatArray) -> tuple[float, float]:
+    """Seconds the model's front and rear tyres spend at their limit over the segments,
+    driven with the solution ``z``: the friction of an axle that never got there is not
+    shown by the data, whatever its σ says (a tyre below its limit hardly depends on it)."""
+    values, states = problem.unpack(z)
+    car, sim = configs(problem.car, problem.sim, values)
+    total = np.zeros(2)
+    for i, seg in enumerate(problem.segments):
+        st = states[i]
+        r = rollout(seg, car, sim, (float(st[0]), float(st[1]), float(st[2])), problem.mount_x)
+        dt = np.diff(r.speed_t, append=r.speed_t[-1])
+        total += ((r.use >= AT_LIMIT) * dt[:, None]).sum(axis=0)
+    return float(total[0]), float(total[1])
 
 
 def fit(
@@ -302,13 +350,22 @@ def fit(
     states = initial_states(segments)
     problem = Problem(segments, car, sim, mount_x, free, held)
     z, _, jac, nfev = _solve(problem, problem.pack(values, states), opts)
-    sigma = _sigmas(problem, z, jac)
+    sigma, found = _sigmas(problem, z, jac)
     fitted, states = problem.unpack(z)
     identified = {
         p.name: math.isfinite(sigma[p.name])
         and sigma[p.name] < UNIDENTIFIED * max(abs(fitted[p.name]), 0.1 * p.scale)
         for p in free
     }
+    at_limit = time_at_limit(problem, z)
+    for name, axle in AXLES.items():
+        if name in identified and at_limit[axle] < MIN_AT_LIMIT and identified[name]:
+            identified[name] = False
+            side = "front" if axle == 0 else "rear"
+            notes.append(
+                f"the {side} tyres were at their limit for {at_limit[axle]:.2f} s "
+                f"(< {MIN_AT_LIMIT} s): their friction is not shown"
+            )
     lost = [p for p in free if not identified[p.name]]
     if lost:
         notes.append(
@@ -319,10 +376,13 @@ def fit(
         problem2 = Problem(segments, car, sim, mount_x, keep, fixed)
         z2, _, jac, n = _solve(problem2, problem2.pack(fitted, states), opts)
         nfev += n
-        sig2 = _sigmas(problem2, z2, jac)
+        sig2, found = _sigmas(problem2, z2, jac)
         sigma.update(sig2)
         fitted, states = problem2.unpack(z2)
         problem, z = problem2, z2
+    note = _correlation_note(found)
+    if note:
+        notes.append(note)
     r = problem.residuals(z)
     return FitResult(
         values=fitted,
@@ -334,6 +394,7 @@ def fit(
         segments=len(segments),
         nfev=nfev,
         notes=notes,
+        at_limit=at_limit,
     )
 
 

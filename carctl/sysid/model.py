@@ -98,6 +98,7 @@ class Rollout:
     speed_t: FloatArray  # event times
     speed: FloatArray  # the model's forward speed at each event
     yaw_rate: FloatArray
+    use: FloatArray  # (events, 2): front and rear tyres' lateral demand over what is left
 
 
 def _command(seg: Segment, k: int) -> MotorCommand:
@@ -118,18 +119,16 @@ def rollout(
     """Drive the model through ``seg`` from ``start`` = (vx, vy, yaw rate) at its first
     scan, with the commands recorded (those issued before it still in flight).
 
-    Each command acts from a fixed time after its tick: the model is advanced to that
-    moment and the command applied there, so the delay is a continuous unknown (a
-    derivative exists). That time is ``actuation_delay`` less one sub-step: the simulator
-    applies a command from the start of the sub-step it falls due in, which is up to one
-    sub-step early; the fitted delay therefore differs from a simulated car's configured
-    one by up to a sub-step (2 ms). (Half a sub-step, tried, fitted worse: the fit fell
-    into other minima, servo rate +30 %, delay +23 %.)"""
-    delay = sim.actuation_delay - sim.physics_dt
-    v = Vehicle(car, sim.model_copy(update={"actuation_delay": 0.0}))
+    It is stepped as the fast simulator steps its world: from each recorded scan or tick
+    to the next in sub-steps of about ``physics_dt``, each command queued at its tick and
+    acting ``actuation_delay`` later. The vehicle cuts a sub-step where a command falls
+    due, so the delay is exact and a continuous unknown (a derivative exists), and on a
+    simulated recording the model does what the simulator did."""
+    delay = sim.actuation_delay
+    v = Vehicle(car, sim)
     t0 = seg.t0
     effect = seg.cmd_t + delay
-    active = int(np.searchsorted(effect, t0 + 1e-7))  # commands acting from the start
+    active = int(np.searchsorted(effect, t0 + 1e-9))  # commands acting from the start
     v.time = t0
     v.state = VehicleState(
         x=-mount_x,
@@ -141,27 +140,28 @@ def rollout(
         steering=wheel_angle(seg, car, sim.servo_rate, effect, active, t0),
     )
     if active > 0:
-        v.command(_command(seg, active - 1))
-    due = effect[active:]
-    due = due[due < seg.t1 - 1e-7]
-    events = _merge(seg.events, due)
+        v.command(_command(seg, active - 1), issued=t0 - delay)  # acting already
+    events = seg.events
     n_ev = len(events)
     speed = np.empty(n_ev)
     yaw_rate = np.empty(n_ev)
+    motion = np.empty((n_ev, 3))  # sideways speed, wheel angle, forward acceleration
     poses = np.empty((len(seg.scan_t), 3))
     scan_i = 0
     k = active
     dt_phys = sim.physics_dt
     n_cmd = len(effect)
+    cmd_t = seg.cmd_t
     scan_t = seg.scan_t
     for e in range(n_ev):
         now = float(events[e])
-        while k < n_cmd and effect[k] <= now + 1e-9:
-            v.command(_command(seg, k))
+        while k < n_cmd and cmd_t[k] <= now + 1e-9:
+            v.command(_command(seg, k), issued=float(cmd_t[k]))
             k += 1
         s = v.state
         speed[e] = s.vx
         yaw_rate[e] = s.yaw_rate
+        motion[e] = (s.vy, s.steering, s.ax)
         if scan_i < len(poses) and abs(scan_t[scan_i] - now) < 1e-6:
             poses[scan_i] = (
                 s.x + mount_x * math.cos(s.yaw),
@@ -175,7 +175,44 @@ def rollout(
             v.advance(n, dt / n)
             v.time = float(events[e + 1])
     erpm = np.interp(seg.vesc_t, events, speed) * car.speed_to_erpm_gain
-    return Rollout(poses[:scan_i], erpm, events, speed, yaw_rate)
+    use = tyre_use(car, sim, speed, yaw_rate, motion)
+    return Rollout(poses[:scan_i], erpm, events, speed, yaw_rate, use)
+
+
+def tyre_use(
+    car: CarConfig, sim: SimConfig, vx: FloatArray, r: FloatArray, motion: FloatArray
+) -> FloatArray:
+    """How near each axle's tyres were to sliding: the lateral force their slip asks
+    (linear in the slip angle) over what the friction circle leaves after the
+    longitudinal force, as the vehicle computes it (1 is the limit; the force is flat
+    beyond). Zero below the speed where the model is kinematic. The longitudinal force
+    is taken from the car's acceleration (the drive's demand is not kept): near enough to
+    tell a tyre at its limit from one far below it."""
+    vy, delta, ax = motion[:, 0], motion[:, 1], motion[:, 2]
+    t = sim.tyres
+    lf = car.cg_to_front_axle
+    lr = car.wheelbase - lf
+    fz_f0 = car.mass * 9.81 * lr / car.wheelbase
+    fz_r0 = car.mass * 9.81 * lf / car.wheelbase
+    shift = car.mass * ax * t.cg_height / car.wheelbase
+    fz_f = np.maximum(fz_f0 - shift, 0.05 * fz_f0)
+    fz_r = np.maximum(fz_r0 + shift, 0.05 * fz_r0)
+    fx = car.mass * ax
+    vxs = np.maximum(np.abs(vx), 0.1)
+    alpha_f = delta - np.arctan2(vy + lf * r, vxs)
+    alpha_r = -np.arctan2(vy - lr * r, vxs)
+    out = np.zeros((len(vx), 2))
+    for col, (fz, alpha, cap, c) in enumerate(
+        (
+            (fz_f, alpha_f, sim.mu * fz_f, t.cornering_stiffness_front),
+            (fz_r, alpha_r, sim.mu * t.rear_grip * fz_r, t.cornering_stiffness_rear),
+        )
+    ):
+        share = fz / (fz_f + fz_r)
+        avail = np.sqrt(np.maximum(cap * cap - (fx * share) ** 2, (0.05 * cap) ** 2))
+        out[:, col] = np.abs(c * fz * alpha / avail)
+    out[np.hypot(vx, vy) <= t.kinematic_below] = 0.0
+    return out
 
 
 def wheel_angle(
@@ -193,11 +230,3 @@ def wheel_angle(
         gap = target - angle
         angle = target if abs(gap) <= reach else angle + math.copysign(reach, gap)
     return angle
-
-
-def _merge(events: FloatArray, due: FloatArray) -> FloatArray:
-    """The segment's scan and tick times with the moments commands become due."""
-    if len(due) == 0:
-        return events
-    out: FloatArray = np.unique(np.round(np.concatenate((events, due)), 9))
-    return out

@@ -145,6 +145,7 @@ def _plots(replays: Sequence[Replay], configured: Sequence[Replay] | None, prefi
 def _metrics(title: str, figures: dict[str, float], count: int) -> str:
     return (
         f"<tr><td class=name>{escape(title)}</td><td>{count}</td>"
+        f"<td>{figures['wheel_speed_rms']:.3f}</td>"
         f"<td>{figures['speed_rms']:.3f}</td><td>{figures['yaw_rate_rms']:.3f}</td>"
         f"<td>{figures['path_rms'] * 100:.1f}</td></tr>"
     )
@@ -163,7 +164,8 @@ def render_report(
     title = "carctl sysid: " + ", ".join(p.name for p in sources)
     notes = "".join(f"<li>{escape(n)}</li>" for n in result.notes)
     table = (
-        '<table><tr><th class="name">segments</th><th>count</th><th>speed RMS (m/s)</th>'
+        '<table><tr><th class="name">segments</th><th>count</th>'
+        "<th>wheel speed RMS (m/s)</th><th>scan-matched speed RMS (m/s)</th>"
         "<th>yaw rate RMS (rad/s)</th><th>path RMS (cm)</th></tr>"
         + _metrics("fitted to", fitted_figures, result.segments)
         + _metrics("held out", held_figures, len(held))

@@ -145,7 +145,8 @@ def summary_lines(ident: Identification) -> list[str]:
     ):
         if n:
             lines.append(
-                f"{name}: {n} segments, speed RMS {fig['speed_rms']:.3f} m/s, yaw rate RMS "
+                f"{name}: {n} segments, wheel speed RMS {fig['wheel_speed_rms']:.3f} m/s, "
+                f"scan-matched speed RMS {fig['speed_rms']:.3f} m/s, yaw rate RMS "
                 f"{fig['yaw_rate_rms']:.3f} rad/s, path RMS {fig['path_rms'] * 100:.1f} cm"
             )
     lines += [f"note: {n}" for n in r.notes]
