@@ -541,7 +541,7 @@ class GripParams(ParamGroup):
         0.5, "Fastest fall of the adapted friction", ge=0.01, le=5.0, step=0.01, unit="1/s"
     )
     grip_rate_up: float = param(
-        0.005,
+        0.015,
         "Fastest rise of the adapted friction, and how fast it creeps back up after 3 s "
         "without a slide",
         ge=0.001,

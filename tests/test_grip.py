@@ -138,7 +138,7 @@ def test_a_short_slide_moves_the_estimate_most_of_the_way() -> None:
 
 
 def test_after_a_slide_the_friction_creeps_up_by_at_most_the_rate_over_a_lap() -> None:
-    # The default grip_rate_up: a 20 s lap without a slide gives back at most 0.1, so a
+    # The default grip_rate_up: a 20 s lap without a slide gives back at most 0.3, so a
     # driver that slid at 0.5 is not back near 0.9 by the next lap (it crashed at 0.02/s).
     est = _estimator()
     p = GripParams(adapt_friction=True)
@@ -147,6 +147,6 @@ def test_after_a_slide_the_friction_creeps_up_by_at_most_the_rate_over_a_lap() -
     assert low is not None and low < 0.6
     trace = _drive(est, 20.0, speed=3.0, steering=0.0, yaw_share=1.0, configured=0.9, p=p, t0=2.0)
     assert trace[-1][1] - low <= p.grip_rate_up * 20.0 + 1e-9
-    assert trace[-1][1] - low <= 0.1
+    assert trace[-1][1] - low <= 0.3
     steps = [b[1] - a[1] for a, b in itertools.pairwise(trace)]
     assert max(steps) <= p.grip_rate_up * DT + 1e-12

@@ -86,3 +86,20 @@ def test_lateral_demand_beyond_friction_slides() -> None:
     window = 25
     averaged = [abs(sum(lateral[i : i + window]) / window) for i in range(len(lateral) - window)]
     assert max(averaged) <= mu * G * CFG.sim.tyres.rear_grip * 1.05
+
+
+def test_a_command_acts_exactly_its_delay_after_it_was_sent() -> None:
+    # A delay that is no multiple of the 2 ms sub-step: the sub-step it falls due in is
+    # cut there, so 2 ms steps give the speed a near-continuous run gives (rounding to
+    # the sub-step's start, as the simulator once did, was 7.6 mm/s off here).
+    sim = CFG.sim.model_copy(update={"actuation_delay": 0.0171})
+    car = CFG.car
+    cmd = MotorCommand(servo=car.servo_center, erpm=car.speed_to_erpm(8.0))
+    speeds = []
+    for dt in (0.002, 1e-5):
+        v = Vehicle(car, sim)
+        v.command(cmd)
+        v.advance(round(0.03 / dt), dt)
+        speeds.append(v.state.vx)
+    assert speeds[1] == pytest.approx(sim.motor_accel_max * (0.03 - 0.0171), rel=0.05)
+    assert abs(speeds[0] - speeds[1]) < 2e-4
