@@ -8,9 +8,12 @@ its wheel speed against the VESC's (0.03 m/s). ``scipy.optimize.least_squares`` 
 region, a soft-L1 loss against the odd bad match, finite differences with the Jacobian's
 sparsity: a segment's own unknowns touch only its rows).
 
-The uncertainty of each constant is from the Jacobian at the solution: the covariance
-s²(JᵀJ)⁻¹ with s² the residuals' variance; a constant the drive does not show (its
-uncertainty as large as itself) keeps its configured value and is reported as such.
+The uncertainty of each constant is from the Jacobian at the solution: a sandwich
+covariance that counts the residuals' correlation in time (:mod:`carctl.sysid.uncertainty`;
+scan matching's errors are correlated, and s²(JᵀJ)⁻¹ was 3-20 times too small). A constant
+the drive does not show keeps its configured value and is reported as such: one whose
+uncertainty is as large as itself, and a tyre friction whose axle the fitted model never
+drove at its limit (below it the motion hardly depends on the friction, whatever σ says).
 """
 
 from __future__ import annotations
