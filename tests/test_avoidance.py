@@ -182,7 +182,8 @@ def test_closed_loop_passes_boxes_on_the_seed_track(seed: int) -> None:
 
 def test_boxes_in_a_row_on_both_sides_and_past_a_curve_entry() -> None:
     """Four boxes 2.5 m apart, alternating sides, the last two past the first curve's
-    entry (8 m from the start): plain WF5 hits the first, avoidance passes them all."""
+    entry (8 m from the start): plain WF5 does not get through (it hits a box, or the
+    emergency stop halts it at one), avoidance passes them all."""
     track = load_track("seed")
     start = World(track, CFG, seed=0).state
     s0, _ = track.progress(start.x, start.y)
@@ -200,7 +201,8 @@ def test_boxes_in_a_row_on_both_sides_and_past_a_curve_entry() -> None:
         world = World(track, CFG, obstacles=boxes, seed=0)
         results.append(FastStack(world, CFG, store).run(1, track_name="seed"))
     plain, avoiding = results
-    assert plain.crashes == 1 and plain.crash is not None and plain.crash["time"] < 5.0
+    assert plain.completed == 0 and plain.distance_m < 10.0
+    assert plain.crashes == 1 or plain.safety_trips["count"] >= 1
     assert avoiding.completed == 1 and avoiding.crashes == 0
 
 

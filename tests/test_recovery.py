@@ -316,11 +316,13 @@ def _drive(
 
 
 def _hairpin_exit(
-    recovery: bool, run_up: float = 0.6
+    recovery: bool, run_up: float = 0.4
 ) -> tuple[World, list[DriveRequest], RunResult]:
     """The seed track's second hairpin with placement 8's box at its exit, the car rolling
     at 1 m/s toward the box with its nose to the outer wall, ``run_up`` m behind the spot
-    0.4 m behind the box where closed-loop laps stopped for good."""
+    0.4 m behind the box where closed-loop laps stopped for good. (0.6 m until the
+    simulator's actuation delay became exact, 2 ms longer: from 0.6 m the car now gets
+    round the box without stopping, recovery or not.)"""
     track = load_track("seed")
     world = World(track, CFG, obstacles=parse_obstacles("auto:4:8", track), seed=0)
     yaw = -1.12

@@ -42,7 +42,8 @@ def test_batch_runs_give_the_laps_of_runs_built_from_scratch() -> None:
     results = run_many(SPECS, on_result=lambda spec, _: heard.append(spec))
     assert heard == SPECS
     assert [_contract(r) for r in results] == [_contract(_from_scratch(s)) for s in SPECS]
-    assert {r.ended for r in results} == {"laps", "crash"}  # both kinds of end were tried
+    # Both kinds of end were tried (the disparity run among obstacles may also get stuck).
+    assert {"laps", "crash"} <= {r.ended for r in results}
 
 
 def test_a_factory_shares_tracks_and_casters_and_no_state_between_trials() -> None:
