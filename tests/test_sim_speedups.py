@@ -105,36 +105,37 @@ def test_lap_timer_skipping_gates_counts_the_same_laps(seed_track: Track) -> Non
     assert fast.laps == every.laps
 
 
-# The vehicle model's states under a scripted sequence of commands, as the model computed
-# them before its sub-steps were rewritten as one loop (sha256 of the repr of the states,
-# and the last state in full).
+# The vehicle model's states under a scripted sequence of commands (sha256 of the repr of
+# the states, and the last state in full): first recorded as the model computed them before
+# its sub-steps were rewritten as one loop; recorded again when the actuation delay became
+# exact (a sub-step cut where a command falls due; issue 26), which changed them.
 VEHICLE_GOLDEN = {
     0.9: (
-        "a9b3947ddaaf4d0fef178f0360f137daa5344327b8de2d7a78dcd8cc54e5ad4b",
+        "aa6dd04eacc8ae03f24404ff71f9ce274a9a2542051369b4229496ee373f7628",
         (
-            9.361347835391408,
-            3.2903228938792712,
-            0.02827105019753695,
-            0.5726647899855511,
-            -0.06554560507042588,
-            -0.3721167971231643,
+            9.360770033430567,
+            3.2903728666324925,
+            0.02864373325449021,
+            0.573974417328337,
+            -0.06569550134150942,
+            -0.3729677911789272,
             -0.20944601528955908,
             False,
-            -0.20657073410217386,
+            -0.20660079628571637,
         ),
     ),
     0.4: (
-        "05fd476565ba8990513d2b901db5f10d379fd9a64ca649fe0deaacf750d1b6e4",
+        "16e273096c4db1c0e41f082d2f324aef7d83091fc8457db74e73f3a260b522e4",
         (
-            9.377258747053762,
-            3.0115094949007317,
-            2.4554341724797872,
-            -1.0487705471711317,
-            0.10597661082688833,
-            0.5325136713165979,
+            9.374242449654076,
+            3.0123274350146922,
+            2.455157401470334,
+            -1.0470644277686745,
+            0.10600835788798282,
+            0.5333949428801928,
             -0.20944601528955908,
             True,
-            -0.16295715682348444,
+            -0.16291956844431965,
         ),
     ),
 }
@@ -189,23 +190,25 @@ def test_vehicle_states_are_those_of_the_model_before_the_rewrite(mu: float) -> 
 
 
 # Crashes recorded with the checker that tested every footprint exactly, before the
-# clearance field: (driver, sets, obstacles, sim μ, seed) → (time, x, y, speed).
+# clearance field: (driver, sets, obstacles, sim μ, seed) → (time, x, y, speed). Recorded
+# again (with the clearance field, which had matched the exact checker to the bit) when
+# the actuation delay became exact and moved them.
 CRASHES = [
     (
         ("wf2", {"wf2_max_speed": 15.0, "wf2_min_speed": 5.0}, None, None, 0),
-        (4.759999999999943, 8.612980420183076, 16.063682659127956, -4.406483784290409),
+        (3.649999999999966, 12.093172168439606, 11.881275514314718, -5.479220799547634),
     ),
     (
         ("wf5", {}, "auto:6:1", None, 0),
-        (2.774999999999994, 11.719376653962618, 4.118617603082999, 3.14296110751439),
+        (2.7999999999999843, 11.716881391309686, 4.11055250250829, 3.2307087553132954),
     ),
     (
         ("wf5", {"general.dynamic_friction": 1.4}, None, 0.5, 2),
-        (1.8800000000000014, 9.509224995708578, -0.022213230259924496, 5.551580339243453),
+        (1.8800000000000014, 9.502824339278504, -0.02317174208559005, 5.577184273344785),
     ),
     (
         ("wf5", {"general.dynamic_friction": 1.5}, None, 0.8, 4),
-        (1.999999999999997, 11.055404443630588, 1.4293586938111642, 6.405864684432692),
+        (1.9900000000000015, 11.004561434979204, 1.3742392096259346, 6.47127785462025),
     ),
 ]
 

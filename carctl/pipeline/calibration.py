@@ -7,8 +7,9 @@ the straight's speed; a light, then a firmer brake current (two currents tell th
 from rolling resistance and drag; a current below the tyres' limit shows the brakes);
 steady circles to the left at rising speed, with a steering step on every other circle,
 until the front or the rear slides (the yaw rate falls short of what the steering asks,
-or exceeds it, or the lateral acceleration stops growing); braking in that turn (load
-moves to the front: the rear's grip shows); the same to the right.
+or exceeds it, or the lateral acceleration stops growing); braking in that turn harder
+than the tyres can (load moves to the front: the rear reaches its limit and its grip
+shows); the same to the right.
 
 It is a driver like any other, so the supervisor stays in charge: the dead-man, the
 emergency stop and every fault brake the car, and the command that runs it
@@ -54,11 +55,11 @@ UNDERSTEER_SLIDE = 0.75  # measured / kinematic yaw rate below this: the front s
 OVERSTEER_SLIDE = 1.25  # above this: the rear slides
 RATIO_DROP = 0.1  # … or that ratio this far from the first circle's
 PLATEAU = 0.4  # share of the expected rise of lateral acceleration below which it stalls
-# Brake current in the turn, in calib_brake_currents: the load moved to the front makes
-# the rear reach its limit (not on every car: one whose rear grips 1.55 times the front
-# did not; carctl sysid then says so). 2.5, tried for that car, sent the fit of another
-# drawn car into a wrong minimum (delay +41 %, servo rate +29 %): see the git log.
-TURN_BRAKE = 1.5
+# Brake current in the turn, in calib_brake_currents: more than the tyres give, so the
+# load moved to the front brings the rear to its limit too. At 1.5 a drawn car of the
+# sysid benchmark (seed 7) had its rear there for 0.05 s, at 2.5 for 0.63 s; another
+# (seed 8, rear grip 1.55 times the front) never got there at 1.5.
+TURN_BRAKE = 2.5
 
 
 class Phase(StrEnum):
