@@ -236,6 +236,7 @@ class RaceDriver:
         self._since_watch = se2.pose(0.0, 0.0, 0.0)
         self._watch_scans = 0
         self.corrections = 0  # poses the watch corrected in place while racing
+        self.odometry_scale = 1.0  # the mapping lap's estimate, carried into the race
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -274,6 +275,8 @@ class RaceDriver:
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         motion = self._motion(scan.stamp, state)
+        if self._mapper is None:
+            motion = motion * self.odometry_scale  # the mapper scales its own
         points = scan_points(scan, SCAN_STRIDE, SCAN_RANGE)
         if self._preloaded is not None:
             self._start_from_map(self._preloaded, scan.stamp, params)
@@ -341,6 +344,7 @@ class RaceDriver:
                 assert plan.correction is not None
                 self._adopt(plan)
                 self._pose = se2.compose(plan.correction, mapper.pose)
+                self.odometry_scale = mapper.scale
                 self._mapper = None
                 self.phase = Phase.LOST
         request = self._fallback(scan, params, state, rp.mapping_speed)

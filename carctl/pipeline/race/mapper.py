@@ -19,11 +19,63 @@ import numpy as np
 
 from carctl.messages import FloatArray
 from carctl.pipeline.race import se2
-from carctl.pipeline.race.posegraph import Edge
+from carctl.pipeline.race.posegraph import Edge, corridor_info
 from carctl.pipeline.race.scanmatch import CloudReference, Match, align, scan_normals
 
 LOOP_GATES = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1, 0.1, 0.1)
 """m: pairing gates of the loop-closing match, whose prior has a lap's drift."""
+
+
+CLOSURE_SIGMA = (0.02, 0.005)
+"""m and rad: how well a loop-closing match pins the directions its scan constrains."""
+
+CLOSURE_LOOSE = 2.0
+"""m: the loop closure's sigma along a direction its scan leaves free (a straight)."""
+
+DEGENERATE = 0.2
+"""A match whose weakest position direction has less than this share of the strongest's
+information (per point) does not pin that direction: the way along a corridor, where the
+match only finds its prior again (0.27 m off on Spielberg, 0.58 m on Budapest)."""
+
+SPAN_EDGES = (5, 15)
+SPAN_SIGMA = 0.1
+"""Nodes this many apart are matched scan to scan when the map is built (the node edges
+only join neighbours, whose small heading errors add up over a lap); each such edge
+weighs what its match pins (its information over ``SPAN_SIGMA``², in m)."""
+
+
+def closure_info(m: Match, frame: FloatArray) -> FloatArray:
+    """Information of the loop-closing edge in the first node's frame: firm across and in
+    heading, loose along the direction the scan does not pin."""
+    pos = m.info[:2, :2]
+    vals, vecs = np.linalg.eigh(pos)
+    sxy, sth = CLOSURE_SIGMA
+    if vals[1] <= 0.0 or vals[0] >= DEGENERATE * vals[1]:
+        return np.diag([1 / sxy**2, 1 / sxy**2, 1 / sth**2])
+    c, s = math.cos(frame[2]), math.sin(frame[2])
+    weak = vecs[:, 0]
+    along = np.array([c * weak[0] + s * weak[1], -s * weak[0] + c * weak[1]])
+    return corridor_info(along, CLOSURE_LOOSE, sxy, sth)
+
+
+def span_edges(poses: FloatArray, points: list[FloatArray]) -> list[Edge]:
+    """Edges between nodes ``SPAN_EDGES`` apart, each the match of one node's scan on the
+    other's from their tracked relative pose; a doubtful match adds none."""
+    refs = []
+    for pts in points:
+        nrm, ok = scan_normals(pts)
+        refs.append(CloudReference(pts[ok], nrm[ok]))
+    out: list[Edge] = []
+    floor = np.diag([1e-2, 1e-2, 1e-1])  # keeps a match that pins nothing invertible
+    for span in SPAN_EDGES:
+        for i in range(len(poses) - span):
+            j = i + span
+            prior = se2.between(poses[i], poses[j])
+            m = align(points[j], refs[i], prior, prior_weight=0.01)
+            if m.inliers < 0.5 or m.rms > 0.03 or math.hypot(*(m.pose[:2] - prior[:2])) > 0.3:
+                continue
+            out.append(Edge(i, j, m.pose, info=m.info / SPAN_SIGMA**2 + floor))
+    return out
 
 
 @dataclass(frozen=True)
@@ -39,6 +91,9 @@ class MapperConfig:
     loop_inliers: float = 0.8  # of the loop-closing match
     loop_rms: float = 0.04  # m
     max_drift_share: float = 0.03  # of the distance travelled: a larger loop error is a mismatch
+    scale_eigen: float = 0.15  # 1/m²: a node match this well pinned measures the odometry scale
+    scale_prior: float = 5.0  # m of odometry the scale estimate starts with at 1
+    scale_bounds: tuple[float, float] = (0.8, 1.25)  # of the odometry's scale estimate
 
 
 @dataclass
@@ -67,6 +122,17 @@ class Mapper:
     _turn_since_node: float = 0.0
     _scans: int = 0
     _cooldown: int = 0
+    _matched: float = 0.0  # m between well-pinned node matches, by the matches
+    _odometry: float = 0.0  # m between the same nodes, by the raw odometry
+
+    @property
+    def scale(self) -> float:
+        """Wheel odometry's distance → the scan matches' distance, estimated where the
+        scans pin the pose in every direction (bends): a tyre worn smaller or a wrong ERPM
+        gain reads long or short on every straight, where the scans cannot tell."""
+        cfg = self.config
+        est = (self._matched + cfg.scale_prior) / (self._odometry + cfg.scale_prior)
+        return min(max(est, cfg.scale_bounds[0]), cfg.scale_bounds[1])
 
     @property
     def closed(self) -> bool:
@@ -75,6 +141,7 @@ class Mapper:
     def step(self, points: FloatArray, motion: FloatArray, stamp: float) -> None:
         """One scan (sensor-frame points) after the LiDAR moved by ``motion`` (odometry)."""
         self._scans += 1
+        motion = motion * self.scale  # on the bicycle, distance and turn both go with speed
         self.pose = se2.compose(self.pose, motion)
         self.travelled += float(math.hypot(motion[0], motion[1]))
         self._since_node += float(math.hypot(motion[0], motion[1]))
@@ -97,6 +164,7 @@ class Mapper:
             m = align(points, self._local, self.pose, prior_weight=0.1, heading_weight=0.01)
             self.last_match = m
             if m.inliers >= cfg.min_inliers and math.hypot(*(m.pose[:2] - self.pose[:2])) < 0.5:
+                self._measure_scale(m)
                 self.pose = m.pose
         self._add_node(points, stamp, len(self.nodes) - 1)
         if self._start is None and len(self.nodes) == cfg.start_nodes:
@@ -104,6 +172,17 @@ class Mapper:
         if near and self._cooldown <= 0:
             self._try_loop(points)
         self._cooldown -= 1
+
+    def _measure_scale(self, m: Match) -> None:
+        """Compare the distance from the last node by this match with the odometry's."""
+        if m.min_eigen < self.config.scale_eigen or not self.nodes:
+            return
+        last = self.nodes[-1].pose
+        by_odometry = float(math.hypot(*se2.between(last, self.pose)[:2])) / self.scale
+        by_match = float(math.hypot(*se2.between(last, m.pose)[:2]))
+        if by_odometry > 0.05:
+            self._odometry += by_odometry
+            self._matched += by_match
 
     def _add_node(self, points: FloatArray, stamp: float, prev: int | None) -> None:
         normals, ok = scan_normals(points)
@@ -148,7 +227,7 @@ class Mapper:
             return
         last = len(self.nodes) - 1
         z = se2.between(self.nodes[0].pose, m.pose)
-        self.edges.append(Edge(0, last, z, 0.02, 0.005))
+        self.edges.append(Edge(0, last, z, info=closure_info(m, self.nodes[0].pose)))
         self.closed_at = last
 
     def snapshot(self) -> MapSnapshot:

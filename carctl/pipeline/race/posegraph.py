@@ -29,13 +29,40 @@ STEP_TOL = 1e-9
 
 @dataclass(frozen=True)
 class Edge:
-    """Node ``j`` measured from node ``i``: ``z`` = (dx, dy, dθ) in i's frame."""
+    """Node ``j`` measured from node ``i``: ``z`` = (dx, dy, dθ) in i's frame.
+
+    Its weight is ``sigma_xy`` / ``sigma_theta``, or, when given, ``info``: the 3 × 3
+    information matrix of (dx, dy, dθ) in i's frame, for a match that pins some directions
+    and not others (along a corridor it knows the lateral offset and the heading, not how
+    far along the car is).
+    """
 
     i: int
     j: int
     z: FloatArray
     sigma_xy: float = 0.02
     sigma_theta: float = 0.005
+    info: FloatArray | None = None
+
+    def sqrt_info(self) -> FloatArray:
+        """L with Lᵀ L the information: L r is the residual whose squares are summed."""
+        if self.info is None:
+            return np.diag([1 / self.sigma_xy, 1 / self.sigma_xy, 1 / self.sigma_theta])
+        out: FloatArray = np.asarray(np.linalg.cholesky(self.info).T, dtype=np.float64)
+        return out
+
+
+def corridor_info(
+    along: FloatArray, sigma_along: float, sigma_across: float, sigma_theta: float
+) -> FloatArray:
+    """Information of a relative pose known to ``sigma_across`` across the unit direction
+    ``along`` (in the edge's frame), only to ``sigma_along`` along it."""
+    u = np.asarray(along, dtype=np.float64) / float(np.hypot(*along))
+    n = np.array([-u[1], u[0]])
+    info = np.zeros((3, 3))
+    info[:2, :2] = np.outer(u, u) / sigma_along**2 + np.outer(n, n) / sigma_across**2
+    info[2, 2] = 1.0 / sigma_theta**2
+    return info
 
 
 def _wrap(a: FloatArray) -> FloatArray:
@@ -48,7 +75,7 @@ class _Graph:
     ii: npt.NDArray[np.int64]
     jj: npt.NDArray[np.int64]
     z: FloatArray  # (m, 3)
-    w: FloatArray  # (m, 3): 1 / sigma per residual component
+    w: FloatArray  # (m, 3, 3): each edge's square root of its information
 
     @classmethod
     def of(cls, edges: list[Edge]) -> _Graph:
@@ -56,7 +83,7 @@ class _Graph:
             np.array([e.i for e in edges], dtype=np.int64),
             np.array([e.j for e in edges], dtype=np.int64),
             np.array([e.z for e in edges], dtype=np.float64),
-            np.array([[1 / e.sigma_xy, 1 / e.sigma_xy, 1 / e.sigma_theta] for e in edges]),
+            np.array([e.sqrt_info() for e in edges], dtype=np.float64),
         )
 
     def residuals(self, poses: FloatArray) -> FloatArray:
@@ -67,7 +94,7 @@ class _Graph:
         ex = c * dx + s * dy - self.z[:, 0]
         ey = -s * dx + c * dy - self.z[:, 1]
         et = _wrap(pj[:, 2] - pi[:, 2] - self.z[:, 2])
-        out: FloatArray = np.column_stack((ex, ey, et)) * self.w
+        out: FloatArray = np.einsum("mab,mb->ma", self.w, np.column_stack((ex, ey, et)))
         return out
 
     def jacobian(self, poses: FloatArray) -> sparse.csr_matrix:
@@ -82,10 +109,12 @@ class _Graph:
             (-c, -s, -s * dx + c * dy, s, -c, -c * dx - s * dy, zero, zero, -one), axis=1
         )
         block_j = np.stack((c, s, zero, -s, c, zero, zero, zero, one), axis=1)
-        weight = np.repeat(self.w, 3, axis=1)  # each row's weight, per entry of the block
+        # Each block weighted by the edge's square-root information (a 3 × 3 product).
+        wi = np.einsum("mab,mbc->mac", self.w, block_i.reshape(m, 3, 3)).reshape(m, 9)
+        wj = np.einsum("mab,mbc->mac", self.w, block_j.reshape(m, 3, 3)).reshape(m, 9)
         rows = np.repeat(3 * np.arange(m)[:, None] + np.arange(3)[None, :], 3, axis=1)
         cols = np.arange(3)[None, :].repeat(3, axis=0).ravel()[None, :]
-        data = np.concatenate((block_i * weight, block_j * weight), axis=1).ravel()
+        data = np.concatenate((wi, wj), axis=1).ravel()
         r = np.concatenate((rows, rows), axis=1).ravel()
         col = np.concatenate((3 * self.ii[:, None] + cols, 3 * self.jj[:, None] + cols), axis=1)
         full = sparse.csr_matrix((data, (r, col.ravel())), shape=(3 * m, 3 * n))

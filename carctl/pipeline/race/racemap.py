@@ -15,7 +15,7 @@ from carctl.messages import FloatArray
 from carctl.pipeline.race import se2
 from carctl.pipeline.race.centerline import corridor_from_loop
 from carctl.pipeline.race.gridmap import Occupancy, WallField, wall_normals
-from carctl.pipeline.race.mapper import MapSnapshot
+from carctl.pipeline.race.mapper import MapSnapshot, span_edges
 from carctl.pipeline.race.posegraph import optimise
 from carctl.pipeline.race.raceline import Corridor
 
@@ -49,7 +49,7 @@ class Built:
 
 def build_map(snap: MapSnapshot) -> Built:
     """Correct the pose graph and turn the lap's scans into a race map."""
-    poses = optimise(snap.poses, snap.edges)
+    poses = optimise(snap.poses, snap.edges + span_edges(snap.poses, snap.points))
     world = np.vstack([se2.transform(p, pts) for p, pts in zip(poses, snap.points, strict=True)])
     occ = Occupancy.from_points(world)
     loop = poses[:, :2]

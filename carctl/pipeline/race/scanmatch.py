@@ -12,7 +12,7 @@ a lookup in a precomputed nearest-wall field when localising in the map
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -59,6 +59,9 @@ class Match:
     rms: float  # m, over the inliers
     min_eigen: float  # smallest eigenvalue of the normalised information (1/m²)
     n_points: int
+    info: FloatArray = field(default_factory=lambda: np.zeros((3, 3)))
+    """Σ JᵀJ over the inliers (x, y, θ; θ about the pose's position): what the scan pins
+    and what it leaves free, e.g. the way along a corridor."""
 
     def trusted(self, min_inliers: float, max_rms: float, min_eigen: float) -> bool:
         return self.inliers >= min_inliers and self.rms <= max_rms and self.min_eigen >= min_eigen
@@ -188,8 +191,8 @@ def evaluate(source: FloatArray, ref: Reference, x: FloatArray) -> Match:
     k = int(ok.sum())
     if k < 3:
         return Match(x, k / max(n, 1), math.inf, 0.0, n)
-    j = jac[ok] * np.array([1.0, 1.0, 1.0 / LEVER])
-    info = j.T @ j / k
-    eig = float(np.linalg.eigvalsh(info)[0])
+    total = jac[ok].T @ jac[ok]
+    scale = np.array([1.0, 1.0, 1.0 / LEVER])
+    eig = float(np.linalg.eigvalsh(total * np.outer(scale, scale) / k)[0])
     rms = float(np.sqrt(np.mean(r[ok] ** 2)))
-    return Match(x, k / n, rms, eig, n)
+    return Match(x, k / n, rms, eig, n, total)
