@@ -26,31 +26,41 @@ LOOP_GATES = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1, 0.1, 0.1)
 """m: pairing gates of the loop-closing match, whose prior has a lap's drift."""
 
 
+SCALE_GATES = (0.15, 0.1, 0.1, 0.1)
+"""m: pairing gates of the match that measures the odometry's scale (from a node match)."""
+
 CLOSURE_SIGMA = (0.02, 0.005)
 """m and rad: how well a loop-closing match pins the directions its scan constrains."""
 
 CLOSURE_LOOSE = 2.0
 """m: the loop closure's sigma along a direction its scan leaves free (a straight)."""
 
-DEGENERATE = 0.2
-"""A match whose weakest position direction has less than this share of the strongest's
-information (per point) does not pin that direction: the way along a corridor, where the
+DEGENERATE = 0.15
+"""A match whose weakest position direction has less than this share of its position
+information (:func:`pinned_share`) does not pin that direction: the way along a corridor, where the
 match only finds its prior again (0.27 m off on Spielberg, 0.58 m on Budapest)."""
 
-SPAN_EDGES = (5, 15)
-SPAN_SIGMA = 0.1
+SPAN_EDGES = (3, 8, 20)
+SPAN_SIGMA = 0.05
 """Nodes this many apart are matched scan to scan when the map is built (the node edges
 only join neighbours, whose small heading errors add up over a lap); each such edge
 weighs what its match pins (its information over ``SPAN_SIGMA``², in m)."""
 
 
+def pinned_share(m: Match) -> float:
+    """The weakest position direction's share of the match's position information: 0 in a
+    straight corridor, up to 0.5 where the walls face every way."""
+    vals = np.linalg.eigvalsh(m.info[:2, :2])
+    total = float(vals.sum())
+    return float(vals[0]) / total if total > 0.0 else 0.0
+
+
 def closure_info(m: Match, frame: FloatArray) -> FloatArray:
     """Information of the loop-closing edge in the first node's frame: firm across and in
     heading, loose along the direction the scan does not pin."""
-    pos = m.info[:2, :2]
-    vals, vecs = np.linalg.eigh(pos)
+    _, vecs = np.linalg.eigh(m.info[:2, :2])
     sxy, sth = CLOSURE_SIGMA
-    if vals[1] <= 0.0 or vals[0] >= DEGENERATE * vals[1]:
+    if pinned_share(m) >= DEGENERATE:
         return np.diag([1 / sxy**2, 1 / sxy**2, 1 / sth**2])
     c, s = math.cos(frame[2]), math.sin(frame[2])
     weak = vecs[:, 0]
@@ -91,8 +101,8 @@ class MapperConfig:
     loop_inliers: float = 0.8  # of the loop-closing match
     loop_rms: float = 0.04  # m
     max_drift_share: float = 0.03  # of the distance travelled: a larger loop error is a mismatch
-    scale_eigen: float = 0.15  # 1/m²: a node match this well pinned measures the odometry scale
-    scale_prior: float = 5.0  # m of odometry the scale estimate starts with at 1
+    scale_share: float = 0.1  # a node match pinned this well (pinned_share) measures the scale
+    scale_prior: float = 1.0  # m of odometry the scale estimate starts with at 1
     scale_bounds: tuple[float, float] = (0.8, 1.25)  # of the odometry's scale estimate
 
 
@@ -164,7 +174,7 @@ class Mapper:
             m = align(points, self._local, self.pose, prior_weight=0.1, heading_weight=0.01)
             self.last_match = m
             if m.inliers >= cfg.min_inliers and math.hypot(*(m.pose[:2] - self.pose[:2])) < 0.5:
-                self._measure_scale(m)
+                self._measure_scale(m, points)
                 self.pose = m.pose
         self._add_node(points, stamp, len(self.nodes) - 1)
         if self._start is None and len(self.nodes) == cfg.start_nodes:
@@ -173,16 +183,20 @@ class Mapper:
             self._try_loop(points)
         self._cooldown -= 1
 
-    def _measure_scale(self, m: Match) -> None:
-        """Compare the distance from the last node by this match with the odometry's."""
-        if m.min_eigen < self.config.scale_eigen or not self.nodes:
+    def _measure_scale(self, m: Match, points: FloatArray) -> None:
+        """Compare the distance from the last node by the scans with the odometry's, where
+        the scans pin it: matched again without the pull toward the odometry's guess."""
+        if not self.nodes or self._local is None or pinned_share(m) < self.config.scale_share:
+            return
+        free = align(points, self._local, m.pose, gates=SCALE_GATES)
+        if free.inliers < self.config.min_inliers:
             return
         last = self.nodes[-1].pose
         by_odometry = float(math.hypot(*se2.between(last, self.pose)[:2])) / self.scale
-        by_match = float(math.hypot(*se2.between(last, m.pose)[:2]))
+        by_scans = float(math.hypot(*se2.between(last, free.pose)[:2]))
         if by_odometry > 0.05:
             self._odometry += by_odometry
-            self._matched += by_match
+            self._matched += by_scans
 
     def _add_node(self, points: FloatArray, stamp: float, prev: int | None) -> None:
         normals, ok = scan_normals(points)
