@@ -32,8 +32,11 @@ SCALE_GATES = (0.15, 0.1, 0.1, 0.1)
 CLOSURE_SIGMA = (0.02, 0.005)
 """m and rad: how well a loop-closing match pins the directions its scan constrains."""
 
-CLOSURE_LOOSE = 2.0
-"""m: the loop closure's sigma along a direction its scan leaves free (a straight)."""
+CLOSURE_LOOSE = 0.3
+"""m: the loop closure's sigma along a direction its scan leaves free (a straight): loose
+enough that the graph does not spread a made-up correction over the lap, firm enough that
+no seam opens on the start straight (free, 2 m, the car tripped the e-stop at Spielberg's
+first bend every lap; 0.3 m: no trip, walls 10.5 cm RMS, firm 11.3)."""
 
 DEGENERATE = 0.15
 """A match whose weakest position direction has less than this share of its position
