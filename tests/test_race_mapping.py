@@ -163,5 +163,6 @@ def test_span_edges_pin_the_heading_in_a_corridor_and_leave_the_way_along_free()
     for e in edges:
         true = se2.between(truth[e.i], truth[e.j])
         assert abs(e.z[1] - true[1]) < 0.01 and abs(se2.wrap(e.z[2] - true[2])) < 0.002
+        assert e.info is not None
         cov = np.linalg.inv(e.info)
         assert math.sqrt(cov[0, 0]) > 5.0 * math.sqrt(cov[1, 1])  # along ≫ across
