@@ -52,9 +52,13 @@ class Probe:
         self.errors: list[tuple[float, float]] = []
         self.lateral: list[float] = []
         self.phases: list[tuple[float, str]] = []
+        self.remaps = 0
         driver.step = self.step  # type: ignore[method-assign]
 
     def step(self, scan, params, state):  # type: ignore[no-untyped-def]
+        if self.driver.remaps > self.remaps:  # mapping began again: its frame starts here
+            self.remaps = self.driver.remaps
+            self.origin = np.array(self.world.lidar_pose())
         waited = self.driver.waited
         t0 = time.perf_counter()
         out = self.inner(scan, params, state)
@@ -136,7 +140,9 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         "heading_err_p95_deg": round(math.degrees(float(np.percentile(e[:, 1], 95))), 3),
         "lateral_mean_m": round(float(np.mean(probe.lateral)), 4) if probe.lateral else None,
         "lateral_max_m": round(float(np.max(probe.lateral)), 4) if probe.lateral else None,
-        "wall_rms_m": round(wall_rms(driver.race_map, track, origin), 4)
+        "remaps": driver.remaps,
+        "odometry_scale": round(driver.odometry_scale, 4),
+        "wall_rms_m": round(wall_rms(driver.race_map, track, probe.origin), 4)
         if driver.race_map
         else None,
         "step_p99_ms": {k: round(float(np.percentile(v, 99)), 3) for k, v in probe.step_ms.items()},

@@ -113,6 +113,13 @@ CLEARANCE_ROUNDS = 4
 """Rounds of capping the profile where the emergency stop would fire (each cap changes the
 braking before it)."""
 
+REMAP_SCALE = 0.02
+REMAP_PRIOR = 50.0
+"""A mapping lap whose odometry turned out to read more than 2 % off maps again, its
+odometry scaled from the start by that lap's estimate (worth 50 m of measurement): the
+first lap's straights were mapped on the wrong scale before its bends had measured it,
+and its map is decimetres off (5 % long: 17 cm RMS, and the race hit a wall)."""
+
 PASS_HOLD = 1.0
 """s WF5 keeps passing after the last unmapped return on the line ahead."""
 
@@ -237,6 +244,7 @@ class RaceDriver:
         self._watch_scans = 0
         self.corrections = 0  # poses the watch corrected in place while racing
         self.odometry_scale = 1.0  # the mapping lap's estimate, carried into the race
+        self.remaps = 0  # mapping laps begun again for an odometry scale found far off
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -334,6 +342,9 @@ class RaceDriver:
         assert mapper is not None
         mapper.step(points, motion, scan.stamp)
         rp = params.race
+        if self.phase is Phase.MAPPING and mapper.closed and self._remap(mapper):
+            mapper = self._mapper
+            assert mapper is not None
         if self.phase is Phase.MAPPING and mapper.closed:
             snap, goal, planner = mapper.snapshot(), self._goal(params), self._planner
             self._jobs.submit(scan.stamp, lambda: planner.from_snapshot(snap, goal))
@@ -350,6 +361,15 @@ class RaceDriver:
         request = self._fallback(scan, params, state, rp.mapping_speed)
         debug = {"phase": self.phase.value, "nodes": len(mapper.nodes)}
         return self._with_debug(request, debug)
+
+    def _remap(self, mapper: Mapper) -> bool:
+        """Start mapping again, from here, when the odometry's scale was found far off."""
+        if self.remaps > 0 or abs(mapper.scale - 1.0) <= REMAP_SCALE:
+            return False
+        cfg = dataclasses.replace(mapper.config, scale_start=mapper.scale, scale_prior=REMAP_PRIOR)
+        self._mapper = Mapper(cfg)
+        self.remaps += 1
+        return True
 
     def _start_from_map(self, race_map: RaceMap, stamp: float, params: LiveParams) -> None:
         """A map loaded from a file: the car is taken to start where its mapping began;

@@ -105,7 +105,8 @@ class MapperConfig:
     loop_rms: float = 0.04  # m
     max_drift_share: float = 0.03  # of the distance travelled: a larger loop error is a mismatch
     scale_share: float = 0.1  # a node match pinned this well (pinned_share) measures the scale
-    scale_prior: float = 1.0  # m of odometry the scale estimate starts with at 1
+    scale_prior: float = 1.0  # m of odometry the scale estimate starts with at scale_start
+    scale_start: float = 1.0  # the odometry's scale before any scan has measured it
     scale_bounds: tuple[float, float] = (0.8, 1.25)  # of the odometry's scale estimate
 
 
@@ -144,7 +145,8 @@ class Mapper:
         scans pin the pose in every direction (bends): a tyre worn smaller or a wrong ERPM
         gain reads long or short on every straight, where the scans cannot tell."""
         cfg = self.config
-        est = (self._matched + cfg.scale_prior) / (self._odometry + cfg.scale_prior)
+        prior = cfg.scale_prior
+        est = (self._matched + prior * cfg.scale_start) / (self._odometry + prior)
         return min(max(est, cfg.scale_bounds[0]), cfg.scale_bounds[1])
 
     @property
