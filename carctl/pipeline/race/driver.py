@@ -466,6 +466,7 @@ class RaceDriver:
             loop_gain=SPEED_LOOP_GAIN,
         )
         wheel = state.measured_speed if state.measured_speed is not None else state.speed
+        wheel *= self.odometry_scale  # the wheel speed as the mapping lap's scans measured it
         pl = plan.line
         cmd = tracker.command(car, max(0.0, wheel), pl.handling, pl.limit, gains, scan.stamp)
         kappa = float(tracker.line.kappa[cmd.index])
