@@ -34,9 +34,11 @@ CLOSURE_SIGMA = (0.02, 0.005)
 
 CLOSURE_LOOSE = 0.3
 """m: the loop closure's sigma along a direction its scan leaves free (a straight): loose
-enough that the graph does not spread a made-up correction over the lap, firm enough that
-no seam opens on the start straight (free, 2 m, the car tripped the e-stop at Spielberg's
-first bend every lap; 0.3 m: no trip, walls 10.5 cm RMS, firm 11.3)."""
+enough that the graph spreads less of a made-up correction over the lap, firm enough that
+no seam opens on the start straight. Spielberg, 3 laps: at 2 m (seed 0) and 1 m (seed 1)
+the race tripped the e-stop at the first bend every lap; at 0.3 m neither seed tripped
+(walls 10.5 / 27.5 cm RMS; a firm closure: 11.3 / 38 cm). Budapest 0 keeps 22 cm at 0.3 m
+against 10.7 cm at 1 m: the right value is a closure in a bend, not this compromise."""
 
 DEGENERATE = 0.15
 """A match whose weakest position direction has less than this share of its position
@@ -108,6 +110,9 @@ class MapperConfig:
     scale_prior: float = 1.0  # m of odometry the scale estimate starts with at scale_start
     scale_start: float = 1.0  # the odometry's scale before any scan has measured it
     scale_bounds: tuple[float, float] = (0.8, 1.25)  # of the odometry's scale estimate
+    # Within this of 1 the estimate is noise (± 0.1 % on a calibrated car) and the odometry
+    # stands: it scales the turns too, and 0.1 % of a lap's turning is 0.6° of heading.
+    scale_deadband: float = 0.01
 
 
 @dataclass
@@ -147,6 +152,8 @@ class Mapper:
         cfg = self.config
         prior = cfg.scale_prior
         est = (self._matched + prior * cfg.scale_start) / (self._odometry + prior)
+        if abs(est - 1.0) < cfg.scale_deadband:
+            return 1.0
         return min(max(est, cfg.scale_bounds[0]), cfg.scale_bounds[1])
 
     @property
