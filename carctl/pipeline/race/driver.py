@@ -113,6 +113,13 @@ CLEARANCE_ROUNDS = 4
 """Rounds of capping the profile where the emergency stop would fire (each cap changes the
 braking before it)."""
 
+REMAP_SCALE = 0.02
+REMAP_PRIOR = 50.0
+"""A mapping lap whose odometry turned out to read more than 2 % off maps again, its
+odometry scaled from the start by that lap's estimate (worth 50 m of measurement): the
+first lap's straights were mapped on the wrong scale before its bends had measured it,
+and its map is decimetres off (5 % long: 17 cm RMS, and the race hit a wall)."""
+
 PASS_HOLD = 1.0
 """s WF5 keeps passing after the last unmapped return on the line ahead."""
 
@@ -236,6 +243,8 @@ class RaceDriver:
         self._since_watch = se2.pose(0.0, 0.0, 0.0)
         self._watch_scans = 0
         self.corrections = 0  # poses the watch corrected in place while racing
+        self.odometry_scale = 1.0  # the mapping lap's estimate, carried into the race
+        self.remaps = 0  # mapping laps begun again for an odometry scale found far off
         self._mapper: Mapper | None = None if race_map is not None else Mapper()
         self._plan: Plan | None = None
         self._tracker: Tracker | None = None
@@ -274,6 +283,8 @@ class RaceDriver:
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         motion = self._motion(scan.stamp, state)
+        if self._mapper is None:
+            motion = motion * self.odometry_scale  # the mapper scales its own
         points = scan_points(scan, SCAN_STRIDE, SCAN_RANGE)
         if self._preloaded is not None:
             self._start_from_map(self._preloaded, scan.stamp, params)
@@ -331,6 +342,9 @@ class RaceDriver:
         assert mapper is not None
         mapper.step(points, motion, scan.stamp)
         rp = params.race
+        if self.phase is Phase.MAPPING and mapper.closed and self._remap(mapper):
+            mapper = self._mapper
+            assert mapper is not None
         if self.phase is Phase.MAPPING and mapper.closed:
             snap, goal, planner = mapper.snapshot(), self._goal(params), self._planner
             self._jobs.submit(scan.stamp, lambda: planner.from_snapshot(snap, goal))
@@ -341,11 +355,21 @@ class RaceDriver:
                 assert plan.correction is not None
                 self._adopt(plan)
                 self._pose = se2.compose(plan.correction, mapper.pose)
+                self.odometry_scale = mapper.scale
                 self._mapper = None
                 self.phase = Phase.LOST
         request = self._fallback(scan, params, state, rp.mapping_speed)
         debug = {"phase": self.phase.value, "nodes": len(mapper.nodes)}
         return self._with_debug(request, debug)
+
+    def _remap(self, mapper: Mapper) -> bool:
+        """Start mapping again, from here, when the odometry's scale was found far off."""
+        if self.remaps > 0 or abs(mapper.scale - 1.0) <= REMAP_SCALE:
+            return False
+        cfg = dataclasses.replace(mapper.config, scale_start=mapper.scale, scale_prior=REMAP_PRIOR)
+        self._mapper = Mapper(cfg)
+        self.remaps += 1
+        return True
 
     def _start_from_map(self, race_map: RaceMap, stamp: float, params: LiveParams) -> None:
         """A map loaded from a file: the car is taken to start where its mapping began;
@@ -442,6 +466,7 @@ class RaceDriver:
             loop_gain=SPEED_LOOP_GAIN,
         )
         wheel = state.measured_speed if state.measured_speed is not None else state.speed
+        wheel *= self.odometry_scale  # the wheel speed as the mapping lap's scans measured it
         pl = plan.line
         cmd = tracker.command(car, max(0.0, wheel), pl.handling, pl.limit, gains, scan.stamp)
         kappa = float(tracker.line.kappa[cmd.index])

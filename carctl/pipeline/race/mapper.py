@@ -19,11 +19,78 @@ import numpy as np
 
 from carctl.messages import FloatArray
 from carctl.pipeline.race import se2
-from carctl.pipeline.race.posegraph import Edge
+from carctl.pipeline.race.posegraph import Edge, corridor_info
 from carctl.pipeline.race.scanmatch import CloudReference, Match, align, scan_normals
 
 LOOP_GATES = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1, 0.1, 0.1)
 """m: pairing gates of the loop-closing match, whose prior has a lap's drift."""
+
+
+SCALE_GATES = (0.15, 0.1, 0.1, 0.1)
+"""m: pairing gates of the match that measures the odometry's scale (from a node match)."""
+
+CLOSURE_SIGMA = (0.02, 0.005)
+"""m and rad: how well a loop-closing match pins the directions its scan constrains."""
+
+CLOSURE_LOOSE = 0.3
+"""m: the loop closure's sigma along a direction its scan leaves free (a straight): loose
+enough that the graph spreads less of a made-up correction over the lap, firm enough that
+no seam opens on the start straight. Spielberg, 3 laps: at 2 m (seed 0) and 1 m (seed 1)
+the race tripped the e-stop at the first bend every lap; at 0.3 m neither seed tripped
+(walls 10.5 / 27.5 cm RMS; a firm closure: 11.3 / 38 cm). Budapest 0 keeps 22 cm at 0.3 m
+against 10.7 cm at 1 m: the right value is a closure in a bend, not this compromise."""
+
+DEGENERATE = 0.15
+"""A match whose weakest position direction has less than this share of its position
+information (:func:`pinned_share`) does not pin that direction: the way along a corridor, where the
+match only finds its prior again (0.27 m off on Spielberg, 0.58 m on Budapest)."""
+
+SPAN_EDGES = (3, 8, 20)
+SPAN_SIGMA = 0.05
+"""Nodes this many apart are matched scan to scan when the map is built (the node edges
+only join neighbours, whose small heading errors add up over a lap); each such edge
+weighs what its match pins (its information over ``SPAN_SIGMA``², in m)."""
+
+
+def pinned_share(m: Match) -> float:
+    """The weakest position direction's share of the match's position information: 0 in a
+    straight corridor, up to 0.5 where the walls face every way."""
+    vals = np.linalg.eigvalsh(m.info[:2, :2])
+    total = float(vals.sum())
+    return float(vals[0]) / total if total > 0.0 else 0.0
+
+
+def closure_info(m: Match, frame: FloatArray) -> FloatArray:
+    """Information of the loop-closing edge in the first node's frame: firm across and in
+    heading, loose along the direction the scan does not pin."""
+    _, vecs = np.linalg.eigh(m.info[:2, :2])
+    sxy, sth = CLOSURE_SIGMA
+    if pinned_share(m) >= DEGENERATE:
+        return np.diag([1 / sxy**2, 1 / sxy**2, 1 / sth**2])
+    c, s = math.cos(frame[2]), math.sin(frame[2])
+    weak = vecs[:, 0]
+    along = np.array([c * weak[0] + s * weak[1], -s * weak[0] + c * weak[1]])
+    return corridor_info(along, CLOSURE_LOOSE, sxy, sth)
+
+
+def span_edges(poses: FloatArray, points: list[FloatArray]) -> list[Edge]:
+    """Edges between nodes ``SPAN_EDGES`` apart, each the match of one node's scan on the
+    other's from their tracked relative pose; a doubtful match adds none."""
+    refs = []
+    for pts in points:
+        nrm, ok = scan_normals(pts)
+        refs.append(CloudReference(pts[ok], nrm[ok]))
+    out: list[Edge] = []
+    floor = np.diag([1e-2, 1e-2, 1e-1])  # keeps a match that pins nothing invertible
+    for span in SPAN_EDGES:
+        for i in range(len(poses) - span):
+            j = i + span
+            prior = se2.between(poses[i], poses[j])
+            m = align(points[j], refs[i], prior, prior_weight=0.01)
+            if m.inliers < 0.5 or m.rms > 0.03 or math.hypot(*(m.pose[:2] - prior[:2])) > 0.3:
+                continue
+            out.append(Edge(i, j, m.pose, info=m.info / SPAN_SIGMA**2 + floor))
+    return out
 
 
 @dataclass(frozen=True)
@@ -39,6 +106,13 @@ class MapperConfig:
     loop_inliers: float = 0.8  # of the loop-closing match
     loop_rms: float = 0.04  # m
     max_drift_share: float = 0.03  # of the distance travelled: a larger loop error is a mismatch
+    scale_share: float = 0.1  # a node match pinned this well (pinned_share) measures the scale
+    scale_prior: float = 1.0  # m of odometry the scale estimate starts with at scale_start
+    scale_start: float = 1.0  # the odometry's scale before any scan has measured it
+    scale_bounds: tuple[float, float] = (0.8, 1.25)  # of the odometry's scale estimate
+    # Within this of 1 the estimate is noise (± 0.1 % on a calibrated car) and the odometry
+    # stands: it scales the turns too, and 0.1 % of a lap's turning is 0.6° of heading.
+    scale_deadband: float = 0.01
 
 
 @dataclass
@@ -67,6 +141,20 @@ class Mapper:
     _turn_since_node: float = 0.0
     _scans: int = 0
     _cooldown: int = 0
+    _matched: float = 0.0  # m between well-pinned node matches, by the matches
+    _odometry: float = 0.0  # m between the same nodes, by the raw odometry
+
+    @property
+    def scale(self) -> float:
+        """Wheel odometry's distance → the scan matches' distance, estimated where the
+        scans pin the pose in every direction (bends): a tyre worn smaller or a wrong ERPM
+        gain reads long or short on every straight, where the scans cannot tell."""
+        cfg = self.config
+        prior = cfg.scale_prior
+        est = (self._matched + prior * cfg.scale_start) / (self._odometry + prior)
+        if abs(est - 1.0) < cfg.scale_deadband:
+            return 1.0
+        return min(max(est, cfg.scale_bounds[0]), cfg.scale_bounds[1])
 
     @property
     def closed(self) -> bool:
@@ -75,6 +163,7 @@ class Mapper:
     def step(self, points: FloatArray, motion: FloatArray, stamp: float) -> None:
         """One scan (sensor-frame points) after the LiDAR moved by ``motion`` (odometry)."""
         self._scans += 1
+        motion = motion * self.scale  # on the bicycle, distance and turn both go with speed
         self.pose = se2.compose(self.pose, motion)
         self.travelled += float(math.hypot(motion[0], motion[1]))
         self._since_node += float(math.hypot(motion[0], motion[1]))
@@ -97,6 +186,7 @@ class Mapper:
             m = align(points, self._local, self.pose, prior_weight=0.1, heading_weight=0.01)
             self.last_match = m
             if m.inliers >= cfg.min_inliers and math.hypot(*(m.pose[:2] - self.pose[:2])) < 0.5:
+                self._measure_scale(m, points)
                 self.pose = m.pose
         self._add_node(points, stamp, len(self.nodes) - 1)
         if self._start is None and len(self.nodes) == cfg.start_nodes:
@@ -104,6 +194,21 @@ class Mapper:
         if near and self._cooldown <= 0:
             self._try_loop(points)
         self._cooldown -= 1
+
+    def _measure_scale(self, m: Match, points: FloatArray) -> None:
+        """Compare the distance from the last node by the scans with the odometry's, where
+        the scans pin it: matched again without the pull toward the odometry's guess."""
+        if not self.nodes or self._local is None or pinned_share(m) < self.config.scale_share:
+            return
+        free = align(points, self._local, m.pose, gates=SCALE_GATES)
+        if free.inliers < self.config.min_inliers:
+            return
+        last = self.nodes[-1].pose
+        by_odometry = float(math.hypot(*se2.between(last, self.pose)[:2])) / self.scale
+        by_scans = float(math.hypot(*se2.between(last, free.pose)[:2]))
+        if by_odometry > 0.05:
+            self._odometry += by_odometry
+            self._matched += by_scans
 
     def _add_node(self, points: FloatArray, stamp: float, prev: int | None) -> None:
         normals, ok = scan_normals(points)
@@ -148,7 +253,7 @@ class Mapper:
             return
         last = len(self.nodes) - 1
         z = se2.between(self.nodes[0].pose, m.pose)
-        self.edges.append(Edge(0, last, z, 0.02, 0.005))
+        self.edges.append(Edge(0, last, z, info=closure_info(m, self.nodes[0].pose)))
         self.closed_at = last
 
     def snapshot(self) -> MapSnapshot:
