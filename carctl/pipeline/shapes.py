@@ -11,6 +11,7 @@ drives past, which a centroid of the visible points would: that slide reads as m
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,29 +81,35 @@ def segments(scan: Scan, cfg: SegmentConfig) -> list[tuple[int, int]]:
     return out
 
 
+_THETAS = np.linspace(0.0, math.pi / 2, FIT_ANGLES, endpoint=False)
+_AXES_U = np.vstack((np.cos(_THETAS), np.sin(_THETAS)))  # (2, angles): each trial's u axis
+_AXES_V = np.vstack((-np.sin(_THETAS), np.cos(_THETAS)))  # … and its v axis
+
+
 def fit_rectangle(x: FloatArray, y: FloatArray) -> tuple[float, float, float, float, float]:
     """The rectangle (cx, cy, yaw, length, width) whose edges the points hug closest.
 
     For each trial orientation the points are projected on its two axes; the score sums
     the inverse distance of each point to the nearer of its box's edges, so an L of two
-    visible faces (or one face) wins at its true orientation.
+    visible faces (or one face) wins at its true orientation. All orientations are scored
+    in one pass (a loop over them cost more in numpy calls than in arithmetic).
     """
-    best_score, best = -math.inf, (0.0, 0.0, 0.0, 0.0, 0.0)
     pts = np.column_stack((x, y))
-    for theta in np.linspace(0.0, math.pi / 2, FIT_ANGLES, endpoint=False):
-        c, s = math.cos(theta), math.sin(theta)
-        u = pts @ np.array([c, s])
-        v = pts @ np.array([-s, c])
-        du = np.minimum(u - u.min(), u.max() - u)
-        dv = np.minimum(v - v.min(), v.max() - v)
-        score = float(np.sum(1.0 / np.maximum(np.minimum(du, dv), CLOSENESS_FLOOR)))
-        if score > best_score:
-            cu, cv = (u.min() + u.max()) / 2, (v.min() + v.max()) / 2
-            lu, lv = u.max() - u.min(), v.max() - v.min()
-            cx, cy = cu * c - cv * s, cu * s + cv * c
-            yaw = float(theta) if lu >= lv else float(theta) + math.pi / 2
-            best_score, best = score, (cx, cy, yaw, max(lu, lv), min(lu, lv))
-    return best
+    u = pts @ _AXES_U  # (points, angles)
+    v = pts @ _AXES_V
+    u_lo, u_hi = u.min(axis=0), u.max(axis=0)
+    v_lo, v_hi = v.min(axis=0), v.max(axis=0)
+    du = np.minimum(u - u_lo, u_hi - u)
+    dv = np.minimum(v - v_lo, v_hi - v)
+    score = (1.0 / np.maximum(np.minimum(du, dv), CLOSENESS_FLOOR)).sum(axis=0)
+    k = int(np.argmax(score))  # the first best, as a loop keeping strict improvements
+    theta = float(_THETAS[k])
+    c, s = math.cos(theta), math.sin(theta)
+    cu, cv = float(u_lo[k] + u_hi[k]) / 2, float(v_lo[k] + v_hi[k]) / 2
+    lu, lv = float(u_hi[k] - u_lo[k]), float(v_hi[k] - v_lo[k])
+    cx, cy = cu * c - cv * s, cu * s + cv * c
+    yaw = theta if lu >= lv else theta + math.pi / 2
+    return cx, cy, yaw, max(lu, lv), min(lu, lv)
 
 
 def _axis_diff(a: float, b: float) -> float:
@@ -154,7 +161,7 @@ def trim_lone_ends(
     if n <= cfg.min_points:
         return x, y
     gaps = np.hypot(np.diff(x), np.diff(y))
-    lone = max(cfg.lone_gap, cfg.lone_ratio * float(np.median(gaps)))
+    lone = max(cfg.lone_gap, cfg.lone_ratio * statistics.median(gaps.tolist()))
     a, b = 0, n
     if gaps[0] > lone:
         a = 1
@@ -163,14 +170,37 @@ def trim_lone_ends(
     return x[a:b], y[a:b]
 
 
+def _surely_too_long(x: FloatArray, y: FloatArray, cfg: SegmentConfig) -> bool:
+    """Whether the run is longer than an object however :func:`trim_lone_ends` trims it
+    (end to end over every pair of ends it may keep): most runs are walls, and this
+    spares them the trimming and the fit."""
+    n = x.shape[0]
+    if n <= cfg.min_points:
+        ends = [(0, n - 1)]
+    elif n == cfg.min_points + 1:  # one end at most goes
+        ends = [(0, n - 1), (1, n - 1), (0, n - 2)]
+    else:
+        ends = [(0, n - 1), (1, n - 1), (0, n - 2), (1, n - 2)]
+    limit = cfg.max_extent * cfg.max_extent
+    xs, ys = x.tolist(), y.tolist()
+    return all((xs[b] - xs[a]) ** 2 + (ys[b] - ys[a]) ** 2 > limit for a, b in ends)
+
+
 def detect_objects(scan: Scan, cfg: SegmentConfig, mount_x: float = 0.0) -> list[Detection]:
     """Every object of the scan as a fitted rectangle in the car frame (LiDAR at
     ``mount_x`` ahead of the centre of mass)."""
+    runs = segments(scan, cfg)
+    if not runs:
+        return []
     r, ang = _valid(scan)
+    with np.errstate(invalid="ignore"):  # no echo: inf · 0; such beams are in no run
+        xs = r * np.cos(ang) + mount_x
+        ys = r * np.sin(ang)
     out: list[Detection] = []
-    for a, b in segments(scan, cfg):
-        x = r[a:b] * np.cos(ang[a:b]) + mount_x
-        y = r[a:b] * np.sin(ang[a:b])
+    for a, b in runs:
+        x, y = xs[a:b], ys[a:b]
+        if _surely_too_long(x, y, cfg):
+            continue
         x, y = trim_lone_ends(x, y, cfg)
         if math.hypot(float(x[-1] - x[0]), float(y[-1] - y[0])) > cfg.max_extent:
             continue
