@@ -10,13 +10,17 @@ import pytest
 from carctl.params import RacingParams
 from carctl.pipeline.guidance import LineAhead
 from carctl.pipeline.racing.behaviour import (
+    BLIND_GAP,
     ESTOP_MARGIN,
     FOLLOW_BUFFER,
+    PASS_TIME_LIMIT,
+    STALL_TIME,
     CarSize,
     Mode,
     RacingState,
     Rival,
     Scene,
+    bend_start,
     decide,
     follow_speed,
     rivals_on,
@@ -41,6 +45,13 @@ def straight(half_width: float = 1.2, length: float = 12.0, speed: float = 9.0) 
     s = np.arange(0.0, length + 1e-9, 0.5)
     z = np.zeros_like(s)
     return LineAhead(s, z, s, z + half_width, z + half_width, z + speed)
+
+
+def into_bend(bend_at: float, bend_speed: float = 4.0, length: float = 12.0) -> LineAhead:
+    """A wide straight whose line needs ``bend_speed`` from ``bend_at`` on."""
+    line = straight(length=length)
+    speed = np.where(line.s >= bend_at, bend_speed, 9.0)
+    return LineAhead(line.x, line.y, line.s, line.left, line.right, speed)
 
 
 def scene(
@@ -151,21 +162,27 @@ def test_a_pass_is_given_up_when_the_car_moves_into_the_gap() -> None:
 
 
 def test_alongside_and_squeezed_it_keeps_its_side_and_drops_back() -> None:
-    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=10.0, best_gap=-0.2)
+    state = RacingState(
+        Mode.PASS, side=1, rival=1, offset=0.5, since=10.0, best_gap=-0.2, began=9.5
+    )
     # Alongside (our centre 0.2 m behind its), it drifts left into us.
     squeeze = Rival(1, 0.2, 0.1, 6.0, 1.2, True)
     d = decide(scene([squeeze], d=0.5, speed=6.5), state, SIZE, P)
     assert mode(state) is Mode.ABORT
-    assert state.offset == pytest.approx(0.5)  # not steered into it
+    # Not steered into it: away from it, at offset_rate, toward its side plus our width
+    # and the margins.
+    assert state.offset == pytest.approx(0.5 + P.offset_rate * DT)
     assert d.guidance.speed_cap == pytest.approx(6.0 - 1.0)
     # Behind it but within the emergency stop's reach: still holding the side.
+    held = state.offset
     close = Rival(1, SIZE.length + 1.0, 0.1, 6.0, 0.0, True)
-    decide(scene([close], d=0.5, speed=5.0, stamp=10.5), state, SIZE, P)
-    assert mode(state) is Mode.ABORT and state.offset == pytest.approx(0.5)
+    decide(scene([close], d=held, speed=5.0, stamp=10.5), state, SIZE, P)
+    assert mode(state) is Mode.ABORT and state.offset >= held
     # Far enough behind to fall in behind it: following, back toward the line.
+    held = state.offset
     behind = Rival(1, SIZE.length + stop_gap(5.0, MU) + 0.1, 0.1, 6.0, 0.0, True)
-    decide(scene([behind], d=0.5, speed=5.0, stamp=10.6), state, SIZE, P)
-    assert mode(state) is Mode.FOLLOW and state.offset < 0.5
+    decide(scene([behind], d=held, speed=5.0, stamp=10.6), state, SIZE, P)
+    assert mode(state) is Mode.FOLLOW and state.offset < held
 
 
 def test_back_to_the_line_once_clear_ahead() -> None:
@@ -216,3 +233,94 @@ def test_the_line_projects_points_in_a_bend() -> None:
     along, off = line.project(px, py)
     assert along == pytest.approx(r * q, abs=0.02)
     assert off == pytest.approx(-0.3, abs=0.01)
+
+
+def test_a_bend_is_two_slow_points_running_not_the_lines_noisy_end() -> None:
+    line = into_bend(8.0)
+    assert bend_start(line, 6.0) == pytest.approx(8.0)
+    assert bend_start(line, 3.0) == math.inf  # we are faster there than needed
+    speed = np.full(line.s.shape, 9.0)
+    speed[10] = 3.0  # one point dipping: curvature noise
+    speed[-1] = 3.0  # the far end
+    assert bend_start(LineAhead(line.x, line.y, line.s, line.left, line.right, speed), 6.0) == (
+        math.inf
+    )
+
+
+def test_no_pass_starts_with_a_bend_in_sight_beyond_the_car() -> None:
+    rival = Rival(1, 3.0, 0.0, 5.0, 0.0, True)
+    state = RacingState()
+    decide(scene([rival], line=into_bend(7.0)), state, SIZE, P)
+    assert mode(state) is Mode.FOLLOW and state.why == "not faster"
+    # The same car on the straight without it: the pass starts.
+    state = RacingState()
+    decide(scene([rival]), state, SIZE, P)
+    assert mode(state) is Mode.PASS
+
+
+def test_a_pass_behind_the_car_is_given_up_when_a_bend_comes_into_view() -> None:
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=10.0, best_gap=1.0)
+    state.began = 10.0
+    beside_tail = Rival(1, 1.2, 0.0, 5.0, 0.0, True)  # our centre 1.2 m behind its
+    decide(scene([beside_tail], line=into_bend(5.0), d=0.5, stamp=10.1), state, SIZE, P)
+    assert mode(state) in (Mode.ABORT, Mode.FOLLOW) and "bend" in state.why
+
+
+def test_a_pass_level_with_the_car_that_stops_gaining_is_given_up() -> None:
+    """Level with it (the gap below zero: the old rule only watched a gap above zero) and
+    no faster: after STALL_TIME the pass is given up, side held, dropping back."""
+    line = straight(length=30.0)
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.6, since=10.0, best_gap=-0.3)
+    state.began = 10.0
+    level = Rival(1, 0.25, 0.0, 6.0, 0.0, True)  # gap 0.25 - 0.55 = -0.3 m, same speed
+    t = 10.0
+    while t < 10.0 + STALL_TIME - 0.1:
+        decide(scene([level], line=line, d=0.6, speed=6.0, stamp=t), state, SIZE, P)
+        assert mode(state) is Mode.PASS
+        t += 0.1
+    d = decide(scene([level], line=line, d=0.6, speed=6.0, stamp=t + 0.2), state, SIZE, P)
+    assert mode(state) is Mode.ABORT and state.why == "gave up: not gaining"
+    assert d.guidance.speed_cap == pytest.approx(5.0)
+    assert state.offset >= SIZE.width + P.pass_margin + 0.05 - 1e-9  # its side held
+
+
+def test_a_pass_that_gains_slowly_ends_at_the_time_limit() -> None:
+    line = straight(length=40.0)
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.6, since=10.0, best_gap=3.0)
+    state.began = 10.0
+    t, rel = 10.0, 3.55
+    while True:
+        rival = Rival(1, rel, 0.0, 6.0, 0.0, True)
+        decide(scene([rival], line=line, d=0.6, speed=6.4, stamp=t), state, SIZE, P)
+        if mode(state) is not Mode.PASS:
+            break
+        t, rel = t + 0.1, rel - 0.04  # gaining 0.4 m/s: PROGRESS in time, never done
+    assert t == pytest.approx(10.0 + PASS_TIME_LIMIT, abs=0.15)
+    assert state.why == "gave up: too long"
+
+
+def test_blind_to_the_pass_end_it_waits_beside_the_cars_tail() -> None:
+    """The line seen ends 6 m on: once level, the rest of the pass would be out of sight,
+    so the car holds BLIND_GAP behind the other's rear at its speed until more is seen."""
+    line = straight(length=6.0)
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.6, since=10.0, best_gap=1.0)
+    state.began = 10.0
+    rival = Rival(1, 1.55, 0.0, 5.0, 0.0, True)  # gap 1.0 m
+    d = decide(scene([rival], line=line, d=0.6, speed=6.0, stamp=10.1), state, SIZE, P)
+    assert mode(state) is Mode.PASS
+    assert d.guidance.speed_cap == pytest.approx(5.0 + P.gap_gain * (1.0 - BLIND_GAP))
+    # Seeing 30 m of straight, the same pass goes on free.
+    d = decide(
+        scene([rival], line=straight(length=30.0), d=0.6, speed=6.0, stamp=10.2), state, SIZE, P
+    )
+    assert mode(state) is Mode.PASS and d.guidance.speed_cap == math.inf
+
+
+def test_holding_its_side_the_car_moves_away_from_one_drifting_toward_it() -> None:
+    state = RacingState(Mode.ABORT, side=-1, rival=1, offset=-0.5, since=10.0, best_gap=-0.1)
+    line = straight(half_width=0.9)
+    for k in range(60):
+        drifting = Rival(1, 0.3, -0.05 * k * 0.1, 6.0, -0.5, True)
+        decide(scene([drifting], line=line, d=state.offset, stamp=10.0 + k * DT), state, SIZE, P)
+    room = 0.9 - SIZE.width / 2 - P.wall_margin
+    assert state.offset == pytest.approx(-room)  # as far as the wall allows, no further

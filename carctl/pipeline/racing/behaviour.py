@@ -28,6 +28,8 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+import numpy as np
+
 from carctl.messages import SpeedLimit
 from carctl.params import RacingParams
 from carctl.pipeline.guidance import Guidance, LineAhead
@@ -48,9 +50,12 @@ CORRIDOR_MARGIN = 0.05  # m: the stop's side margin (0.02) and a little
 WHEELBASE = 0.325  # m, for the arc we steer (the car's; the arc need not be exact)
 BRAKING = 2.0  # m/s²: a car ahead decelerating harder than this brakes for a bend
 LOSING = 1.0  # m the gap may grow back during a pass before it is given up
-PROGRESS = 0.2  # m the gap must shrink by …
-STALL_TIME = 3.0  # s: … at least every this long while a pass closes in
+PROGRESS = 0.3  # m the gap must shrink by …
+STALL_TIME = 2.0  # s: … at least every this long, behind the car passed or alongside it
+PASS_TIME_LIMIT = 8.0  # s: a pass not done by then is given up, however it gains
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
+BEND_BRAKING = 0.6  # share of μg our car is assumed to brake with for a bend ahead
+BLIND_GAP = 0.3  # m behind the rear of a car passed we wait, beside it, while blind
 
 
 class Mode(Enum):
@@ -113,13 +118,15 @@ class RacingState:
     rival: int = 0  # the track id followed or passed
     offset: float = 0.0  # m, the offset asked of the driver (moved at offset_rate)
     why: str = ""  # why no pass (FOLLOW) or why one was given up
-    since: float = 0.0  # s, when the present pass began
-    best_gap: float = math.inf  # m, the smallest gap to the car passed since then
+    since: float = 0.0  # s, when the present pass last gained PROGRESS on the car passed
+    best_gap: float = math.inf  # m, the smallest gap to the car passed since it began
     retry_at: float = -math.inf  # s: no new pass before this, after one was given up
+    began: float = 0.0  # s, when the present pass began
 
     def reset(self) -> None:
         self.mode, self.side, self.rival, self.offset, self.why = Mode.CRUISE, 0, 0, 0.0, ""
         self.since, self.best_gap, self.retry_at = 0.0, math.inf, -math.inf
+        self.began = 0.0
 
 
 @dataclass(frozen=True)
@@ -235,6 +242,7 @@ class PassCheck:
     why: str
     offset: float = 0.0
     closing: float = 0.0
+    blind: bool = False  # level with it, before the line seen shows the pass's end clear
 
 
 def line_pace(line: LineAhead, s: float) -> float:
@@ -257,13 +265,25 @@ def may_start(scene: Scene, rival: Rival, size: CarSize, p: RacingParams) -> str
     return ""
 
 
+def bend_start(line: LineAhead, slower_than: float) -> float:
+    """Arc length where the line first needs a speed below ``slower_than`` on two points
+    running (inf: nowhere seen). The line's last point is left out: a traced centre's
+    curvature at its far end is noise (on a straight it dips there on one scan in three)."""
+    slow = line.speed[:-1] < slower_than
+    two = np.flatnonzero(slow[:-1] & slow[1:])
+    return float(line.s[two[0]]) if two.shape[0] else math.inf
+
+
 def path_clear(
     scene: Scene, rival: Rival, side: int, size: CarSize, p: RacingParams, start_d: float
 ) -> PassCheck:
     """Whether moving across from ``start_d`` to beside ``rival`` on ``side`` and driving
     past it keeps clear, over the pass horizon, of every rival's predicted position (by
     our width and half the pass margin while we overlap along the line) and of the wall
-    where the line is seen (by ``wall_margin``)."""
+    where the line is seen (by ``wall_margin``); and whether we are past it before a bend
+    where we could no longer be faster than it, braking for it included (two cars level
+    into a bend: the one outside is squeezed, and the other, following its own line,
+    turns into us)."""
     line = scene.line
     target = pass_offset(rival, side, size, p)
     pace = max(min(scene.pace, line_pace(line, rival.s)), scene.speed)
@@ -272,6 +292,11 @@ def path_clear(
     steps = max(1, round(p.pass_horizon / STEP))
     half = size.width / 2.0
     lateral = p.offset_rate * STEP
+    slow = max(0.0, rival.vs) + p.pass_speed_gain
+    bend = bend_start(line, slow)
+    braking = 2.0 * BEND_BRAKING * max(scene.mu, 1e-3) * G
+    past = size.length + p.return_gap
+    blind = False
     for i in range(1, steps + 1):
         t = i * STEP
         v = min(pace, v + ACCEL * STEP)
@@ -279,14 +304,19 @@ def path_clear(
         d += max(-lateral, min(lateral, target - d))
         if s <= line.length and side * d + half + p.wall_margin > pass_room(line, s, side):
             return PassCheck(False, f"no room at {s - scene.s:.1f} m", target, closing)
+        ahead = s - rival.at(t)[0]
+        reach = s + max(0.0, v * v - slow * slow) / braking
+        if reach >= bend and ahead <= past:
+            return PassCheck(False, f"bend at {bend - scene.s:.1f} m", target, closing)
+        blind = blind or (-size.length < ahead <= past and reach > line.length)
         for r in scene.rivals:
             rs, rd = r.at(t)
             overlap = abs(s - rs) < size.length + p.return_gap / 2.0
             if overlap and abs(d - rd) < size.width + p.pass_margin * 0.5:
                 return PassCheck(False, f"car {r.id} in the way at {t:.1f} s", target, closing)
-        if s - rival.at(t)[0] > size.length + p.return_gap:
+        if ahead > past:
             break  # past it within the horizon
-    return PassCheck(True, "", target, closing)
+    return PassCheck(True, "", target, closing, blind)
 
 
 def _toward(value: float, target: float, step: float) -> float:
@@ -370,7 +400,7 @@ def _try_pass(
     if best is None:
         return None
     state.mode, state.side, state.why = Mode.PASS, best_side, ""
-    state.since, state.best_gap = scene.stamp, gap
+    state.since, state.best_gap, state.began = scene.stamp, gap, scene.stamp
     state.offset = _toward(state.offset, best.offset, step)
     notes: dict[str, float | str] = {"closing": round(best.closing, 2)}
     return Decision(_pass_guidance(scene, state, size, p), leader, gap, tau, notes)
@@ -405,36 +435,71 @@ def _passing(
         if gap >= stop_gap(scene.speed, scene.mu):
             state.mode = Mode.FOLLOW
             return _cruise_or_follow(scene, state, size, p, step)
+        state.offset = _clear_of(scene, state, rival, size, p, step)
         return Decision(
             _capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau
         )
     if gap < state.best_gap - PROGRESS:
         state.best_gap, state.since = gap, scene.stamp
     check = path_clear(scene, rival, state.side, size, p, state.offset)
-    why = check.why
-    if check.ok and gap > 0.0:
-        if gap > state.best_gap + LOSING:
-            why = "falling back"
-        elif scene.stamp - state.since > STALL_TIME:
-            why = "not gaining"
-    if not why:
+    waiting = check.ok and check.blind and gap > 0.0
+    if waiting:
+        state.since = scene.stamp  # waiting to see, not stalling (the time limit holds)
+    slow = _too_slow(scene, state, gap)
+    if not slow and check.ok:
         state.offset = _toward(state.offset, check.offset, step)
         notes: dict[str, float | str] = {"closing": round(check.closing, 2)}
-        return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau, notes)
-    if ahead_of_it < 0.0:
-        # Behind its centre: give up, holding our side (moving back in now would cut
-        # across its tail) and dropping back until the gap is the stop's reach again.
-        _give_up(state, why, scene.stamp)
+        guidance = _pass_guidance(scene, state, size, p)
+        if waiting:
+            # Not level with it before the line seen shows the end of the pass clear of a
+            # bend: beside its tail, at its speed, until it does.
+            hold = max(0.0, max(0.0, rival.vs) + p.gap_gain * (gap - BLIND_GAP))
+            if hold < guidance.speed_cap:
+                guidance = Guidance(state.offset, hold, SpeedLimit.PASS)
+            notes["why"] = "waiting to see the pass's end"
+        return Decision(guidance, rival, gap, tau, notes)
+    if slow or ahead_of_it < 0.0:
+        # Not gaining (wherever we are), or behind its centre with the way ahead shut:
+        # give up, holding our side (moving back in now would cut across it) and clear of
+        # it if it drifts toward us, dropping back until the gap is the stop's reach again.
+        _give_up(state, slow or check.why, scene.stamp)
         if gap >= stop_gap(scene.speed, scene.mu):
             state.mode = Mode.FOLLOW
             return _cruise_or_follow(scene, state, size, p, step)
         state.mode = Mode.ABORT
+        state.offset = _clear_of(scene, state, rival, size, p, step)
         return Decision(
             _capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau
         )
-    # More than half past it: finishing is safer than braking across its nose.
+    # More than half past it and gaining: finishing is safer than braking across its nose.
     state.offset = _toward(state.offset, check.offset, step)
     return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau)
+
+
+def _too_slow(scene: Scene, state: RacingState, gap: float) -> str:
+    """Why the present pass is given up for its pace ("" when it gains well): the gap
+    grew back, it has not shrunk by PROGRESS for STALL_TIME, or the pass has lasted
+    PASS_TIME_LIMIT. Alongside as much as behind: a car held level for long drifts into
+    us, and it knows nothing of our pass."""
+    if gap > state.best_gap + LOSING:
+        return "falling back"
+    if scene.stamp - state.since > STALL_TIME:
+        return "not gaining"
+    if scene.stamp - state.began > PASS_TIME_LIMIT:
+        return "too long"
+    return ""
+
+
+def _clear_of(
+    scene: Scene, state: RacingState, rival: Rival, size: CarSize, p: RacingParams, step: float
+) -> float:
+    """Our offset while holding our side of ``rival``: moved away from it when it comes
+    nearer than the pass offset (up to ``wall_margin`` from the wall), never toward it."""
+    side = state.side or (1 if state.offset >= rival.d else -1)
+    room = pass_room(scene.line, scene.s, side) - size.width / 2.0 - p.wall_margin
+    now = side * state.offset
+    away = max(now, side * pass_offset(rival, side, size, p))
+    return _toward(state.offset, side * max(min(away, room), now), step)
 
 
 def _capped(
