@@ -10,7 +10,6 @@ import pytest
 from carctl.params import RacingParams
 from carctl.pipeline.guidance import LineAhead
 from carctl.pipeline.racing.behaviour import (
-    BLIND_GAP,
     ESTOP_MARGIN,
     FOLLOW_BUFFER,
     PASS_TIME_LIMIT,
@@ -297,23 +296,6 @@ def test_a_pass_that_gains_slowly_ends_at_the_time_limit() -> None:
         t, rel = t + 0.1, rel - 0.04  # gaining 0.4 m/s: PROGRESS in time, never done
     assert t == pytest.approx(10.0 + PASS_TIME_LIMIT, abs=0.15)
     assert state.why == "gave up: too long"
-
-
-def test_blind_to_the_pass_end_it_waits_beside_the_cars_tail() -> None:
-    """The line seen ends 6 m on: once level, the rest of the pass would be out of sight,
-    so the car holds BLIND_GAP behind the other's rear at its speed until more is seen."""
-    line = straight(length=6.0)
-    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.6, since=10.0, best_gap=1.0)
-    state.began = 10.0
-    rival = Rival(1, 1.55, 0.0, 5.0, 0.0, True)  # gap 1.0 m
-    d = decide(scene([rival], line=line, d=0.6, speed=6.0, stamp=10.1), state, SIZE, P)
-    assert mode(state) is Mode.PASS
-    assert d.guidance.speed_cap == pytest.approx(5.0 + P.gap_gain * (1.0 - BLIND_GAP))
-    # Seeing 30 m of straight, the same pass goes on free.
-    d = decide(
-        scene([rival], line=straight(length=30.0), d=0.6, speed=6.0, stamp=10.2), state, SIZE, P
-    )
-    assert mode(state) is Mode.PASS and d.guidance.speed_cap == math.inf
 
 
 def test_holding_its_side_the_car_moves_away_from_one_drifting_toward_it() -> None:

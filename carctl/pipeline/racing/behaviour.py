@@ -55,7 +55,7 @@ STALL_TIME = 2.0  # s: … at least every this long, behind the car passed or al
 PASS_TIME_LIMIT = 8.0  # s: a pass not done by then is given up, however it gains
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
 BEND_BRAKING = 0.6  # share of μg our car is assumed to brake with for a bend ahead
-BLIND_GAP = 0.3  # m behind the rear of a car passed we wait, beside it, while blind
+NOISY_END = 1.5  # m at the far end of a traced line whose curvature is noise
 
 
 class Mode(Enum):
@@ -242,7 +242,6 @@ class PassCheck:
     why: str
     offset: float = 0.0
     closing: float = 0.0
-    blind: bool = False  # level with it, before the line seen shows the pass's end clear
 
 
 def line_pace(line: LineAhead, s: float) -> float:
@@ -267,9 +266,11 @@ def may_start(scene: Scene, rival: Rival, size: CarSize, p: RacingParams) -> str
 
 def bend_start(line: LineAhead, slower_than: float) -> float:
     """Arc length where the line first needs a speed below ``slower_than`` on two points
-    running (inf: nowhere seen). The line's last point is left out: a traced centre's
-    curvature at its far end is noise (on a straight it dips there on one scan in three)."""
-    slow = line.speed[:-1] < slower_than
+    running (inf: nowhere seen). The line's last NOISY_END metres are left out: a traced
+    centre's curvature at its far end is noise (on a straight it dips there on one scan in
+    three, never on two points further in)."""
+    n = int(np.searchsorted(line.s, line.length - NOISY_END))
+    slow = line.speed[:n] < slower_than
     two = np.flatnonzero(slow[:-1] & slow[1:])
     return float(line.s[two[0]]) if two.shape[0] else math.inf
 
@@ -296,7 +297,6 @@ def path_clear(
     bend = bend_start(line, slow)
     braking = 2.0 * BEND_BRAKING * max(scene.mu, 1e-3) * G
     past = size.length + p.return_gap
-    blind = False
     for i in range(1, steps + 1):
         t = i * STEP
         v = min(pace, v + ACCEL * STEP)
@@ -306,9 +306,8 @@ def path_clear(
             return PassCheck(False, f"no room at {s - scene.s:.1f} m", target, closing)
         ahead = s - rival.at(t)[0]
         reach = s + max(0.0, v * v - slow * slow) / braking
-        if reach >= bend and ahead <= past:
+        if reach >= bend and -size.length < ahead <= past:
             return PassCheck(False, f"bend at {bend - scene.s:.1f} m", target, closing)
-        blind = blind or (-size.length < ahead <= past and reach > line.length)
         for r in scene.rivals:
             rs, rd = r.at(t)
             overlap = abs(s - rs) < size.length + p.return_gap / 2.0
@@ -316,7 +315,7 @@ def path_clear(
                 return PassCheck(False, f"car {r.id} in the way at {t:.1f} s", target, closing)
         if ahead > past:
             break  # past it within the horizon
-    return PassCheck(True, "", target, closing, blind)
+    return PassCheck(True, "", target, closing)
 
 
 def _toward(value: float, target: float, step: float) -> float:
@@ -442,21 +441,11 @@ def _passing(
     if gap < state.best_gap - PROGRESS:
         state.best_gap, state.since = gap, scene.stamp
     check = path_clear(scene, rival, state.side, size, p, state.offset)
-    waiting = check.ok and check.blind and gap > 0.0
-    if waiting:
-        state.since = scene.stamp  # waiting to see, not stalling (the time limit holds)
     slow = _too_slow(scene, state, gap)
     if not slow and check.ok:
         state.offset = _toward(state.offset, check.offset, step)
         notes: dict[str, float | str] = {"closing": round(check.closing, 2)}
         guidance = _pass_guidance(scene, state, size, p)
-        if waiting:
-            # Not level with it before the line seen shows the end of the pass clear of a
-            # bend: beside its tail, at its speed, until it does.
-            hold = max(0.0, max(0.0, rival.vs) + p.gap_gain * (gap - BLIND_GAP))
-            if hold < guidance.speed_cap:
-                guidance = Guidance(state.offset, hold, SpeedLimit.PASS)
-            notes["why"] = "waiting to see the pass's end"
         return Decision(guidance, rival, gap, tau, notes)
     if slow or ahead_of_it < 0.0:
         # Not gaining (wherever we are), or behind its centre with the way ahead shut:

@@ -79,6 +79,14 @@ class RacingLayer:
         self.probe: Probe = NULL_PROBE
         self._stamp: float | None = None
         self.pace = math.inf  # the driver's own speed on the last scan, without our cap
+        self._guided: tuple[Driver, GuidedDriver | None] | None = None
+
+    def _as_guided(self, driver: Driver) -> GuidedDriver | None:
+        """``driver`` if it can be guided, asked once per driver: a runtime protocol check
+        walks the protocol's members and costs tens of microseconds per scan."""
+        if self._guided is None or self._guided[0] is not driver:
+            self._guided = (driver, driver if isinstance(driver, GuidedDriver) else None)
+        return self._guided[1]
 
     def reset(self) -> None:
         self.tracker.reset()
@@ -95,7 +103,7 @@ class RacingLayer:
         dt = 0.0 if self._stamp is None else max(0.0, scan.stamp - self._stamp)
         self._stamp = scan.stamp
         speed = est.measured_speed if est.measured_speed is not None else est.speed
-        guided = driver if isinstance(driver, GuidedDriver) else None
+        guided = self._as_guided(driver)
         # The driver sees the track without the cars this layer takes care of: WF5 traced
         # its centre around a car ahead, its wall circles bent toward it.
         hidden = without_beams(scan, self.tracker.moving_beams())
