@@ -167,3 +167,34 @@ def test_two_objects_crossing_keep_their_identities() -> None:
     assert len(tracks) == 2 and len(first) == 2
     for tr in tracks:
         assert math.copysign(1.0, tr.vy) == math.copysign(1.0, first[tr.id])
+
+
+def test_a_static_boxs_velocity_is_its_displacement_over_a_baseline() -> None:
+    """A box whose fits jitter by 2 cm (the ego motion's scan-to-scan error and faces
+    coming into view): the filter's speed wanders; once static for the baseline the
+    track's velocity is its displacement over it, well under 0.2 m/s. A box that then
+    starts to move gets the filter's velocity back once it reads as moving."""
+    rng = np.random.default_rng(3)
+    tracker = Tracker()
+    cfg = tracker.cfg
+    ego = Pose2(0.0, 0.0, 0.0)
+    worst_filter = worst_still = 0.0
+    for k in range(120):
+        t = k / 40
+        z = (5.0 + rng.normal(0.0, 0.02), 0.5 + rng.normal(0.0, 0.02))
+        (tr,) = tracker.update([_det(*z)], ego, t) or [None]  # type: ignore[list-item]
+        if tr is None or t < 1.0:
+            continue
+        assert tr.still is not None and not tr.moving
+        worst_filter = max(worst_filter, tr.speed)
+        worst_still = max(worst_still, math.hypot(*tr.velocity(t, cfg.still_baseline)))
+    assert worst_still < 0.1 < worst_filter
+    # Now it drives off along x at 3 m/s.
+    x = 5.0
+    for k in range(120, 180):
+        t = k / 40
+        x += 3.0 / 40
+        (tr,) = tracker.update([_det(x, 0.5)], ego, t)
+    assert tr.moving and tr.still is None
+    assert tr.velocity(t, cfg.still_baseline) == (tr.vx, tr.vy)
+    assert tr.vx == pytest.approx(3.0, abs=0.1)

@@ -70,6 +70,7 @@ class TrackerConfig:
     drop_after: float = 0.4  # s unseen
     moving_above: float = 0.5  # m/s: a track starts moving
     static_below: float = 0.25  # m/s: … and stops
+    still_baseline: float = 0.5  # s: a static track's velocity is its displacement over this long
     extent_gain: float = 0.2  # share of a new fit taken into the extent
     max_tracks: int = 24
 
@@ -101,6 +102,19 @@ class Track:
     confirmed: bool = False
     moving: bool = False
     detection: int = -1  # index of the detection it took in the last update (-1: none)
+    still: tuple[float, float, float] | None = None  # x, y, time since it has been static
+
+    def velocity(self, now: float, baseline: float) -> tuple[float, float]:
+        """Its velocity over the ground: the filter's while it moves; while static, once
+        static for ``baseline`` s, its displacement since then over that time. A box's
+        filtered velocity carries the ego motion's scan-to-scan error (0.1-0.2 m/s, more
+        when a face comes into view); over a longer baseline that error averages out, and
+        a car that starts to move turns the track moving within a few scans."""
+        if self.moving or self.still is None or now - self.still[2] < baseline:
+            return self.vx, self.vy
+        x0, y0, t0 = self.still
+        dt = now - t0
+        return (self.x - x0) / dt, (self.y - y0) / dt
 
     @property
     def speed(self) -> float:
@@ -224,6 +238,10 @@ class Tracker:
             t.moving = False
         elif not t.moving and speed > cfg.moving_above and t.confirmed:
             t.moving = True
+        if t.moving or not t.confirmed:
+            t.still = None
+        elif t.still is None:
+            t.still = (t.x, t.y, now)
 
     def _birth(self, det: Detection, z: FloatArray, now: float, index: int) -> None:
         cfg = self.cfg

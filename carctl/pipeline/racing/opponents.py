@@ -136,7 +136,8 @@ class OpponentTracker:
         p = self.pose
         x, y = p.to_local(t.x, t.y)
         c, s = math.cos(p.yaw), math.sin(p.yaw)
-        vx, vy = c * t.vx + s * t.vy, -s * t.vx + c * t.vy
+        gx, gy = t.velocity(now, self.tracker.cfg.still_baseline)
+        vx, vy = c * gx + s * gy, -s * gx + c * gy
         ax, ay = c * t.ax + s * t.ay, -s * t.ax + c * t.ay
         age = now - t.born
         return Seen(t.id, x, y, vx, vy, t.length, t.width, t.yaw - p.yaw, t.moving, age, ax, ay)
