@@ -282,9 +282,9 @@ def path_clear(
     past it keeps clear, over the pass horizon, of every rival's predicted position (by
     our width and half the pass margin while we overlap along the line) and of the wall
     where the line is seen (by ``wall_margin``); and whether we are past it before a bend
-    where we could no longer be faster than it, braking for it included (two cars level
-    into a bend: the one outside is squeezed, and the other, following its own line,
-    turns into us)."""
+    it must brake for, our braking for it included (two cars level into a bend: the one
+    outside is squeezed, and the other, following its own line, turns into us). Milder
+    bends are passed through: Spielberg's straights are too short for passes otherwise."""
     line = scene.line
     target = pass_offset(rival, side, size, p)
     pace = max(min(scene.pace, line_pace(line, rival.s)), scene.speed)
@@ -293,7 +293,7 @@ def path_clear(
     steps = max(1, round(p.pass_horizon / STEP))
     half = size.width / 2.0
     lateral = p.offset_rate * STEP
-    slow = max(0.0, rival.vs) + p.pass_speed_gain
+    slow = max(0.0, rival.vs)  # a bend it must brake for: we would have to, level with it
     bend = bend_start(line, slow)
     braking = 2.0 * BEND_BRAKING * max(scene.mu, 1e-3) * G
     past = size.length + p.return_gap
