@@ -68,17 +68,14 @@ def segments(scan: Scan, cfg: SegmentConfig) -> list[tuple[int, int]]:
     breaks = np.flatnonzero(~(d <= limit)) + 1  # inf/NaN differences break too
     starts = np.concatenate(([0], breaks))
     ends = np.concatenate((breaks, [n]))
-    out: list[tuple[int, int]] = []
-    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-        if b - a < cfg.min_points or not finite[a] or r[a] > cfg.max_range:
-            continue
-        # In front of both neighbours (or at the edge of the field of view).
-        before = r[a - 1] if a > 0 else np.inf
-        after = r[b] if b < n else np.inf
-        if before <= r[a] or after <= r[b - 1]:
-            continue
-        out.append((a, b))
-    return out
+    # In front of both neighbours (or at the edge of the field of view): all runs at once,
+    # a scan has hundreds of them.
+    padded = np.concatenate(([np.inf], r, [np.inf]))
+    first, last = r[starts], r[ends - 1]
+    with np.errstate(invalid="ignore"):
+        keep = (ends - starts >= cfg.min_points) & finite[starts] & (first <= cfg.max_range)
+        keep &= (padded[starts] > first) & (padded[ends + 1] > last)
+    return list(zip(starts[keep].tolist(), ends[keep].tolist(), strict=True))
 
 
 _THETAS = np.linspace(0.0, math.pi / 2, FIT_ANGLES, endpoint=False)
@@ -138,17 +135,17 @@ def complete_box(
     else:
         seen_l, seen_w = det.length, det.width
     grow_l, grow_w = max(0.0, length - seen_l), max(0.0, width - seen_w)
-    ax = np.array([math.cos(yaw), math.sin(yaw)])
-    ay = np.array([-ax[1], ax[0]])
-    centre = np.array([det.x, det.y])
-    away = centre - np.asarray(sensor)
-    away = away / max(float(np.linalg.norm(away)), 1e-6)
-    shift = ax * math.copysign(grow_l / 2, float(away @ ax)) + ay * math.copysign(
-        grow_w / 2, float(away @ ay)
-    )
-    c = centre + shift
+    # Two-vectors in plain floats: numpy's per-call cost is most of the work at this size.
+    cx, sx = math.cos(yaw), math.sin(yaw)  # the length axis; the width axis is (-sx, cx)
+    wx, wy = det.x - sensor[0], det.y - sensor[1]
+    norm = max(math.hypot(wx, wy), 1e-6)
+    wx, wy = wx / norm, wy / norm
+    along = math.copysign(grow_l / 2, wx * cx + wy * sx)
+    across = math.copysign(grow_w / 2, -wx * sx + wy * cx)
+    x = det.x + cx * along - sx * across
+    y = det.y + sx * along + cx * across
     l_out, w_out = max(length, seen_l), max(width, seen_w)
-    return Detection(float(c[0]), float(c[1]), yaw, l_out, w_out, det.points, det.first, det.last)
+    return Detection(x, y, yaw, l_out, w_out, det.points, det.first, det.last)
 
 
 def trim_lone_ends(
