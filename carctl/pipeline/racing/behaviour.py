@@ -299,15 +299,17 @@ def path_clear(
     past = size.length + p.return_gap
     for i in range(1, steps + 1):
         t = i * STEP
-        v = min(pace, v + ACCEL * STEP)
+        # Our speed, braking for the bend in time (the other car is taken not to: it
+        # gains us nothing we count on).
+        before_bend = math.sqrt(slow * slow + braking * max(0.0, bend - s))
+        v = min(pace, v + ACCEL * STEP, max(slow, before_bend))
         s += v * STEP
         d += max(-lateral, min(lateral, target - d))
         if s <= line.length and side * d + half + p.wall_margin > pass_room(line, s, side):
             return PassCheck(False, f"no room at {s - scene.s:.1f} m", target, closing)
         ahead = s - rival.at(t)[0]
-        reach = s + max(0.0, v * v - slow * slow) / braking
-        if reach >= bend and -size.length < ahead <= past:
-            return PassCheck(False, f"bend at {bend - scene.s:.1f} m", target, closing)
+        if s >= bend and -size.length < ahead < size.length:
+            return PassCheck(False, f"level at the bend {bend - scene.s:.1f} m on", target, closing)
         for r in scene.rivals:
             rs, rd = r.at(t)
             overlap = abs(s - rs) < size.length + p.return_gap / 2.0
