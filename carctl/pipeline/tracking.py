@@ -70,7 +70,7 @@ class TrackerConfig:
     drop_after: float = 0.4  # s unseen
     moving_above: float = 0.5  # m/s: a track starts moving
     static_below: float = 0.25  # m/s: … and stops
-    still_baseline: float = 0.5  # s: a static track's velocity is its displacement over this long
+    still_baseline: float = 0.25  # s: a static track's velocity is its displacement over this long
     extent_gain: float = 0.2  # share of a new fit taken into the extent
     max_tracks: int = 24
 
