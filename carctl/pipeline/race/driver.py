@@ -419,8 +419,36 @@ class RaceDriver:
         plan, tracker = self._plan, self._tracker
         assert plan is not None and tracker is not None
         self._replan_if_changed(scan.stamp, params)
-        rp = params.race
-        conf = Confidence(min_inliers=rp.min_inliers)
+        fix = self._localise(plan, tracker, params, points, motion, scan.stamp)
+        debug: dict[str, Any] = {
+            "phase": self.phase.value,
+            "inliers": round(fix.match.inliers, 3),
+            "residual": round(fix.match.rms, 4) if math.isfinite(fix.match.rms) else -1.0,
+        }
+        debug["pose"] = [round(float(v), 4) for v in self.car_pose()]
+        if self.phase is not Phase.RACING:
+            request = self._fallback(scan, params, state, params.race.fallback_speed)
+            return self._with_debug(request, debug)
+        if params.wall_following.use_obstacle_avoidance and self._blocked(
+            plan, tracker, points, scan.stamp, state.speed
+        ):
+            debug["passing"] = True
+            return self._with_debug(self._wf5.step(scan, params, state), debug)
+        return self._race_request(scan, params, state, plan.line, tracker, debug)
+
+    def _localise(
+        self,
+        plan: Plan,
+        tracker: Tracker,
+        params: LiveParams,
+        points: FloatArray,
+        motion: FloatArray,
+        stamp: float,
+    ) -> Fix:
+        """The pose in the map from this scan, and the phase it leaves the driver in:
+        RACING loses the line after ``LOST_AFTER`` untrusted scans or a kidnap; LOST
+        relocalises until the pose has been trusted ``CONFIRM`` times near the line."""
+        conf = Confidence(min_inliers=params.race.min_inliers)
         predicted = se2.compose(self._pose, motion)
         fix = track(plan.field, points, predicted, conf)
         self._last_fix = fix
@@ -432,31 +460,30 @@ class RaceDriver:
             self._pose = predicted
             self._good = 0
             self._bad += 1
-        if self.phase is Phase.RACING and self._watch(plan, points, motion, scan.stamp, fix):
+        if self.phase is Phase.RACING and self._watch(plan, points, motion, stamp, fix):
             self._good, self._bad = 0, LOST_AFTER  # a better pose elsewhere: not this one
         if self.phase is Phase.RACING and self._bad >= LOST_AFTER:
             self.phase = Phase.LOST
             self._lost_scans = 0
         if self.phase is Phase.LOST:
-            self._relocalise(plan, points, motion, scan.stamp)
+            self._relocalise(plan, points, motion, stamp)
             if self._good >= CONFIRM and self._near_line(tracker):
                 self.phase = Phase.RACING
                 tracker.reset()
-        debug: dict[str, Any] = {
-            "phase": self.phase.value,
-            "inliers": round(fix.match.inliers, 3),
-            "residual": round(fix.match.rms, 4) if math.isfinite(fix.match.rms) else -1.0,
-        }
-        car = self.car_pose()
-        debug["pose"] = [round(float(v), 4) for v in car]
-        if self.phase is not Phase.RACING:
-            request = self._fallback(scan, params, state, rp.fallback_speed)
-            return self._with_debug(request, debug)
-        if params.wall_following.use_obstacle_avoidance and self._blocked(
-            plan, tracker, points, scan.stamp, state.speed
-        ):
-            debug["passing"] = True
-            return self._with_debug(self._wf5.step(scan, params, state), debug)
+        return fix
+
+    def _race_request(
+        self,
+        scan: Scan,
+        params: LiveParams,
+        state: VehicleEstimate,
+        pl: Line,
+        tracker: Tracker,
+        debug: dict[str, Any],
+    ) -> DriveRequest:
+        """Pure pursuit on the raceline, slowed where the e-stop would find the way
+        blocked and where the car is off the line."""
+        rp = params.race
         gains = PursuitGains(
             lookahead_base=rp.lookahead_base,
             lookahead_gain=rp.lookahead_gain,
@@ -467,7 +494,7 @@ class RaceDriver:
         )
         wheel = state.measured_speed if state.measured_speed is not None else state.speed
         wheel *= self.odometry_scale  # the wheel speed as the mapping lap's scans measured it
-        pl = plan.line
+        car = self.car_pose()
         cmd = tracker.command(car, max(0.0, wheel), pl.handling, pl.limit, gains, scan.stamp)
         kappa = float(tracker.line.kappa[cmd.index])
         mu = params.general.dynamic_friction
