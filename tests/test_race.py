@@ -18,7 +18,6 @@ from carctl.params import ParamStore
 from carctl.pipeline import geometry as geo
 from carctl.pipeline.race import se2
 from carctl.pipeline.race.driver import Phase, RaceDriver
-from carctl.pipeline.race.gridmap import Occupancy
 from carctl.pipeline.race.handling import Handling, Stability
 from carctl.pipeline.race.posegraph import Edge, optimise
 from carctl.pipeline.race.pursuit import PursuitGains, Tracker
@@ -29,6 +28,7 @@ from carctl.pipeline.speed_profile import CarLimits
 from carctl.sim.track import load_track
 from carctl.sim.world import World
 from carctl.stack.fast import FastStack
+from carctl.stack.mapping import track_map
 
 CFG = Config()
 G = 9.81
@@ -294,14 +294,7 @@ def true_map(track_name: str = "seed") -> tuple[RaceMap, World]:
     """A race map made from the track's true walls, in the frame of the LiDAR at the start."""
     track = load_track(track_name)
     world = World(track, CFG, seed=0)
-    origin = np.array(world.lidar_pose())
-    inv = se2.inverse(origin)
-    walls = np.vstack([geo.densify(track.left_wall, 0.02), geo.densify(track.right_wall, 0.02)])
-    pts = se2.transform(inv, walls)
-    occ = Occupancy.from_points(np.vstack([pts] * 3))  # three hits make a wall cell
-    center = se2.transform(inv, track.centerline)
-    corridor = Corridor(center, track.width_left, track.width_right)
-    return RaceMap(occ, corridor, center, se2.pose(0.0, 0.0, 0.0), {"track": track.name}), world
+    return track_map(track, np.array(world.lidar_pose())), world
 
 
 def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -> None:
