@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     from carctl.sim.runner import RunResult
     from carctl.sim.track import Track
     from carctl.sim.world import World
+    from carctl.stack.field import OpponentSpec
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -118,6 +119,7 @@ class _Setup:
     mu: float
     laps: int
     driver: Driver | None
+    opponents: list[OpponentSpec]
     interactive: bool
     out: TextIO
 
@@ -176,21 +178,26 @@ def _setup(args: argparse.Namespace, config: Config) -> _Setup:
 
         store.set("general.driver", "race", "--map")
         driver = loaded_driver(args.map, config)
+    from carctl.stack.field import parse_opponent
+
+    opponents = [parse_opponent(text) for text in args.opponents]
+    if opponents and "racing.enabled" not in overrides(args):
+        store.set("racing.enabled", True, "--opponents")  # race them unless told not to
     out = sys.stderr if args.json else sys.stdout
-    return _Setup(config, store, track, world, obstacles, mu, laps, driver, interactive, out)
+    return _Setup(
+        config, store, track, world, obstacles, mu, laps, driver, opponents, interactive, out
+    )
 
 
 def _fast(args: argparse.Namespace, su: _Setup) -> int:
     """Fast mode: one car, or a field of cars when there are opponents."""
     from carctl.stack.fast import FastOptions, FastStack
-    from carctl.stack.field import FieldStack, parse_opponent, plan_grid
+    from carctl.stack.field import FieldStack, plan_grid
 
-    opponents = [parse_opponent(text) for text in args.opponents]
-    _race_them(args, su.store, bool(opponents))
     options = FastOptions(telemetry=args.telemetry, record=args.record)
     out = su.out
-    if opponents:
-        plan = plan_grid(opponents, args.start_gap, su.track, su.config.car.length)
+    if su.opponents:
+        plan = plan_grid(su.opponents, args.start_gap, su.track, su.config.car.length)
         field = FieldStack(
             su.track, su.config, su.store, plan, obstacles=su.obstacles, mu=su.mu,
             seed=args.seed, driver=su.driver, options=options,
@@ -207,18 +214,12 @@ def _fast(args: argparse.Namespace, su: _Setup) -> int:
     return 0
 
 
-def _race_them(args: argparse.Namespace, store: ParamStore, opponents: bool) -> None:
-    if opponents and "racing.enabled" not in overrides(args):
-        store.set("racing.enabled", True, "--opponents")  # race them unless told not to
-
-
 def _real_time(args: argparse.Namespace, su: _Setup) -> int:
     """The car's stack in real time against the fake devices, or the devices alone."""
     from carctl.sim.runner import Referee
-    from carctl.stack.field import build_field, car_grid, parse_opponent
+    from carctl.stack.field import build_field, car_grid
     from carctl.stack.simulated import RealTimeOptions, run_field_devices, run_protocol
 
-    _race_them(args, su.store, bool([parse_opponent(text) for text in args.opponents]))
     autodrive = args.autodrive or args.headless
     if not (autodrive or su.interactive or args.devices_only):
         print(
