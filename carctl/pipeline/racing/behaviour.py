@@ -412,6 +412,21 @@ def _pass_guidance(scene: Scene, state: RacingState, size: CarSize, p: RacingPar
     return Guidance(state.offset, lane_cap(scene, size, p, scene.d), SpeedLimit.PASS)
 
 
+def _aborting(
+    scene: Scene, state: RacingState, rival: Rival, size: CarSize, p: RacingParams, step: float
+) -> Decision:
+    """A pass given up: hold our side, clear of the car if it drifts toward us, and drop
+    back until it is far enough ahead to fall in behind it (then follow)."""
+    gap = _gap_of(scene, rival, size)
+    if gap >= stop_gap(scene.speed, scene.mu):
+        state.mode = Mode.FOLLOW
+        return _cruise_or_follow(scene, state, size, p, step)
+    state.offset = _clear_of(scene, state, rival, size, p, step)
+    drop_back = max(0.0, max(0.0, rival.vs) - DROP_BACK)
+    tau = gap / max(scene.speed, 0.1)
+    return Decision(_capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau)
+
+
 def _give_up(state: RacingState, why: str, stamp: float) -> None:
     state.why = f"gave up: {why}"
     state.retry_at = stamp + RETRY_AFTER
@@ -430,16 +445,8 @@ def _passing(
     if ahead_of_it > size.length + p.return_gap:
         state.mode = Mode.RETURN
         return _returning(scene, state, size, p, step)
-    drop_back = max(0.0, max(0.0, rival.vs) - DROP_BACK)
     if state.mode is Mode.ABORT:
-        # Holding our side until it is far enough ahead to fall in behind it.
-        if gap >= stop_gap(scene.speed, scene.mu):
-            state.mode = Mode.FOLLOW
-            return _cruise_or_follow(scene, state, size, p, step)
-        state.offset = _clear_of(scene, state, rival, size, p, step)
-        return Decision(
-            _capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau
-        )
+        return _aborting(scene, state, rival, size, p, step)
     if gap < state.best_gap - PROGRESS:
         state.best_gap, state.since = gap, scene.stamp
     check = path_clear(scene, rival, state.side, size, p, state.offset)
@@ -454,14 +461,8 @@ def _passing(
         # give up, holding our side (moving back in now would cut across it) and clear of
         # it if it drifts toward us, dropping back until the gap is the stop's reach again.
         _give_up(state, slow or check.why, scene.stamp)
-        if gap >= stop_gap(scene.speed, scene.mu):
-            state.mode = Mode.FOLLOW
-            return _cruise_or_follow(scene, state, size, p, step)
         state.mode = Mode.ABORT
-        state.offset = _clear_of(scene, state, rival, size, p, step)
-        return Decision(
-            _capped(scene, state, size, p, drop_back, SpeedLimit.ABORT), rival, gap, tau
-        )
+        return _aborting(scene, state, rival, size, p, step)
     # More than half past it and gaining: finishing is safer than braking across its nose.
     state.offset = _toward(state.offset, check.offset, step)
     return Decision(_pass_guidance(scene, state, size, p), rival, gap, tau)
