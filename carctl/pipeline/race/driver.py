@@ -501,9 +501,10 @@ class RaceDriver:
         speed, steering = self._clear(scan, cmd.speed, cmd.steering, kappa, mu)
         if speed < cmd.speed - 1e-6:
             debug["clearance_cap"] = round(speed, 3)
-        speed = tracker.within_grip(speed, max(0.0, wheel), pl.limit, SPEED_LOOP_GAIN)
+        speed = tracker.within_grip(speed, cmd.acting_speed, pl.limit, SPEED_LOOP_GAIN)
         if abs(cmd.lateral_error) > 0.3:  # off the line (after a fallback): ease back onto it
             speed *= max(0.6, 1.0 - 0.5 * (abs(cmd.lateral_error) - 0.3))
+        tracker.sent(speed, cmd.acting_speed, pl.handling, SPEED_LOOP_GAIN)
         debug.update(
             lateral_error=round(cmd.lateral_error, 4),
             raceline_index=cmd.index,

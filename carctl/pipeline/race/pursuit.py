@@ -15,6 +15,10 @@ request that leads the VESC's speed loop by the profile's own acceleration.
   speed plus its acceleration / gain at the predicted point makes the loop give the
   planned acceleration when the car is on the plan. The request is bounded so the loop
   never asks more longitudinal force than the tyres' grip table leaves beside the turn.
+* That bound is taken from the speed the car will have when the request acts (the
+  wheel speed carried forward by the delay at the acceleration last asked), not the
+  speed measured: a car gaining 5 m/s² is 0.25 m/s faster 50 ms on, and a bound on the
+  measured speed let the loop give barely 60 % of the room out of every corner.
 """
 
 from __future__ import annotations
@@ -72,6 +76,7 @@ class Command:
     planned_speed: float  # m/s at the index, scaled
     arc: float  # 1/m, the pursuit arc's curvature
     a_long: float  # m/s², the tyres' longitudinal acceleration the request asks
+    acting_speed: float  # m/s, the predicted wheel speed when the request acts
 
 
 class Tracker:
@@ -84,12 +89,14 @@ class Tracker:
         t = np.roll(line.path, -1, axis=0) - np.roll(line.path, 1, axis=0)
         self._heading = np.arctan2(t[:, 1], t[:, 0])
         self._a_long = 0.0  # m/s², the tyres' longitudinal acceleration last asked
+        self._net = 0.0  # m/s², the car's acceleration the last request sent asks
         self.yaw = YawObserver()
         self._scale = 1.0
 
     def reset(self) -> None:
         self._index = -1
         self._a_long = 0.0
+        self._net = 0.0
         self.yaw.reset()
 
     def nearest(self, x: float, y: float) -> int:
@@ -127,6 +134,7 @@ class Tracker:
         line = self.line
         n = len(line.path)
         v = max(speed, 0.5)
+        acting = max(0.0, speed + gains.delay * self._net)
         here = self.nearest(float(car_pose[0]), float(car_pose[1]))
         self.yaw.advance(stamp, v, handling, ACCEL_WEIGHT * self._a_long)
         self.yaw.measure(stamp, float(car_pose[2]))
@@ -161,10 +169,10 @@ class Tracker:
         # No more driving or braking than the tyres have beside the turn the car is asked
         # to make (the arc's, where it is tighter than the line's).
         turn = max(abs(float(line.kappa[k])), abs(kappa))
-        request = self.within_grip(request, v, grip, gains.loop_gain, turn)
+        request = self.within_grip(request, acting, grip, gains.loop_gain, turn)
         # The tyres' longitudinal acceleration the loop will give, smoothed: braking moves
         # load off the rear, which changes the body slip and the steering a turn takes.
-        asked = gains.loop_gain * (request - v)
+        asked = gains.loop_gain * (request - max(acting, 0.5))
         self._a_long += ACCEL_SMOOTHING * (asked - self._a_long)
         drive, brake = grip.room(v * v * kappa, v)
         a_long = ACCEL_WEIGHT * max(-brake, min(drive, self._a_long))
@@ -173,9 +181,26 @@ class Tracker:
         steering -= gains.yaw_damping * (self.yaw.r - v * kappa)
         self.yaw.command(stamp, steering)
         heading_error = se2.wrap(course - h)
+        self.sent(request, acting, handling, gains.loop_gain)
         return Command(
-            steering, request, k, lateral, heading_error, ld, slip, v_plan, kappa, self._a_long
+            steering,
+            request,
+            k,
+            lateral,
+            heading_error,
+            ld,
+            slip,
+            v_plan,
+            kappa,
+            self._a_long,
+            acting,
         )
+
+    def sent(self, request: float, acting: float, handling: Handling, loop_gain: float) -> None:
+        """Remember the request that went out (after any later cap), acting on a car at
+        ``acting`` m/s: the acceleration it asks carries the next scan's speed forward."""
+        a_tyre = loop_gain * (request - acting)
+        self._net = a_tyre - handling.tyre_accel(0.0, acting) if acting > 0.05 else a_tyre
 
     def within_grip(
         self,
