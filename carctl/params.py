@@ -469,7 +469,16 @@ class RaceParams(ParamGroup):
     )
     mapping_speed: float = param(
         3.5,
-        "Speed cap of the WF5 mapping lap and of WF5 while the raceline is computed",
+        "Speed cap of the WF5 mapping lap (and of WF5 while a loaded map's raceline is computed)",
+        ge=0.5,
+        le=10.0,
+        step=0.1,
+        unit="m/s",
+    )
+    planning_speed: float = param(
+        6.0,
+        "Speed cap of WF5 once the mapping lap has closed its loop, while the map and raceline "
+        "are computed",
         ge=0.5,
         le=10.0,
         step=0.1,

@@ -358,7 +358,9 @@ class RaceDriver:
                 self.odometry_scale = mapper.scale
                 self._mapper = None
                 self.phase = Phase.LOST
-        request = self._fallback(scan, params, state, rp.mapping_speed)
+        # Once the loop is closed the map's scans are taken: WF5 need not crawl for them.
+        cap = rp.mapping_speed if self.phase is Phase.MAPPING else rp.planning_speed
+        request = self._fallback(scan, params, state, cap)
         debug = {"phase": self.phase.value, "nodes": len(mapper.nodes)}
         return self._with_debug(request, debug)
 
