@@ -205,6 +205,45 @@ def test_controller_steers_back_onto_a_straight() -> None:
     assert left.lateral_error == pytest.approx(0.3, abs=1e-3)
 
 
+def test_controller_gives_the_planned_acceleration_through_the_actuation_delay() -> None:
+    # A plan gaining speed down a straight as fast as the motor can (7 m/s² less drag and
+    # rolling), as the race profile plans out of a bend. The simulator's car with its
+    # actuation delay and speed loop: the request's grip bound is counted from the speed
+    # the car has when the request acts, so the loop gives the drive and the car keeps up
+    # with the plan; counted from the measured speed, it gave the room less 12/s × 0.05 s
+    # × the acceleration, and the car fell behind by 0.3 m/s and more.
+    from carctl.sim.vehicle import Vehicle
+
+    sim, v0 = CFG.sim, 3.0
+    line = straight_line(50.0)
+    x = line.path[:, 0]
+    v = np.full(len(x), v0)
+    for i in range(1, len(x) // 2):
+        a = sim.motor_accel_max - sim.rolling_resistance - sim.drag * v[i - 1] ** 2
+        v[i] = math.sqrt(v[i - 1] ** 2 + 2.0 * a * line.ds)
+    plan = Raceline(line.path, line.kappa, v, line.ds, 0.9)
+    tracker = Tracker(plan, CFG.car.wheelbase)
+    car = Vehicle(CFG.car, CFG.sim, 0.9)
+    car.reset(1.0, 0.0, 0.0)
+    car.state.vx = float(np.interp(1.0, x[: len(x) // 2], v[: len(x) // 2]))
+    lags, t = [], 0.0
+    while car.state.x < 6.0:  # 0.8 s: up to 8.5 m/s
+        s = car.state
+        cmd = tracker.command(
+            se2.pose(s.x, s.y, s.yaw), s.speed, HANDLING, LIMIT, PursuitGains(), t
+        )
+        servo = CFG.car.steering_to_servo(cmd.steering)
+        car.command(MotorCommand(servo=servo, erpm=CFG.car.speed_to_erpm(cmd.speed)))
+        for _ in range(int(0.025 / 0.002)):
+            car.step(0.002)
+        t += 0.025
+        lags.append(float(np.interp(car.state.x, x[: len(x) // 2], v[: len(x) // 2])) - s.speed)
+    assert t > 0.7
+    assert max(lags[8:]) < 0.15  # after the first 0.2 s (0.3 and growing before)
+    assert lags[-1] < 0.1
+    assert min(lags) > -0.1  # nor ahead of it
+
+
 def circle_line(r: float, v: float) -> Raceline:
     t = np.linspace(0, 2 * math.pi, int(2 * math.pi * r / 0.05), endpoint=False)
     path = np.column_stack((r * np.cos(t), r * np.sin(t)))
@@ -295,6 +334,34 @@ def true_map(track_name: str = "seed") -> tuple[RaceMap, World]:
     track = load_track(track_name)
     world = World(track, CFG, seed=0)
     return track_map(track, np.array(world.lidar_pose())), world
+
+
+def test_wf5_crawls_only_while_mapping_and_drives_on_once_the_loop_is_closed() -> None:
+    # The mapping lap's scans are taken under mapping_speed; once the loop is closed, the
+    # map and the raceline are computed (2 s of the fast simulator's clock) while WF5
+    # drives under planning_speed instead, down the start straight.
+    world = World(load_track("seed"), CFG, seed=0)
+    store = ParamStore()
+    store.set("general.driver", "race")
+    driver = RaceDriver(CFG.car, sim=CFG.sim, safety=CFG.safety)
+    stack = FastStack(world, CFG, store, driver=driver)
+    session = stack.session(2, track_name="seed")
+    speeds: dict[str, list[float]] = {"mapping": [], "planning": []}
+    inner = driver.step
+
+    def step(scan, params, state):  # type: ignore[no-untyped-def]
+        out = inner(scan, params, state)
+        speeds.setdefault(out.debug["race"]["phase"], []).append(out.speed)
+        return out
+
+    driver.step = step  # type: ignore[method-assign]
+    while not session.done and driver.phase in (Phase.MAPPING, Phase.PLANNING):
+        session.step()
+    rp = store.current.race
+    assert driver.phase is not Phase.PLANNING and world.crash is None
+    assert max(speeds["mapping"]) <= rp.mapping_speed + 1e-9
+    assert max(speeds["planning"]) <= rp.planning_speed + 1e-9
+    assert max(speeds["planning"]) > rp.mapping_speed + 1.0
 
 
 def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -> None:
