@@ -478,7 +478,7 @@ class RaceParams(ParamGroup):
     planning_speed: float = param(
         6.0,
         "Speed cap of WF5 once the mapping lap has closed its loop, while the map and raceline "
-        "are computed",
+        "are computed and the pose is confirmed in the new map",
         ge=0.5,
         le=10.0,
         step=0.1,

@@ -338,8 +338,8 @@ def true_map(track_name: str = "seed") -> tuple[RaceMap, World]:
 
 def test_wf5_crawls_only_while_mapping_and_drives_on_once_the_loop_is_closed() -> None:
     # The mapping lap's scans are taken under mapping_speed; once the loop is closed, the
-    # map and the raceline are computed (2 s of the fast simulator's clock) while WF5
-    # drives under planning_speed instead, down the start straight.
+    # map and the raceline are computed (2 s of the fast simulator's clock) and the pose
+    # confirmed in the new map while WF5 drives under planning_speed, down the straight.
     world = World(load_track("seed"), CFG, seed=0)
     store = ParamStore()
     store.set("general.driver", "race")
@@ -355,13 +355,17 @@ def test_wf5_crawls_only_while_mapping_and_drives_on_once_the_loop_is_closed() -
         return out
 
     driver.step = step  # type: ignore[method-assign]
-    while not session.done and driver.phase in (Phase.MAPPING, Phase.PLANNING):
+    while not session.done and driver.phase is not Phase.RACING:
         session.step()
     rp = store.current.race
-    assert driver.phase is not Phase.PLANNING and world.crash is None
+    assert driver.phase is Phase.RACING and world.crash is None
     assert max(speeds["mapping"]) <= rp.mapping_speed + 1e-9
     assert max(speeds["planning"]) <= rp.planning_speed + 1e-9
     assert max(speeds["planning"]) > rp.mapping_speed + 1.0
+    # The handed-over pose is confirmed (LOST for a few scans) at the same cap, not at the
+    # fallback's (a car that lost its pose while racing).
+    assert max(speeds["lost"]) <= rp.planning_speed + 1e-9
+    assert max(speeds["lost"]) > rp.fallback_speed + 0.5
 
 
 def test_lost_confidence_falls_back_to_wf5_and_never_races_an_untrusted_pose() -> None:

@@ -255,6 +255,7 @@ class RaceDriver:
         self._good = 0
         self._bad = 0
         self._lost_scans = 0
+        self._confirming = False  # LOST right after the mapping lap's map: not a fallback
         self._pass_until = -math.inf
         self._last_fix: Fix | None = None
         self.phase = Phase.MAPPING
@@ -360,6 +361,7 @@ class RaceDriver:
                 self.odometry_scale = mapper.scale
                 self._mapper = None
                 self.phase = Phase.LOST
+                self._confirming = True
         # Once the loop is closed the map's scans are taken: WF5 need not crawl for them.
         cap = rp.mapping_speed if self.phase is Phase.MAPPING else rp.planning_speed
         request = self._fallback(scan, params, state, cap)
@@ -431,7 +433,11 @@ class RaceDriver:
         }
         debug["pose"] = [round(float(v), 4) for v in self.car_pose()]
         if self.phase is not Phase.RACING:
-            request = self._fallback(scan, params, state, params.race.fallback_speed)
+            # The pose the mapping lap handed over is confirmed before the car races; WF5
+            # drives on as it did while planning. A fallback from racing is capped lower.
+            rp = params.race
+            cap = rp.planning_speed if self._confirming else rp.fallback_speed
+            request = self._fallback(scan, params, state, cap)
             return self._with_debug(request, debug)
         if params.wall_following.use_obstacle_avoidance and self._blocked(
             plan, tracker, points, scan.stamp, state.speed
@@ -473,6 +479,7 @@ class RaceDriver:
             self._relocalise(plan, points, motion, stamp)
             if self._good >= CONFIRM and self._near_line(tracker):
                 self.phase = Phase.RACING
+                self._confirming = False
                 tracker.reset()
         return fix
 
