@@ -58,13 +58,14 @@ class PursuitGains:
     speed_scale: float = 1.0
     lateral_share: float = 0.92  # of μ g the pursuit arc may ask sideways
     loop_gain: float = 12.0  # 1/s, the VESC's speed loop
-    speed_lead: float = 0.15  # s: the request is the plan's speed this far ahead
+    speed_lead: float = 0.175  # s: the request is the plan's speed this far ahead
     brake_lead: float = 0.15  # s: or this far, when that is slower (braking starts early)
     # Both leads count from the pose carried forward by ``delay``. The request is the
     # slower of the two points, so braking starts max(speed_lead, brake_lead) before the
-    # plan's and the acceleration leads by the shorter one. Seed track, seed 0: 0.2 s
-    # (as before) lapped 16.38 s, 0.15 s 16.21 s (the plan: 16.18 s); 0.1 s braked too
-    # late for the e-stop's caps and crashed in lap 2.
+    # plan's and the acceleration leads by the shorter one. Seed track, seed 0, laps 3-4
+    # (with the acting-speed bound and the 0.99 limit): 0.2 s 16.30 s, 0.175 s 16.22 s,
+    # 0.15 s 16.14 s but an e-stop trip every lap with dynamic_friction 15 % above the
+    # floor's (0.175 s: none); 0.1 s braked too late for the e-stop's caps and crashed.
     hold_share: float = 1.25  # of the resistances' speed loss the request adds back
     yaw_damping: float = 0.06  # rad of steering per rad/s of yaw rate beyond the arc's
 
