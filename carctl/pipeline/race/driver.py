@@ -102,7 +102,7 @@ LIMIT_STABILITY = Stability(straight=5.0, turning=-2.0)
 """What a request off the plan may ask of the tyres at most: share of each circle and yaw
 growth (1/s). The share stays above the plan's ``race_grip`` (0.95), so a car a little
 behind its plan out of a bend can catch up: at 0.97 the seed track lapped 16.21 s
-against a plan of 16.18 s, at 0.99 16.14 s."""
+against a plan of 16.18 s, at 0.99 16.14 s (with a speed lead of 0.15 s)."""
 
 PLAN_GUARD = 0.15
 """m the planned line keeps beyond the runtime guard's clearance (localisation, a pose
