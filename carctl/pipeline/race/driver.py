@@ -97,10 +97,12 @@ PLAN_BRAKE_SHARE = 0.85
 """Share of the circles the planned braking uses: braking into a bend at the limit leaves
 nothing for a car a little late on its plan to catch up with."""
 
-LIMIT_SHARE = 0.97
+LIMIT_SHARE = 0.99
 LIMIT_STABILITY = Stability(straight=5.0, turning=-2.0)
 """What a request off the plan may ask of the tyres at most: share of each circle and yaw
-growth (1/s)."""
+growth (1/s). The share stays above the plan's ``race_grip`` (0.95), so a car a little
+behind its plan out of a bend can catch up: at 0.97 the seed track lapped 16.21 s
+against a plan of 16.18 s, at 0.99 16.14 s (with a speed lead of 0.15 s)."""
 
 PLAN_GUARD = 0.15
 """m the planned line keeps beyond the runtime guard's clearance (localisation, a pose
@@ -253,6 +255,7 @@ class RaceDriver:
         self._good = 0
         self._bad = 0
         self._lost_scans = 0
+        self._confirming = False  # LOST right after the mapping lap's map: not a fallback
         self._pass_until = -math.inf
         self._last_fix: Fix | None = None
         self.phase = Phase.MAPPING
@@ -358,7 +361,10 @@ class RaceDriver:
                 self.odometry_scale = mapper.scale
                 self._mapper = None
                 self.phase = Phase.LOST
-        request = self._fallback(scan, params, state, rp.mapping_speed)
+                self._confirming = True
+        # Once the loop is closed the map's scans are taken: WF5 need not crawl for them.
+        cap = rp.mapping_speed if self.phase is Phase.MAPPING else rp.planning_speed
+        request = self._fallback(scan, params, state, cap)
         debug = {"phase": self.phase.value, "nodes": len(mapper.nodes)}
         return self._with_debug(request, debug)
 
@@ -427,7 +433,11 @@ class RaceDriver:
         }
         debug["pose"] = [round(float(v), 4) for v in self.car_pose()]
         if self.phase is not Phase.RACING:
-            request = self._fallback(scan, params, state, params.race.fallback_speed)
+            # The pose the mapping lap handed over is confirmed before the car races; WF5
+            # drives on as it did while planning. A fallback from racing is capped lower.
+            rp = params.race
+            cap = rp.planning_speed if self._confirming else rp.fallback_speed
+            request = self._fallback(scan, params, state, cap)
             return self._with_debug(request, debug)
         if params.wall_following.use_obstacle_avoidance and self._blocked(
             plan, tracker, points, scan.stamp, state.speed
@@ -469,6 +479,7 @@ class RaceDriver:
             self._relocalise(plan, points, motion, stamp)
             if self._good >= CONFIRM and self._near_line(tracker):
                 self.phase = Phase.RACING
+                self._confirming = False
                 tracker.reset()
         return fix
 
@@ -501,9 +512,10 @@ class RaceDriver:
         speed, steering = self._clear(scan, cmd.speed, cmd.steering, kappa, mu)
         if speed < cmd.speed - 1e-6:
             debug["clearance_cap"] = round(speed, 3)
-        speed = tracker.within_grip(speed, max(0.0, wheel), pl.limit, SPEED_LOOP_GAIN)
+        speed = tracker.within_grip(speed, cmd.acting_speed, pl.limit, SPEED_LOOP_GAIN)
         if abs(cmd.lateral_error) > 0.3:  # off the line (after a fallback): ease back onto it
             speed *= max(0.6, 1.0 - 0.5 * (abs(cmd.lateral_error) - 0.3))
+        tracker.sent(speed, cmd.acting_speed, pl.handling, SPEED_LOOP_GAIN)
         debug.update(
             lateral_error=round(cmd.lateral_error, 4),
             raceline_index=cmd.index,
