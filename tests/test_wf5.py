@@ -444,6 +444,26 @@ def test_loaded_turn_limits_the_speed_change_to_the_friction_circle() -> None:
     assert req.speed == pytest.approx(6.0 - loss * wf5.SCAN_PERIOD)
 
 
+def test_a_loaded_turn_plans_its_braking_with_what_the_turn_leaves(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A bend tightening ahead of a car already loaded sideways: braking for it must be
+    # planned with the friction circle's remainder, not with straight-line braking.
+    params = LiveParams(wall_following=WallFollowingParams(max_speed=20.0))
+    loaded = {}
+    for name, scan in [("curve", g.cast(g.curve(2.0))), ("chicane", g.cast(g.chicane()))]:
+        loaded[name] = _step(scan, speed=8.0, params=params)
+    straight = _step(g.cast(g.corridor()), speed=8.0, params=params)
+    monkeypatch.setattr(wf5, "LOADED_SHARE", math.inf)  # as if no turn ever loaded the car
+    for name, scan in [("curve", g.cast(g.curve(2.0))), ("chicane", g.cast(g.chicane()))]:
+        req = loaded[name]
+        assert req.limit_label.endswith("+grip")
+        unloaded = _step(scan, speed=8.0, params=params)
+        assert req.debug["speed_terms"]["preview"] < unloaded.debug["speed_terms"]["preview"] - 0.1
+    same = _step(g.cast(g.corridor()), speed=8.0, params=params)
+    assert same.debug["speed_terms"] == straight.debug["speed_terms"]
+
+
 def test_braking_envelope_is_the_braking_point_law() -> None:
     s, vt, a, c = 6.0, 3.0, 5.0, 0.45
     v = physics.braking_envelope(s, vt, a, c)

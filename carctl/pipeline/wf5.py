@@ -341,6 +341,17 @@ class SpeedDecision:
     adjusted: SpeedAdjust = SpeedAdjust.NONE
 
 
+@dataclass(frozen=True)
+class Grip:
+    """What the speed terms plan with: μ, and the braking (m/s²) the car can count on.
+    In a loaded turn that is what the friction circle leaves beside the turn, the same
+    limit the grip rule puts on each request: a braking point planned with straight-line
+    braking while the car is still in a bend comes too late (a kink after a long bend)."""
+
+    mu: float
+    brake: float
+
+
 @dataclass
 class Wf5State:
     """What WF5 keeps from one scan to the next, and nothing else: the steering PID, the
@@ -654,18 +665,20 @@ class Wf5Driver:
         passing = aim.passing
         stop = passing if passing is not None and passing.side == "none" else None
         obstacle = passing.speed if passing is not None and stop is None else math.inf
-        terms, free = self._speed_terms(p, mu, seen, aim, steer, obstacle)
+        a = max(mu, 1e-3) * physics.G
+        wheelbase = self._car.wheelbase
+        steering = steer.angle
+        loaded = physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a
+        loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
+        grip = Grip(mu, min(BRAKE_SHARE * a, loss) if loaded else BRAKE_SHARE * a)
+        terms, free = self._speed_terms(p, grip, seen, aim, steer, obstacle)
         if cap is not None:
             terms[cap[0]] = cap[1]
-        a = max(mu, 1e-3) * physics.G
         limited_by = min(terms, key=terms.__getitem__)
         speed = terms[limited_by]
         adjusted = SpeedAdjust.NONE
-        wheelbase = self._car.wheelbase
-        steering = steer.angle
-        if physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a:
+        if loaded:
             gain = physics.longitudinal_room(v0, steering, mu, wheelbase, ACCEL_FLOOR)
-            loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
             if speed < v0 - loss * SCAN_PERIOD:
                 speed, adjusted = v0 - loss * SCAN_PERIOD, SpeedAdjust.GRIP
             elif speed > v0 + gain * SCAN_PERIOD:
@@ -682,7 +695,7 @@ class Wf5Driver:
     def _speed_terms(
         self,
         p: WallFollowingParams,
-        mu: float,
+        grip: Grip,
         seen: Perception,
         aim: Aim,
         steer: Steer,
@@ -691,6 +704,7 @@ class Wf5Driver:
         """Each speed term by name (``obstacle``: what the move past an obstacle allows,
         inf for none), and the free distance along the steered arc (inf when not asked)."""
         curve, preview = seen.curve, aim.preview
+        mu = grip.mu
         a = max(mu, 1e-3) * physics.G
         half = half_track_width(curve.left, curve.right)
         terms: dict[SpeedLimit, float] = {SpeedLimit.MAX_SPEED: p.max_speed}
@@ -700,12 +714,12 @@ class Wf5Driver:
             vt = physics.corner_speed(mu, max(MIN_PATH_RADIUS, curve.upper.r - UPPER_OFFSET * half))
             s = max(0.0, curve.entry[0])
             terms[SpeedLimit.BRAKING] = physics.braking_envelope(
-                s, vt, BRAKE_SHARE * a, p.brake_safety_margin
+                s, vt, grip.brake, p.brake_safety_margin
             )
         if preview.s.shape[0] >= 4:
             ahead = np.maximum(0.0, preview.s - p.brake_safety_margin)
             turn = np.maximum(preview.curvature, 1e-6)
-            v2 = TURN_GRIP * mu * physics.G / turn + 2.0 * BRAKE_SHARE * a * ahead
+            v2 = TURN_GRIP * mu * physics.G / turn + 2.0 * grip.brake * ahead
             terms[SpeedLimit.PREVIEW] = float(np.sqrt(v2.min()))
         wheelbase = self._car.wheelbase
         if abs(steer.raw) > abs(steer.angle):
