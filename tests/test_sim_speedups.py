@@ -192,7 +192,8 @@ def test_vehicle_states_are_those_of_the_model_before_the_rewrite(mu: float) -> 
 # Crashes recorded with the checker that tested every footprint exactly, before the
 # clearance field: (driver, sets, obstacles, sim μ, seed) → (time, x, y, speed). Recorded
 # again (with the clearance field, which had matched the exact checker to the bit) when
-# the actuation delay became exact and moved them.
+# the actuation delay became exact and moved them; the box case once more when WF5's
+# braking terms began to plan with what a loaded turn leaves.
 CRASHES = [
     (
         ("wf2", {"wf2_max_speed": 15.0, "wf2_min_speed": 5.0}, None, None, 0),
@@ -200,7 +201,7 @@ CRASHES = [
     ),
     (
         ("wf5", {}, "auto:6:1", None, 0),
-        (2.7999999999999843, 11.716881391309686, 4.11055250250829, 3.2307087553132954),
+        (2.7799999999999847, 11.73846853019484, 4.114483869368803, 3.774230094251267),
     ),
     (
         ("wf5", {"general.dynamic_friction": 1.4}, None, 0.5, 2),

@@ -186,7 +186,15 @@ class Recovery:
                 return self._request(stamp, wanted)
             self._until = -math.inf  # something came into the way, or the credit ran out
             return None
-        stopped = wanted.speed < STILL and abs(speed) < STILL and wanted.limited_by in STOP_CAUSES
+        # A standing car whose planner creeps it toward the block (the free-distance floor,
+        # a few cm from it) is stopped as much as one asked for 0: scans asking 0 and
+        # scans asking the creep alternate, and the car does not move between them.
+        creeping = wanted.limited_by is SpeedLimit.FREE_DISTANCE
+        stopped = (
+            (wanted.speed < STILL or creeping)
+            and abs(speed) < STILL
+            and wanted.limited_by in STOP_CAUSES
+        )
         if abs(speed) >= STILL:
             self._open_since = None  # a later stand starts its wait afresh
         elif self.attempts >= MAX_ATTEMPTS:
