@@ -244,7 +244,8 @@ def placements(args: argparse.Namespace) -> list[tuple[float, int]]:
     lo, hi = args.gaps
     n = args.placements
     gaps = np.linspace(lo, hi, n) if n > 1 else np.array([lo])
-    return [(round(float(g), 2), k + args.first_seed) for k, g in enumerate(gaps)]
+    out = [(round(float(g), 2), k + args.first_seed) for k, g in enumerate(gaps)]
+    return [x for k, x in enumerate(out) if not args.only or k in args.only]
 
 
 def summary(kind: str, args: argparse.Namespace, rs: list[dict[str, Any]]) -> None:
@@ -329,6 +330,9 @@ def main() -> None:
     ap.add_argument("--placements", type=int, default=20)
     ap.add_argument("--gaps", type=float, nargs=2, default=(3.0, 10.0))
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument(
+        "--only", type=int, nargs="+", default=[], help="pass/follow: these placement indices"
+    )
     ap.add_argument("--runs", type=int, default=10, help="field: runs (seeds)")
     ap.add_argument("--start-gap", type=float, default=6.0, help="field: m between cars")
     ap.add_argument("--set", action="append", default=[], help="our NAME=VALUE")

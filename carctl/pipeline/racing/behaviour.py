@@ -56,6 +56,7 @@ PASS_TIME_LIMIT = 8.0  # s: a pass not done by then is given up, however it gain
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
 BEND_BRAKING = 0.6  # share of μg our car is assumed to brake with for a bend ahead
 NOISY_END = 1.5  # m at the far end of a traced line whose curvature is noise
+BLIND_HOLD = 0.2  # s a pass in hand is held as it was on scans without the driver's line
 
 
 class Mode(Enum):
@@ -107,6 +108,7 @@ class Scene:
     stamp: float = 0.0  # s, the scan's time
     pace: float = math.inf  # m/s: what the driver would drive now with the track to itself
     steering: float = 0.0  # rad, ours now
+    line_seen: bool = True  # False: the driver traced no line (a stand-in straight one)
 
 
 @dataclass
@@ -122,11 +124,12 @@ class RacingState:
     best_gap: float = math.inf  # m, the smallest gap to the car passed since it began
     retry_at: float = -math.inf  # s: no new pass before this, after one was given up
     began: float = 0.0  # s, when the present pass began
+    line_at: float = -math.inf  # s, the last scan with the driver's own line
 
     def reset(self) -> None:
         self.mode, self.side, self.rival, self.offset, self.why = Mode.CRUISE, 0, 0, 0.0, ""
         self.since, self.best_gap, self.retry_at = 0.0, math.inf, -math.inf
-        self.began = 0.0
+        self.began, self.line_at = 0.0, -math.inf
 
 
 @dataclass(frozen=True)
@@ -327,11 +330,33 @@ def _toward(value: float, target: float, step: float) -> float:
 def decide(scene: Scene, state: RacingState, size: CarSize, p: RacingParams) -> Decision:
     """One scan of the state machine: the guidance for the driver; ``state`` is updated."""
     step = p.offset_rate * max(scene.dt, 0.0)
+    if scene.line_seen:
+        state.line_at = scene.stamp
+    elif state.mode in _HELD and scene.stamp - state.line_at <= BLIND_HOLD:
+        return _blind(scene, state, size)
     if state.mode in (Mode.PASS, Mode.ABORT):
         return _passing(scene, state, size, p, step)
     if state.mode is Mode.RETURN:
         return _returning(scene, state, size, p, step)
     return _cruise_or_follow(scene, state, size, p, step)
+
+
+_HELD = {Mode.PASS: SpeedLimit.PASS, Mode.ABORT: SpeedLimit.ABORT, Mode.RETURN: SpeedLimit.RETURN}
+
+
+def _blind(scene: Scene, state: RacingState, size: CarSize) -> Decision:
+    """A scan without the driver's line (its walls hidden for a moment, often by the car
+    beside us): the pass in hand goes on as it was. The stand-in straight line has no room
+    beside it, and judging the pass on it gave passes up when level with the other car,
+    the worst place to brake (both cars then braked into the bend side by side)."""
+    rival = next((r for r in scene.rivals if r.id == state.rival), None)
+    cap = corridor_cap(scene, size)  # in our own frame: no line needed
+    if state.mode is Mode.ABORT and rival is not None:
+        cap = min(cap, max(0.0, rival.vs - DROP_BACK))
+    gap = math.inf if rival is None else _gap_of(scene, rival, size)
+    tau = gap / max(scene.speed, 0.1)
+    guidance = Guidance(state.offset, cap, _HELD[state.mode])
+    return Decision(guidance, rival, gap, tau, {"why": "no line"})
 
 
 def _free(scene: Scene, state: RacingState, size: CarSize) -> Guidance:

@@ -110,14 +110,25 @@ class RacingLayer:
         line = guided.plan(hidden, params, est) if guided is not None else None
         self.probe.mark("plan")
         p = params.racing
-        if line is None or line.x.shape[0] < 2:
+        line_seen = line is not None and line.x.shape[0] >= 2
+        if line is None or not line_seen:
             line = straight_line(self.size.width / 2.0)
             p = p.model_copy(update={"allow_pass": False})
         s0, d0 = line.project(0.0, 0.0)
         mu = params.general.dynamic_friction
         rivals = rivals_on(line, seen)
         scene = Scene(
-            line, rivals, max(0.0, speed), s0, d0, mu, dt, scan.stamp, self.pace, est.steering
+            line,
+            rivals,
+            max(0.0, speed),
+            s0,
+            d0,
+            mu,
+            dt,
+            scan.stamp,
+            self.pace,
+            est.steering,
+            line_seen,
         )
         decision = decide(scene, self.state, self.size, p)
         self.decision = decision
