@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from carctl.messages import SpeedLimit
 from carctl.params import RacingParams
 from carctl.pipeline.guidance import LineAhead
 from carctl.pipeline.racing.behaviour import (
+    BLIND_HOLD,
     ESTOP_MARGIN,
     FOLLOW_BUFFER,
     PASS_TIME_LIMIT,
@@ -22,6 +24,8 @@ from carctl.pipeline.racing.behaviour import (
     bend_start,
     decide,
     follow_speed,
+    inside_bend_start,
+    path_clear,
     rivals_on,
     safe_speed,
     stop_gap,
@@ -306,3 +310,84 @@ def test_holding_its_side_the_car_moves_away_from_one_drifting_toward_it() -> No
         decide(scene([drifting], line=line, d=state.offset, stamp=10.0 + k * DT), state, SIZE, P)
     room = 0.9 - SIZE.width / 2 - P.wall_margin
     assert state.offset == pytest.approx(-room)  # as far as the wall allows, no further
+
+
+def test_a_pass_in_hand_is_held_through_scans_without_the_drivers_line() -> None:
+    """Traced on Spielberg (placements 1, 16, 17 of the 80 % pass runs): alongside, the
+    driver lost its walls for one scan; judged on the stand-in straight line with no room
+    beside it, the pass was given up level with the car, and both braked into the bend
+    side by side (two contacts, one standstill). Now a pass goes on as it was for up to
+    BLIND_HOLD, and is judged again once the line is back."""
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=10.0, best_gap=0.0)
+    state.began = 10.0
+    level = Rival(1, 0.3, 0.0, 6.0, 0.0, True)
+    decide(scene([level], d=0.5, speed=8.0, stamp=10.0), state, SIZE, P)  # line seen
+    assert mode(state) is Mode.PASS
+    held = state.offset
+    stand_in = straight(half_width=SIZE.width / 2.0)
+    t = 10.0
+    for k in range(1, round(BLIND_HOLD / DT)):
+        t = 10.0 + k * DT
+        blind = Scene(stand_in, [level], 8.0, 0.0, 0.5, MU, DT, t, 9.0, 0.0, False)
+        d = decide(blind, state, SIZE, P)
+        assert mode(state) is Mode.PASS and state.offset == held
+        assert d.guidance.offset == held and d.guidance.reason is SpeedLimit.PASS
+    # Blind for longer: the pass is judged on what there is, and given up.
+    blind = Scene(stand_in, [level], 8.0, 0.0, 0.5, MU, DT, t + 0.1, 9.0, 0.0, False)
+    decide(blind, state, SIZE, P)
+    assert mode(state) is Mode.ABORT and "no room" in state.why
+
+
+def test_without_the_line_no_pass_starts_and_the_car_follows() -> None:
+    state = RacingState()
+    rival = Rival(1, 3.0, 0.0, 5.0, 0.0, True)
+    stand_in = straight(half_width=SIZE.width / 2.0)
+    blind = Scene(stand_in, [rival], 6.0, 0.0, 0.0, MU, DT, 10.0, 9.0, 0.0, False)
+    decide(blind, state, SIZE, P.model_copy(update={"allow_pass": False}))
+    assert mode(state) is Mode.FOLLOW
+
+
+def test_at_a_bend_it_brakes_for_the_pass_must_be_back_in_front_of_it() -> None:
+    """Being a little ahead of its centre at the bend was enough before; both then brake
+    for it and we cut across its nose (Oschersleben, the first bend from the grid). Now
+    our rear must be return_gap ahead of its front where the bend begins."""
+    rival = Rival(1, 2.0, 0.0, 5.0, 0.0, True)
+    near = Scene(into_bend(9.0, length=14.0), [rival], 8.5, 0.0, 0.5, MU, DT, 10.0, 9.0)
+    check = path_clear(near, rival, 1, SIZE, P, 0.5)
+    assert not check.ok and "level at the bend" in check.why
+    far = Scene(into_bend(10.0, length=14.0), [rival], 8.5, 0.0, 0.5, MU, DT, 10.0, 9.0)
+    assert path_clear(far, rival, 1, SIZE, P, 0.5).ok
+
+
+def left_bend(from_s: float, radius: float, speed: float, length: float = 14.0) -> LineAhead:
+    """Straight ahead, then bending left with ``radius`` from ``from_s``, whose points
+    ask for ``speed``."""
+    s = np.arange(0.0, length + 1e-9, 0.5)
+    a = np.maximum(0.0, s - from_s) / radius
+    x = np.where(s < from_s, s, from_s + radius * np.sin(a))
+    y = np.where(s < from_s, 0.0, radius * (1.0 - np.cos(a)))
+    z = np.full_like(s, 1.2)
+    return LineAhead(x, y, s, z, z, np.where(s < from_s, 9.0, speed))
+
+
+def test_a_bend_is_inside_on_the_side_it_turns_to() -> None:
+    line = left_bend(4.0, 10.0, 7.0)
+    assert inside_bend_start(line, 1, 8.0) == pytest.approx(4.0, abs=0.51)
+    assert inside_bend_start(line, -1, 8.0) == math.inf
+    assert inside_bend_start(line, 1, 6.0) == math.inf  # not slow enough to count
+    assert inside_bend_start(straight(), 1, 8.0) == math.inf
+
+
+def test_no_pass_on_the_inside_of_a_bend_the_car_cuts_into() -> None:
+    """A car on the line cuts toward the inside of a bend neither needs to brake hard for
+    (traced on Oschersleben: three contacts, each with us inside). The pass that would be
+    level there takes the outside; on a straight the same pass takes the left."""
+    rival = Rival(1, 3.0, 0.0, 5.0, 0.0, True)
+    state = RacingState()
+    decide(scene([rival]), state, SIZE, P)
+    assert mode(state) is Mode.PASS and state.side == 1
+    state = RacingState()
+    decide(scene([rival], line=left_bend(5.0, 12.0, 7.0)), state, SIZE, P)
+    assert mode(state) is Mode.PASS and state.side == -1
+    check = path_clear(scene([rival], line=left_bend(5.0, 12.0, 7.0)), rival, 1, SIZE, P, 0.0)
+    assert not check.ok and "in the way" in check.why

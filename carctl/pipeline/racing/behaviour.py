@@ -56,6 +56,7 @@ PASS_TIME_LIMIT = 8.0  # s: a pass not done by then is given up, however it gain
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
 BEND_BRAKING = 0.6  # share of μg our car is assumed to brake with for a bend ahead
 NOISY_END = 1.5  # m at the far end of a traced line whose curvature is noise
+INSIDE_CUT = 0.25  # m a car on the line moves toward the inside of a bend, for a pass check
 BLIND_HOLD = 0.2  # s a pass in hand is held as it was on scans without the driver's line
 
 
@@ -278,6 +279,23 @@ def bend_start(line: LineAhead, slower_than: float) -> float:
     return float(line.s[two[0]]) if two.shape[0] else math.inf
 
 
+def inside_bend_start(line: LineAhead, side: int, slower_than: float) -> float:
+    """Arc length where the line first bends toward ``side`` tightly enough to need a speed
+    below ``slower_than`` on two points running (inf: nowhere seen; the noisy far end
+    left out, as in :func:`bend_start`). A car on the line cuts toward the inside of a
+    bend (WF5 aims at the centre ahead, across the arc), so level with it there the car
+    on the inside is squeezed even in a bend neither has to brake for."""
+    n = int(np.searchsorted(line.s, line.length - NOISY_END))
+    if n < 3:
+        return math.inf
+    heading = np.unwrap(np.arctan2(np.diff(line.y[:n]), np.diff(line.x[:n])))
+    toward = np.zeros(n, dtype=bool)
+    toward[1:-1] = side * np.diff(heading) > 0.0
+    slow = toward & (line.speed[:n] < slower_than)
+    two = np.flatnonzero(slow[:-1] & slow[1:])
+    return float(line.s[two[0]]) if two.shape[0] else math.inf
+
+
 def path_clear(
     scene: Scene, rival: Rival, side: int, size: CarSize, p: RacingParams, start_d: float
 ) -> PassCheck:
@@ -300,6 +318,7 @@ def path_clear(
     bend = bend_start(line, slow)
     braking = 2.0 * BEND_BRAKING * max(scene.mu, 1e-3) * G
     past = size.length + p.return_gap
+    inside = inside_bend_start(line, side, min(scene.pace, float(line.speed.max())))
     for i in range(1, steps + 1):
         t = i * STEP
         # Our speed, braking for the bend in time (the other car is taken not to: it
@@ -311,12 +330,13 @@ def path_clear(
         if s <= line.length and side * d + half + p.wall_margin > pass_room(line, s, side):
             return PassCheck(False, f"no room at {s - scene.s:.1f} m", target, closing)
         ahead = s - rival.at(t)[0]
-        if s >= bend and -size.length < ahead < size.length:
+        if s >= bend and -size.length < ahead < past:  # not yet back in front of it
             return PassCheck(False, f"level at the bend {bend - scene.s:.1f} m on", target, closing)
         for r in scene.rivals:
             rs, rd = r.at(t)
             overlap = abs(s - rs) < size.length + p.return_gap / 2.0
-            if overlap and abs(d - rd) < size.width + p.pass_margin * 0.5:
+            cut = INSIDE_CUT if rs >= inside else 0.0  # it cuts toward us there
+            if overlap and abs(d - rd) < size.width + p.pass_margin * 0.5 + cut:
                 return PassCheck(False, f"car {r.id} in the way at {t:.1f} s", target, closing)
         if ahead > past:
             break  # past it within the horizon
