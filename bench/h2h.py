@@ -10,7 +10,8 @@ summary table; docs/benchmarks.md "Head-to-head" quotes these.
     .venv/bin/python bench/h2h.py speed                   # 2 cars, real-time factor
 
 ``pass`` and ``follow`` run ``--placements`` start gaps spread over ``--gaps`` (3-10 m)
-for ``--laps`` laps each, seed = placement index; ``field`` runs ``--runs`` seeds with the
+for ``--laps`` laps each, seed = placement index (``--only 1 12`` runs just those
+placements, the same runs as in the full set); ``field`` runs ``--runs`` seeds with the
 opponents ``--start-gap`` apart. ``--workers N`` runs N simulators at once (each run is
 deterministic for its seed, so this changes no result).
 """

@@ -641,6 +641,15 @@ class RacingParams(ParamGroup):
         0.08, "Room kept between our side and the wall while passing", ge=0.0, le=0.5, step=0.01,
         unit="m",
     )  # fmt: skip
+    inside_margin: float = param(
+        0.0,
+        "Room asked beside a car on top of pass_margin while level with it inside a bend (it "
+        "cuts toward the inside); 0: none",
+        ge=0.0,
+        le=0.5,
+        step=0.01,
+        unit="m",
+    )
     pass_speed_gain: float = param(
         0.6,
         "A pass starts only where we can be at least this much faster than the car ahead",

@@ -347,18 +347,6 @@ def test_without_the_line_no_pass_starts_and_the_car_follows() -> None:
     assert mode(state) is Mode.FOLLOW
 
 
-def test_at_a_bend_it_brakes_for_the_pass_must_be_back_in_front_of_it() -> None:
-    """Being a little ahead of its centre at the bend was enough before; both then brake
-    for it and we cut across its nose (Oschersleben, the first bend from the grid). Now
-    our rear must be return_gap ahead of its front where the bend begins."""
-    rival = Rival(1, 2.0, 0.0, 5.0, 0.0, True)
-    near = Scene(into_bend(9.0, length=14.0), [rival], 8.5, 0.0, 0.5, MU, DT, 10.0, 9.0)
-    check = path_clear(near, rival, 1, SIZE, P, 0.5)
-    assert not check.ok and "level at the bend" in check.why
-    far = Scene(into_bend(10.0, length=14.0), [rival], 8.5, 0.0, 0.5, MU, DT, 10.0, 9.0)
-    assert path_clear(far, rival, 1, SIZE, P, 0.5).ok
-
-
 def left_bend(from_s: float, radius: float, speed: float, length: float = 14.0) -> LineAhead:
     """Straight ahead, then bending left with ``radius`` from ``from_s``, whose points
     ask for ``speed``."""
@@ -378,16 +366,17 @@ def test_a_bend_is_inside_on_the_side_it_turns_to() -> None:
     assert inside_bend_start(straight(), 1, 8.0) == math.inf
 
 
-def test_no_pass_on_the_inside_of_a_bend_the_car_cuts_into() -> None:
+def test_with_an_inside_margin_no_pass_is_level_inside_a_bend() -> None:
     """A car on the line cuts toward the inside of a bend neither needs to brake hard for
-    (traced on Oschersleben: three contacts, each with us inside). The pass that would be
-    level there takes the outside; on a straight the same pass takes the left."""
+    (traced on Oschersleben: three contacts, each with us inside). With ``inside_margin``
+    the pass that would be level there takes the outside; without it (the default) and
+    on a straight it takes the left, the first side tried."""
     rival = Rival(1, 3.0, 0.0, 5.0, 0.0, True)
-    state = RacingState()
-    decide(scene([rival]), state, SIZE, P)
-    assert mode(state) is Mode.PASS and state.side == 1
-    state = RacingState()
-    decide(scene([rival], line=left_bend(5.0, 12.0, 7.0)), state, SIZE, P)
-    assert mode(state) is Mode.PASS and state.side == -1
-    check = path_clear(scene([rival], line=left_bend(5.0, 12.0, 7.0)), rival, 1, SIZE, P, 0.0)
+    inside = P.model_copy(update={"inside_margin": 0.25})
+    bend = left_bend(5.0, 12.0, 7.0)
+    for line, params, side in ((straight(), inside, 1), (bend, P, 1), (bend, inside, -1)):
+        state = RacingState()
+        decide(scene([rival], line=line), state, SIZE, params)
+        assert mode(state) is Mode.PASS and state.side == side
+    check = path_clear(scene([rival], line=bend), rival, 1, SIZE, inside, 0.0)
     assert not check.ok and "in the way" in check.why

@@ -56,7 +56,6 @@ PASS_TIME_LIMIT = 8.0  # s: a pass not done by then is given up, however it gain
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
 BEND_BRAKING = 0.6  # share of μg our car is assumed to brake with for a bend ahead
 NOISY_END = 1.5  # m at the far end of a traced line whose curvature is noise
-INSIDE_CUT = 0.25  # m a car on the line moves toward the inside of a bend, for a pass check
 BLIND_HOLD = 0.2  # s a pass in hand is held as it was on scans without the driver's line
 
 
@@ -318,7 +317,9 @@ def path_clear(
     bend = bend_start(line, slow)
     braking = 2.0 * BEND_BRAKING * max(scene.mu, 1e-3) * G
     past = size.length + p.return_gap
-    inside = inside_bend_start(line, side, min(scene.pace, float(line.speed.max())))
+    inside = math.inf
+    if p.inside_margin > 0.0:
+        inside = inside_bend_start(line, side, min(scene.pace, float(line.speed.max())))
     for i in range(1, steps + 1):
         t = i * STEP
         # Our speed, braking for the bend in time (the other car is taken not to: it
@@ -330,12 +331,12 @@ def path_clear(
         if s <= line.length and side * d + half + p.wall_margin > pass_room(line, s, side):
             return PassCheck(False, f"no room at {s - scene.s:.1f} m", target, closing)
         ahead = s - rival.at(t)[0]
-        if s >= bend and -size.length < ahead < past:  # not yet back in front of it
+        if s >= bend and -size.length < ahead < size.length:
             return PassCheck(False, f"level at the bend {bend - scene.s:.1f} m on", target, closing)
         for r in scene.rivals:
             rs, rd = r.at(t)
             overlap = abs(s - rs) < size.length + p.return_gap / 2.0
-            cut = INSIDE_CUT if rs >= inside else 0.0  # it cuts toward us there
+            cut = p.inside_margin if rs >= inside else 0.0  # it cuts toward us there
             if overlap and abs(d - rd) < size.width + p.pass_margin * 0.5 + cut:
                 return PassCheck(False, f"car {r.id} in the way at {t:.1f} s", target, closing)
         if ahead > past:
