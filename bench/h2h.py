@@ -10,7 +10,8 @@ summary table; docs/benchmarks.md "Head-to-head" quotes these.
     .venv/bin/python bench/h2h.py speed                   # 2 cars, real-time factor
 
 ``pass`` and ``follow`` run ``--placements`` start gaps spread over ``--gaps`` (3-10 m)
-for ``--laps`` laps each, seed = placement index; ``field`` runs ``--runs`` seeds with the
+for ``--laps`` laps each, seed = placement index (``--only 1 12`` runs just those
+placements, the same runs as in the full set); ``field`` runs ``--runs`` seeds with the
 opponents ``--start-gap`` apart. ``--workers N`` runs N simulators at once (each run is
 deterministic for its seed, so this changes no result).
 """
@@ -244,7 +245,8 @@ def placements(args: argparse.Namespace) -> list[tuple[float, int]]:
     lo, hi = args.gaps
     n = args.placements
     gaps = np.linspace(lo, hi, n) if n > 1 else np.array([lo])
-    return [(round(float(g), 2), k + args.first_seed) for k, g in enumerate(gaps)]
+    out = [(round(float(g), 2), k + args.first_seed) for k, g in enumerate(gaps)]
+    return [x for k, x in enumerate(out) if not args.only or k in args.only]
 
 
 def summary(kind: str, args: argparse.Namespace, rs: list[dict[str, Any]]) -> None:
@@ -329,6 +331,9 @@ def main() -> None:
     ap.add_argument("--placements", type=int, default=20)
     ap.add_argument("--gaps", type=float, nargs=2, default=(3.0, 10.0))
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument(
+        "--only", type=int, nargs="+", default=[], help="pass/follow: these placement indices"
+    )
     ap.add_argument("--runs", type=int, default=10, help="field: runs (seeds)")
     ap.add_argument("--start-gap", type=float, default=6.0, help="field: m between cars")
     ap.add_argument("--set", action="append", default=[], help="our NAME=VALUE")
