@@ -120,6 +120,22 @@ class FeatureBox:
         return cls(tuple(f.min(axis=0).tolist()), tuple(f.max(axis=0).tolist()), slack)
 
 
+SHIELDED_LIMITS = frozenset(
+    {
+        SpeedLimit.STEERING,
+        SpeedLimit.FREE_DISTANCE,
+        SpeedLimit.EMERGENCY,
+        SpeedLimit.OBSTACLE,
+    }
+)
+"""WF5 terms a learned speed-up never overrides: at them the car is at the tyres' limit
+(the steering asks for more than the grip allows) or short of room (a wall or a box on its
+arc). Speeding up there ran the car wide (Budapest, lap 3: +1 m/s at the steering bound,
+5 -> 7.7 m/s, into the outer wall) or into the e-stop (seed track, lap 1: +1 m/s over the
+free distance). Nor where the friction circle of a loaded turn capped WF5's change. The
+steering delta still applies, within the friction limit."""
+
+
 class QlDriver:
     """WF5 plus a learned correction: one of 6 (steering, speed) deltas, held for a few scans.
 
@@ -152,6 +168,7 @@ class QlDriver:
         self.action = 0
         self._count = 0
         self.fallbacks = 0  # decisions left to WF5 because the scan looked unfamiliar
+        self.shielded = 0  # scans whose speed-up was dropped: WF5 was at the tyres' limit
 
     def greedy(self, features: FloatArray) -> int:
         """The best action, unless it beats "no delta" by no more than the model's margin:
@@ -179,6 +196,11 @@ class QlDriver:
                 self.action = self.policy(features)
         self._count += 1
         d_steer, d_speed = decode_action(self.action)
+        if d_speed > 0.0 and (
+            SpeedAdjust.GRIP in req.adjusted or req.limited_by in SHIELDED_LIMITS
+        ):
+            d_speed = 0.0
+            self.shielded += 1
         # The friction limit binds the sum as it binds WF5 (docs/algorithms.md#physics): 0.15 rad
         # more at 8 m/s would ask the tyres for three times the grip they have.
         mu = params.general.dynamic_friction
