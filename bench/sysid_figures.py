@@ -195,6 +195,25 @@ def compare(ref: Trace, other: Trace) -> dict[str, float]:
     }
 
 
+def _in_sigma(
+    err: dict[str, float],
+    sigma: dict[str, float],
+    identified: dict[str, bool],
+    truth: dict[str, float],
+    base: Config,
+) -> dict[str, float | None]:
+    """Each identified constant's error in units of its σ (in the error's own units)."""
+    out: dict[str, float | None] = {}
+    for name, e in err.items():
+        sg = sigma.get(name, float("nan"))
+        if name == "servo_center":
+            sg = sg / base.car.servo_gain
+        elif name not in ("mu", "rear_mu"):
+            sg = sg / truth[name]
+        out[name] = abs(e) / sg if identified.get(name) and sg > 0 else None
+    return out
+
+
 def one(
     k: int, rng: np.random.Generator, args: argparse.Namespace, folder: Path
 ) -> dict[str, object]:
@@ -242,14 +261,15 @@ def one(
     )
     identified = dict(res.identified)
     identified["rear_mu"] = bool(identified.get("mu")) and bool(identified.get("rear_grip"))
-    in_sigma = {}
-    for name, e in err.items():
-        sg = sigma.get(name, float("nan"))
-        if name == "servo_center":
-            sg = sg / base.car.servo_gain
-        elif name not in ("mu", "rear_mu"):
-            sg = sg / truth[name]
-        in_sigma[name] = abs(e) / sg if identified.get(name) and sg > 0 else None
+    banded = dict(res.sigma_banded)
+    banded["rear_mu"] = float(
+        np.hypot(
+            res.values["rear_grip"] * banded.get("mu", 0.0),
+            res.values["mu"] * banded.get("rear_grip", 0.0),
+        )
+    )
+    in_sigma = _in_sigma(err, sigma, identified, truth, base)
+    in_banded = _in_sigma(err, banded, identified, truth, base)
     return {
         "draw": k,
         "drive": {
@@ -267,6 +287,8 @@ def one(
         "notes": res.notes,
         "error": err,
         "error_in_sigma": in_sigma,
+        "error_in_banded_sigma": in_banded,
+        "search": res.search,
         "all_within": all(within(n, e, args.scale) for n, e in err.items()),
         "outside": [n for n, e in err.items() if not within(n, e, args.scale)],
         "held_segments": {"n": len(segs), "fitted": seg_fit, "defaults": seg_cfg},
@@ -299,6 +321,8 @@ def show(r: dict[str, object], scale: float) -> None:
     print("  " + ", ".join(parts), file=sys.stderr)
     print(f"  identified {r['identified']}, at limit {r['at_limit_s']} s", file=sys.stderr)
     print(f"  |error| / sigma {r['error_in_sigma']}", file=sys.stderr)
+    print(f"  |error| / banded sigma {r['error_in_banded_sigma']}", file=sys.stderr)
+    print(f"  start search {r['search']}", file=sys.stderr)
     print(f"  notes {r['notes']}", file=sys.stderr)
     print(f"  held segments {r['held_segments']}", file=sys.stderr)
     print(f"  from the truth {r['held_segments_truth']}", file=sys.stderr)

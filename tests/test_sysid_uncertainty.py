@@ -82,3 +82,37 @@ def test_autocorrelation_of_a_known_series() -> None:
     rho = autocorrelation(e, series, 0)
     assert rho[0] == 1.0
     assert abs(rho[1] - 0.8) < 0.06 and abs(rho[2] - 0.64) < 0.08
+
+
+def _shared_between_kinds(rng: np.random.Generator) -> tuple[float, float]:
+    """One straight-line fit whose three kinds of residual in each segment carry the same
+    error (as x, y and yaw of one scan match do): the error of the slope in units of the
+    σ without and with the segments as clusters."""
+    kinds = 3
+    t = np.tile(np.linspace(0.0, 1.5, LENGTH), N_SERIES * kinds)
+    jac = np.column_stack((np.ones_like(t), t))
+    shared = [rng.normal(size=LENGTH) * 0.01 for _ in range(N_SERIES)]
+    noise = np.concatenate([e for e in shared for _ in range(kinds)])
+    y = 0.3 - 1.2 * t + noise
+    z, *_ = np.linalg.lstsq(jac, y, rcond=None)
+    resid = jac @ z - y
+    block = kinds * LENGTH
+    series = [
+        Series(k, s * block + k * LENGTH + np.arange(LENGTH))
+        for s in range(N_SERIES)
+        for k in range(kinds)
+    ]
+    groups = [s * block + np.arange(block) for s in range(N_SERIES)]
+    err = abs(z[1] + 1.2)
+    banded, _ = covariance(jac, resid, series)
+    both, _ = covariance(jac, resid, series, groups)
+    return err / float(np.sqrt(banded[1, 1])), err / float(np.sqrt(both[1, 1]))
+
+
+def test_errors_shared_between_kinds_are_counted_by_the_segment_clusters() -> None:
+    rng = np.random.default_rng(9)
+    ratios = np.array([_shared_between_kinds(rng) for _ in range(200)])
+    banded, both = np.mean(ratios <= 1.0, axis=0)
+    assert banded < 0.55  # three copies of one error taken as three: σ √3 too small
+    assert 0.58 <= both <= 0.85
+    assert np.all(ratios[:, 1] <= ratios[:, 0] + 1e-12)  # the floor never lowers σ

@@ -50,6 +50,11 @@ class FitOptions:
     # Constants to fit (names of PARAMS); None: all. The rest keep the configured value
     # (a car whose brakes are known, or a test that fits one part at a time).
     free: tuple[str, ...] | None = None
+    # The start search: the delay held at each of these multiples of its configured value
+    # while a short fit (search_nfev evaluations) moves the rest; the full fit starts from
+    # the cell of lowest cost. Empty: one start, from the configuration.
+    delay_grid: tuple[float, ...] = (0.6, 0.8, 1.0, 1.2, 1.4)
+    search_nfev: int = 12
 
 
 @dataclass
@@ -65,6 +70,11 @@ class FitResult:
     notes: list[str] = field(default_factory=list)
     # s the fitted model's front and rear tyres spent at their limit over the segments
     at_limit: tuple[float, float] = (0.0, 0.0)
+    # the start search: each cell's delay (s) and the cost its short fit reached
+    search: list[tuple[float, float]] = field(default_factory=list)
+    # σ from the banded autocovariance alone (sigma is at least the segment-clustered one)
+    sigma_banded: dict[str, float] = field(default_factory=dict)
+    converged: bool = True  # the last least-squares run ended before its evaluation limit
 
 
 class Problem:
@@ -246,8 +256,11 @@ def _evaluate(z: FloatArray) -> FloatArray:
 
 
 def _solve(
-    problem: Problem, z0: FloatArray, opts: FitOptions
-) -> tuple[FloatArray, float, FloatArray, int]:
+    problem: Problem, z0: FloatArray, opts: FitOptions, max_nfev: int | None = None
+) -> tuple[FloatArray, float, FloatArray, int, bool]:
+    """The solution, the objective there (the soft-L1 cost, doubled: the sum of squares
+    where no residual is an outlier), the Jacobian, the evaluations used and whether it
+    converged (not stopped by the evaluation limit)."""
     lo, hi = problem.bounds()
     z0 = np.clip(z0, lo + 1e-9, hi - 1e-9)
     jacobian = Jacobian(problem, opts.workers)
@@ -261,13 +274,70 @@ def _solve(
             loss="soft_l1",
             f_scale=3.0,
             x_scale="jac",
-            max_nfev=opts.max_nfev,
+            max_nfev=opts.max_nfev if max_nfev is None else max_nfev,
             xtol=1e-10,
             ftol=1e-10,
         )
     finally:
         jacobian.close()
-    return res.x, float(np.sum(res.fun**2)), np.asarray(res.jac), int(res.nfev)
+    return res.x, 2.0 * float(res.cost), np.asarray(res.jac), int(res.nfev), res.status > 0
+
+
+@dataclass
+class Start:
+    """Where the full fit starts: the constants, the segments' states, and how it was
+    chosen (each searched cell's delay and cost)."""
+
+    values: dict[str, float]
+    states: FloatArray
+    cells: list[tuple[float, float]]
+    nfev: int
+
+
+def search_start(problem: Problem, start: Start, opts: FitOptions) -> Start:
+    """The delay held on a coarse grid, a short fit of everything else in each cell, the
+    cell of lowest cost kept.
+
+    The cost is far from convex in the delay: a delay off by 40 % can be made up for by
+    the servo rate, the brakes and the speed loop together, and a single start from the
+    configuration fell into that valley (a simulated car's delay fitted 41 % off, the cost
+    there 100 times the truth's). Inside a cell the rest is smooth enough for least
+    squares; the full fit, the delay free again, finishes from the best cell. Deterministic
+    and bounded: len(delay_grid) × search_nfev evaluations."""
+    names = [p.name for p in problem.free]
+    if "actuation_delay" not in names or not opts.delay_grid:
+        return start
+    delay = next(p for p in problem.free if p.name == "actuation_delay")
+    rest = [p for p in problem.free if p.name != "actuation_delay"]
+    centre = start.values[delay.name] if start.values[delay.name] > 0 else delay.scale
+    best: tuple[float, dict[str, float], FloatArray] | None = None
+    cells: list[tuple[float, float]] = []
+    nfev = start.nfev
+    for factor in opts.delay_grid:
+        held = min(max(centre * factor, delay.lo), delay.hi)
+        cell = Problem(
+            problem.segments,
+            problem.car,
+            problem.sim,
+            problem.mount_x,
+            rest,
+            {**problem.fixed, delay.name: held},
+        )
+        z, cost, _, n, _ = _solve(
+            cell, cell.pack(start.values, start.states), opts, opts.search_nfev
+        )
+        nfev += n
+        cells.append((held, cost))
+        if best is None or cost < best[0]:
+            values, states = cell.unpack(z)
+            best = (cost, values, states)
+    assert best is not None
+    return Start(best[1], best[2], cells, nfev)
+
+
+def _search_note(cells: Sequence[tuple[float, float]], chosen: float) -> str:
+    shown = ", ".join(f"{d * 1000:.1f} ms {c:.4g}" for d, c in cells)
+    return f"start search over the delay (cost per cell): {shown}; from {chosen * 1000:.1f} ms"
 
 
 KINDS = ("x", "y", "yaw", "wheel speed")
@@ -286,22 +356,48 @@ def residual_series(problem: Problem) -> list[Series]:
     return out
 
 
-def _sigmas(
-    problem: Problem, z: FloatArray, jac: FloatArray
-) -> tuple[dict[str, float], dict[int, Correlation]]:
+@dataclass
+class Sigmas:
+    sigma: dict[str, float]  # what is reported
+    banded: dict[str, float]  # the banded estimate alone, before the segments' floor
+    found: dict[int, Correlation]
+
+
+def _sigmas(problem: Problem, z: FloatArray, jac: FloatArray) -> Sigmas:
     """One standard deviation of each free constant: the sandwich covariance of
     :mod:`carctl.sysid.uncertainty`, which counts the residuals' correlation in time (the
-    segments' own unknowns included, so their correlation with the constants counts)."""
+    segments' own unknowns included, so their correlation with the constants counts),
+    and at least the covariance with each segment as one independent cluster."""
     r = problem.residuals(z)
+    groups = [np.arange(problem.rows[i], problem.rows[i + 1]) for i in range(len(problem.segments))]
+    series = residual_series(problem)
     try:
-        cov, found = covariance(jac, r, residual_series(problem))
+        cov, found = covariance(jac, r, series, groups)
+        banded, _ = covariance(jac, r, series)
     except np.linalg.LinAlgError:
-        return {p.name: math.inf for p in problem.free}, {}
-    out = {}
-    for i, p in enumerate(problem.free):
-        var = float(cov[i, i])
-        out[p.name] = math.sqrt(var) * p.scale if var > 0 else math.inf
-    return out, found
+        inf = {p.name: math.inf for p in problem.free}
+        return Sigmas(inf, dict(inf), {})
+
+    def per_constant(c: FloatArray) -> dict[str, float]:
+        return {
+            p.name: math.sqrt(float(c[i, i])) * p.scale if c[i, i] > 0 else math.inf
+            for i, p in enumerate(problem.free)
+        }
+
+    return Sigmas(per_constant(cov), per_constant(banded), found)
+
+
+def _raised_note(sig: Sigmas) -> str:
+    """Which σ the segments taken as clusters raised, and by how much."""
+    parts = [
+        f"{p.label} ×{sig.sigma[p.name] / sig.banded[p.name]:.1f}"
+        for p in PARAMS
+        if p.name in sig.sigma
+        and math.isfinite(sig.sigma[p.name])
+        and sig.banded[p.name] > 0
+        and sig.sigma[p.name] > 1.05 * sig.banded[p.name]
+    ]
+    return "± raised by the segments taken as clusters: " + ", ".join(parts) if parts else ""
 
 
 def _correlation_note(found: dict[int, Correlation]) -> str:
@@ -352,8 +448,13 @@ def fit(
     notes: list[str] = []
     states = initial_states(segments)
     problem = Problem(segments, car, sim, mount_x, free, held)
-    z, _, jac, nfev = _solve(problem, problem.pack(values, states), opts)
-    sigma, found = _sigmas(problem, z, jac)
+    begin = search_start(problem, Start(values, states, [], 0), opts)
+    if begin.cells:
+        notes.append(_search_note(begin.cells, begin.values["actuation_delay"]))
+    z, _, jac, nfev, converged = _solve(problem, problem.pack(begin.values, begin.states), opts)
+    nfev += begin.nfev
+    sig = _sigmas(problem, z, jac)
+    sigma, banded = sig.sigma, sig.banded
     fitted, states = problem.unpack(z)
     identified = {
         p.name: math.isfinite(sigma[p.name])
@@ -361,31 +462,43 @@ def fit(
         for p in free
     }
     at_limit = time_at_limit(problem, z)
+    not_shown = []  # frictions the tyres never took to their limit: free, then not reported
     for name, axle in AXLES.items():
         if name in identified and at_limit[axle] < MIN_AT_LIMIT and identified[name]:
             identified[name] = False
+            not_shown.append(name)
             side = "front" if axle == 0 else "rear"
             notes.append(
                 f"the {side} tyres were at their limit for {at_limit[axle]:.2f} s "
                 f"(< {MIN_AT_LIMIT} s): their friction is not shown"
             )
-    lost = [p for p in free if not identified[p.name]]
-    if lost:
+    if any(not identified[p.name] for p in free):
         notes.append(
-            "not shown by these drives, kept as configured: " + ", ".join(p.label for p in lost)
+            "not shown by these drives, kept as configured: "
+            + ", ".join(p.label for p in free if not identified[p.name])
         )
-        keep = [p for p in free if identified[p.name]]
+    # A constant σ says the drive does not show is held at its configuration and the rest
+    # fitted again. A friction only the time at the limit rules out stays free in that
+    # fit, a nuisance: near its limit a tyre still depends on it, and holding it at a
+    # wrong value moved the delay and the drag of a simulated car by 6 % to make up for it.
+    lost = [p for p in free if not identified[p.name] and p.name not in not_shown]
+    if lost:
+        keep = [p for p in free if p not in lost]
         fixed = {**held, **{p.name: start[p.name] for p in lost}}
         problem2 = Problem(segments, car, sim, mount_x, keep, fixed)
-        z2, _, jac, n = _solve(problem2, problem2.pack(fitted, states), opts)
+        z2, _, jac, n, converged = _solve(problem2, problem2.pack(fitted, states), opts)
         nfev += n
-        sig2, found = _sigmas(problem2, z2, jac)
-        sigma.update(sig2)
+        sig = _sigmas(problem2, z2, jac)
+        sigma.update(sig.sigma)
+        banded.update(sig.banded)
         fitted, states = problem2.unpack(z2)
-        problem, z = problem2, z2
-    note = _correlation_note(found)
-    if note:
-        notes.append(note)
+    fitted.update({name: start[name] for name in not_shown})
+    if not converged:
+        notes.append(f"the fit stopped at its limit of {opts.max_nfev} evaluations")
+    notes += [n for n in (_correlation_note(sig.found), _raised_note(sig)) if n]
+    # The figures are those of what is reported (a friction not shown at its configuration).
+    problem = Problem(segments, car, sim, mount_x, [], fitted)
+    z = problem.pack(fitted, states)
     r = problem.residuals(z)
     return FitResult(
         values=fitted,
@@ -398,6 +511,9 @@ def fit(
         nfev=nfev,
         notes=notes,
         at_limit=at_limit,
+        search=begin.cells,
+        sigma_banded=banded,
+        converged=converged,
     )
 
 

@@ -10,7 +10,9 @@ segment, in time order) is taken as stationary with an autocovariance shared by 
 segments and estimated from the residuals themselves. The covariance is the sandwich
 A⁻¹ M A⁻¹ with A = JᵀJ and M = Jᵀ Ω J, Ω the series' banded autocovariance with Bartlett
 weights (Newey–West, pooled over segments). With uncorrelated errors it is the textbook
-covariance again; never smaller than it.
+covariance again; never smaller than it, nor than the covariance with each segment taken as
+one independent cluster (which counts any correlation within a segment, between kinds
+too, but is noisy with few segments).
 """
 
 from __future__ import annotations
@@ -71,12 +73,16 @@ def _band(rho: FloatArray) -> int:
 
 
 def covariance(
-    jac: FloatArray, resid: FloatArray, series: Sequence[Series]
+    jac: FloatArray,
+    resid: FloatArray,
+    series: Sequence[Series],
+    groups: Sequence[np.ndarray] = (),
 ) -> tuple[FloatArray, dict[int, Correlation]]:
     """The sandwich covariance of the fitted unknowns (all columns of ``jac``), and per
-    kind of residual the correlation found."""
+    kind of residual the correlation found. With ``groups`` (each segment's rows), each
+    variance is at least the segment-clustered one as well (:func:`clustered`)."""
     m, n = jac.shape
-    bread = np.linalg.pinv(jac.T @ jac)
+    bread: FloatArray = np.asarray(np.linalg.pinv(jac.T @ jac), dtype=np.float64)
     meat = np.zeros((n, n))
     found: dict[int, Correlation] = {}
     covered = np.zeros(m, dtype=bool)
@@ -103,9 +109,31 @@ def covariance(
         var = float(np.mean(resid**2)) * m / max(1, m - n)
         meat += var * (jac[rest].T @ jac[rest])
     cov: FloatArray = bread @ meat @ bread
-    naive = bread * float(np.sum(resid**2)) / max(1, m - n)
-    # Never claim more than the independent-error figure (a negative lag can pull it down).
-    scale = np.sqrt(np.maximum(np.diag(naive), 0.0) / np.maximum(np.diag(cov), 1e-300))
+    floor = np.diag(bread) * float(np.sum(resid**2)) / max(1, m - n)
+    if len(groups) > 1:
+        floor = np.maximum(floor, np.diag(clustered(jac, resid, groups, bread)))
+    # Never claim more than the independent-error figure (a negative lag can pull it down)
+    # or the clustered one (correlation between kinds, or longer than the band).
+    scale = np.sqrt(np.maximum(floor, 0.0) / np.maximum(np.diag(cov), 1e-300))
     scale = np.maximum(scale, 1.0)
     cov = cov * np.outer(scale, scale)
     return cov, found
+
+
+def clustered(
+    jac: FloatArray, resid: FloatArray, groups: Sequence[np.ndarray], bread: FloatArray
+) -> FloatArray:
+    """The covariance with the segments as independent clusters: whatever the errors do
+    within a segment (correlated between kinds, or over the whole segment: a keyframe's
+    error is shared by every scan matched against it), only the segments are taken as
+    independent of each other. Few clusters make it noisy, so it is a floor under the
+    banded estimate, not a replacement; the factor G/(G-1) is the usual small-sample
+    correction."""
+    n = jac.shape[1]
+    meat = np.zeros((n, n))
+    for rows in groups:
+        score = jac[rows].T @ resid[rows]
+        meat += np.outer(score, score)
+    g = len(groups)
+    out: FloatArray = bread @ meat @ bread * g / max(1, g - 1)
+    return out
