@@ -60,6 +60,7 @@ def test_straight_line_constants_drawn_at_random_are_found(seed: int) -> None:
     car, sim = configs(CFG.car, CFG.sim, {k: v for k, v in truth.items() if k not in LONGITUDINAL})
     r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=40, free=LONGITUDINAL))
     _check(truth, r.values, LONGITUDINAL)
+    assert r.search == []  # the delay is not fitted: nothing to search
     for name in LONGITUDINAL:
         assert r.identified[name] and 0.0 < r.sigma[name] < 0.05 * abs(truth[name])
 
@@ -78,6 +79,33 @@ def test_steering_constants_drawn_at_random_are_found(seed: int) -> None:
     r = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=30, free=STEERING))
     _check(truth, r.values, STEERING)
     assert r.residual_rms["position_m"] < 0.005
+
+
+def test_the_start_search_escapes_the_minimum_a_single_start_falls_into() -> None:
+    """The steering and the front tyres fitted together from the defaults on two circles
+    with steering steps: one start from the configuration ends in a local minimum (a
+    servo 39 % fast, a delay 16 % long: the one makes up for the other), converged
+    there. The search holds the delay on its grid first, then frees it: it finds the
+    truth."""
+    truth = draw(np.random.default_rng(21))
+    every = constructed(CFG.car, CFG.sim, truth)
+    segments = [every[4], every[5]]
+    names = STEERING + TYRES
+    car, sim = configs(CFG.car, CFG.sim, {k: v for k, v in truth.items() if k not in names})
+    single = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=100, free=names, delay_grid=()))
+    assert single.converged and single.search == []
+    assert single.values["servo_rate"] > 1.2 * truth["servo_rate"]
+    assert single.values["actuation_delay"] > 1.1 * truth["actuation_delay"]
+    searched = fit(segments, car, sim, MOUNT_X, FitOptions(max_nfev=60, free=names))
+    _check(truth, searched.values, names)
+    for name in ("servo_rate", "actuation_delay"):
+        assert abs(searched.values[name] - truth[name]) <= 0.01 * truth[name], name
+    assert searched.cost < 1e-3 * single.cost
+    grid = FitOptions().delay_grid
+    assert [d for d, _ in searched.search] == pytest.approx(
+        [DEFAULTS["actuation_delay"] * f for f in grid]
+    )
+    assert any("start search over the delay" in n for n in searched.notes)
 
 
 @pytest.mark.parametrize("seed", [21])
