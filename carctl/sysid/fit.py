@@ -6,7 +6,9 @@ guessed from the data). Residuals, each divided by what the measurement is good 
 the model's LiDAR pose against the scan-matched one at every scan (1 cm, 0.004 rad), and
 its wheel speed against the VESC's (0.03 m/s). ``scipy.optimize.least_squares`` (trust
 region, a soft-L1 loss against the odd bad match, finite differences with the Jacobian's
-sparsity: a segment's own unknowns touch only its rows).
+sparsity: a segment's own unknowns touch only its rows). The cost is not convex in the
+actuation delay, so the full fit starts from the best cell of a coarse grid over it
+(:func:`search_start`).
 
 The uncertainty of each constant is from the Jacobian at the solution: a sandwich
 covariance that counts the residuals' correlation in time (:mod:`carctl.sysid.uncertainty`;
