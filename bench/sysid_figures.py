@@ -207,7 +207,7 @@ def _in_sigma(
     for name, e in err.items():
         sg = sigma.get(name, float("nan"))
         if name == "servo_center":
-            sg = sg / base.car.servo_gain
+            sg = sg / abs(base.car.servo_gain)
         elif name not in ("mu", "rear_mu"):
             sg = sg / truth[name]
         out[name] = abs(e) / sg if identified.get(name) and sg > 0 else None
