@@ -428,6 +428,38 @@ def time_at_limit(problem: Problem, z: FloatArray) -> tuple[float, float]:
     return float(total[0]), float(total[1])
 
 
+def _judge(
+    free: Sequence[Param],
+    fitted: dict[str, float],
+    sigma: dict[str, float],
+    at_limit: tuple[float, float],
+    notes: list[str],
+) -> tuple[dict[str, bool], list[str]]:
+    """Which constants the drive shows (σ under half the value; a friction also needs its
+    axle at the limit), and the frictions ruled out by the time at the limit alone."""
+    identified = {
+        p.name: math.isfinite(sigma[p.name])
+        and sigma[p.name] < UNIDENTIFIED * max(abs(fitted[p.name]), 0.1 * p.scale)
+        for p in free
+    }
+    not_shown = []  # frictions the tyres never took to their limit: free, then not reported
+    for name, axle in AXLES.items():
+        if name in identified and at_limit[axle] < MIN_AT_LIMIT and identified[name]:
+            identified[name] = False
+            not_shown.append(name)
+            side = "front" if axle == 0 else "rear"
+            notes.append(
+                f"the {side} tyres were at their limit for {at_limit[axle]:.2f} s "
+                f"(< {MIN_AT_LIMIT} s): their friction is not shown"
+            )
+    if any(not identified[p.name] for p in free):
+        notes.append(
+            "not shown by these drives, kept as configured: "
+            + ", ".join(p.label for p in free if not identified[p.name])
+        )
+    return identified, not_shown
+
+
 def fit(
     segments: Sequence[Segment],
     car: CarConfig,
@@ -458,27 +490,8 @@ def fit(
     sig = _sigmas(problem, z, jac)
     sigma, banded = sig.sigma, sig.banded
     fitted, states = problem.unpack(z)
-    identified = {
-        p.name: math.isfinite(sigma[p.name])
-        and sigma[p.name] < UNIDENTIFIED * max(abs(fitted[p.name]), 0.1 * p.scale)
-        for p in free
-    }
     at_limit = time_at_limit(problem, z)
-    not_shown = []  # frictions the tyres never took to their limit: free, then not reported
-    for name, axle in AXLES.items():
-        if name in identified and at_limit[axle] < MIN_AT_LIMIT and identified[name]:
-            identified[name] = False
-            not_shown.append(name)
-            side = "front" if axle == 0 else "rear"
-            notes.append(
-                f"the {side} tyres were at their limit for {at_limit[axle]:.2f} s "
-                f"(< {MIN_AT_LIMIT} s): their friction is not shown"
-            )
-    if any(not identified[p.name] for p in free):
-        notes.append(
-            "not shown by these drives, kept as configured: "
-            + ", ".join(p.label for p in free if not identified[p.name])
-        )
+    identified, not_shown = _judge(free, fitted, sigma, at_limit, notes)
     # A constant σ says the drive does not show is held at its configuration and the rest
     # fitted again. A friction only the time at the limit rules out stays free in that
     # fit, a nuisance: near its limit a tyre still depends on it, and holding it at a
