@@ -60,3 +60,32 @@ def test_a_crash_prunes_the_trial_with_the_reason(tmp_path: Path) -> None:
     # The crashed trial's interrupted defaults are not re-enqueued: it finished (pruned).
     again = engine.open_study(spec, create=True, resume=True, attrs={})
     assert len(again.get_trials(states=(TrialState.WAITING,))) == 0
+
+
+def test_a_trial_another_worker_finished_first_is_a_duplicate_not_an_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Two workers on SQLite can pop the same enqueued trial; the one finishing second
+    # cannot tell it. Here the "other worker" tells the defaults trial while this one runs.
+    spec = _spec(tmp_path, engine.SamplerKind.TPE, {})
+    study = engine.open_study(spec, create=True, resume=False, attrs={})
+    real = engine.evaluate
+
+    def raced(trial: object, spec_: engine.SearchSpec, stopped: object) -> object:
+        out = real(trial, spec_, stopped)  # type: ignore[arg-type]
+        other = engine.open_study(spec, create=True, resume=True, attrs={})
+        other.tell(trial.number, out[0])  # type: ignore[attr-defined]
+        return out
+
+    monkeypatch.setattr(engine, "evaluate", raced)
+    rec = engine.run_trial(spec, 0)
+    assert rec.state == "DUPLICATE" and rec.number == 0 and "another worker" in rec.error
+    (trial,) = study.get_trials()
+    assert trial.state is TrialState.COMPLETE
+
+    def broken(*_args: object) -> object:
+        raise ValueError("a bad run")
+
+    monkeypatch.setattr(engine, "evaluate", broken)
+    with pytest.raises(ValueError, match="a bad run"):  # any other error still stops it
+        engine.run_trial(spec, 1)

@@ -240,8 +240,23 @@ def run_trial(spec: SearchSpec, index: int) -> TrialRecord:
         study.optimize(objective, n_trials=1, catch=(), gc_after_trial=False)
     except Stopped:  # Optuna has marked the trial FAIL
         record.state, record.error = "STOPPED", "interrupted"
+    except ValueError:
+        if not _finished_elsewhere(study, record.number):
+            raise
+        # SQLite cannot lock a row: two workers may pop the same enqueued trial (the
+        # defaults, or a trial a resume re-enqueued), and the second to finish cannot tell
+        # it. The same parameters gave the same runs; the first result stands.
+        record.state = "DUPLICATE"
+        record.error = f"trial {record.number} was driven by another worker too"
     record.task_s = time.perf_counter() - t0
     return record
+
+
+def _finished_elsewhere(study: optuna.Study, number: int) -> bool:
+    if number < 0:
+        return False
+    trials = study.get_trials(deepcopy=False)
+    return number < len(trials) and trials[number].state in DONE
 
 
 def quiet(level: int = optuna.logging.WARNING) -> None:
