@@ -189,6 +189,11 @@ class WallFollowingParams(ParamGroup):
     use_voxel: bool = param(
         False, "Take the walls from the recognition pipeline (voxels, clusters, walls)"
     )
+    drop_lone_returns: bool = param(
+        False,
+        "Ignore returns no neighbouring beam agrees with (dust, spurious beams) before "
+        "fitting the walls",
+    )
     use_obstacle_avoidance: bool = param(
         False,
         "Steer through the free gap when something blocks the line ahead (takes the walls "

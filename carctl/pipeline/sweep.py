@@ -9,7 +9,7 @@ would have to. One implementation serves both, so they never disagree.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -48,6 +48,16 @@ def supported_returns(
     length = np.bincount(run)
     keep: npt.NDArray[np.bool_] = valid & (length[run] >= min_beams)
     return keep
+
+
+def without_lone_returns(scan: Scan) -> Scan:
+    """The scan with every return no neighbouring beam agrees with taken out (no return).
+    A spurious short beam among a wall's returns bends the wall's circle toward the car,
+    and WF5 then steers for a wall that is not there."""
+    r = np.asarray(scan.ranges, dtype=np.float64)
+    valid = np.isfinite(r) & (r >= scan.range_min)
+    kept = supported_returns(r, valid, 2)
+    return replace(scan, ranges=np.where(kept | ~valid, r, np.inf))
 
 
 def stopping_distance(speed: float, mu: float, margin: float) -> float:

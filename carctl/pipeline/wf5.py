@@ -40,6 +40,7 @@ from carctl.pipeline.pid import Pid
 from carctl.pipeline.points import Points, scan_to_points
 from carctl.pipeline.recognition import Recognition, recognise, solid_voxels
 from carctl.pipeline.recovery import Recovery
+from carctl.pipeline.sweep import without_lone_returns
 from carctl.pipeline.target import centre_target, farthest_target, tangent_target, walls_at
 from carctl.pipeline.timing import NULL_PROBE, Probe
 from carctl.pipeline.voxels import in_voxels
@@ -530,6 +531,8 @@ class Wf5Driver:
         """Points, walls (from the recognition chain when it runs), circles and curve."""
         p = params.wall_following
         probe = self.probe
+        if p.drop_lone_returns:
+            scan = without_lone_returns(scan)
         points = scan_to_points(scan, p.usable_laser_range, p.max_laser_range)
         probe.mark("points")
         rec: Recognition | None = None
