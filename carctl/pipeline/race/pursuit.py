@@ -165,13 +165,7 @@ class Tracker:
         kappa = max(-bound, min(bound, kappa))
         v_plan = float(line.v[k]) * gains.speed_scale
         self._scale = gains.speed_scale
-        lead = (k + round(v * gains.speed_lead / line.ds)) % n
-        early = (k + round(v * gains.brake_lead / line.ds)) % n
-        request = min(float(line.v[lead]), float(line.v[early])) * gains.speed_scale
-        # The loop also has to hold the speed against drag, rolling and cornering drag.
-        a_lat = v_plan * v_plan * abs(float(line.kappa[k]))
-        hold = handling.tyre_accel(0.0, v_plan) + handling.cornering_drag(a_lat)
-        request += gains.hold_share * hold / gains.loop_gain
+        request = self._speed_request(k, v, v_plan, handling, gains)
         # No more driving or braking than the tyres have beside the turn the car is asked
         # to make (the arc's, where it is tighter than the line's).
         turn = max(abs(float(line.kappa[k])), abs(kappa))
@@ -201,6 +195,20 @@ class Tracker:
             self._a_long,
             acting,
         )
+
+    def _speed_request(
+        self, k: int, v: float, v_plan: float, handling: Handling, gains: PursuitGains
+    ) -> float:
+        """The plan's speed a lead ahead (the lower of the speed and the braking lead), plus
+        what the speed loop needs to hold it against drag, rolling and cornering drag."""
+        line = self.line
+        n = len(line.path)
+        lead = (k + round(v * gains.speed_lead / line.ds)) % n
+        early = (k + round(v * gains.brake_lead / line.ds)) % n
+        request = min(float(line.v[lead]), float(line.v[early])) * gains.speed_scale
+        a_lat = v_plan * v_plan * abs(float(line.kappa[k]))
+        hold = handling.tyre_accel(0.0, v_plan) + handling.cornering_drag(a_lat)
+        return request + gains.hold_share * hold / gains.loop_gain
 
     def sent(self, request: float, acting: float, handling: Handling, loop_gain: float) -> None:
         """Remember the request that went out (after any later cap), acting on a car at
