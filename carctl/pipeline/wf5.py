@@ -672,8 +672,12 @@ class Wf5Driver:
         wheelbase = self._car.wheelbase
         steering = steer.angle
         loaded = physics.lateral_acceleration(v0, steering, wheelbase) > LOADED_SHARE * a
-        loss = physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
-        grip = Grip(mu, min(BRAKE_SHARE * a, loss) if loaded else BRAKE_SHARE * a)
+        loss = (
+            physics.longitudinal_room(v0, steering, BRAKE_GRIP * mu, wheelbase, BRAKE_FLOOR)
+            if loaded
+            else math.inf  # unloaded: straight-line braking, and no cap on the change
+        )
+        grip = Grip(mu, min(BRAKE_SHARE * a, loss))
         terms, free = self._speed_terms(p, grip, seen, aim, steer, obstacle)
         if cap is not None:
             terms[cap[0]] = cap[1]
