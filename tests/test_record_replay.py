@@ -219,6 +219,26 @@ def test_full_queue_drops_and_counts_but_keeps_parameters(tmp_path: Path) -> Non
     assert got.counts == {schemas.VESC: 16, schemas.PARAMS: 1}
 
 
+def test_lossless_recorder_waits_for_the_writer_instead_of_dropping(tmp_path: Path) -> None:
+    path = tmp_path / "lossless.mcap"
+    rec = McapRecorder(path, max_queue=16, poll=30.0, lossless=True)  # woken by a full queue
+    payload = schemas.dumps({"x": 1})
+    assert all(rec.put(schemas.VESC, 0.001 * i, payload) for i in range(50))
+    stats = rec.close()
+    assert stats.dropped == 0 and stats.written == 50
+    assert read_recording(path).counts == {schemas.VESC: 50}
+
+
+def test_lossless_recorder_does_not_wait_for_a_failed_writer(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    rec = McapRecorder(blocker / "x.mcap", max_queue=16, poll=0.01, lossless=True)
+    assert rec.join(5.0)  # the thread gave up: its folder is a file
+    payload = schemas.dumps({"x": 1})
+    accepted = [rec.put(schemas.VESC, 0.001 * i, payload) for i in range(40)]
+    assert not any(accepted) and "Error" in rec.stats.problem
+
+
 def _status(t: float) -> ControlStatus:
     return ControlStatus("LOCKED", "ready", 0.0, 0.0, True, True, t)
 
@@ -260,15 +280,22 @@ def test_record_button_must_not_be_a_dead_man() -> None:
 
 
 def test_cli_fast_mode_record_and_replay(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    flush = McapRecorder._flush
+
+    def stalled(self: McapRecorder, writer: Any) -> None:  # a busy disk: the writer lags
+        time.sleep(0.3)
+        flush(self, writer)
+
+    monkeypatch.setattr(McapRecorder, "_flush", stalled)  # dropped 1,768 messages before
     path = tmp_path / "fast.mcap"
     args = ["sim", "--headless", "--laps", "1", "--record", str(path), "--json"]
     assert main(args) == 0
     capsys.readouterr()
     assert main(["replay", str(path), "--json"]) == 0
     same = json.loads(capsys.readouterr().out)
-    assert same["identical"] is True and same["compared"] > 500
+    assert same["identical"] is True and same["compared"] > 500, same["notes"]
     assert main(["replay", str(path), "--json", "--driver", "wf2"]) == 0
     other = json.loads(capsys.readouterr().out)
     assert other["identical"] is False and other["drivers"] == ["wf2"]

@@ -67,11 +67,15 @@ class RunRecorder:
         clock: Callable[[], float],
         *,
         wall: Callable[[], datetime] = datetime.now,
+        lossless: bool = False,
     ) -> None:
+        """``lossless``: ``clock`` is simulated (the fast simulator), so a writer that falls
+        behind makes the run wait instead of dropping what its replay needs."""
         self.config = config
         self.store = store
         self.clock = clock
         self.wall = wall
+        self.lossless = lossless
         self.active: McapRecorder | None = None
         self.last_path: Path | None = None
         self.last_stats: RecorderStats | None = None
@@ -119,6 +123,7 @@ class RunRecorder:
             flush_interval=r.flush_interval,
             min_free_bytes=int(r.min_free_mb * 1e6),
             compression=r.compression,
+            lossless=self.lossless,
         )
         if self._unsubscribe is None:  # started again after close()
             self._unsubscribe = self.store.subscribe(self._on_params)

@@ -10,6 +10,9 @@ Why it looks like this:
 - The deque is bounded for the bulky, frequent messages (scans, states): when the thread
   falls behind they are dropped and counted instead of growing memory. Rare messages the
   replay cannot do without (parameters, control status) are never dropped.
+- ``lossless`` is for runs on a simulated clock (the fast simulator): there nothing is
+  late when the caller waits, so a full queue makes it wait for the thread instead of
+  dropping. A writer stalled on the disk then slows the run, not its replay.
 - A clean :meth:`close` writes the summary (index, statistics) and the drop counts as
   metadata; the file, the thread and any error stay out of the caller's way: a full disk
   stops the recording, never the car.
@@ -73,8 +76,10 @@ class McapRecorder:
         poll: float = 0.05,
         min_free_bytes: int = 0,
         compression: str = "lz4",
+        lossless: bool = False,
     ) -> None:
         self.path = path
+        self.lossless = lossless
         self.stats = RecorderStats()
         self._metadata = dict(metadata or {})
         self._max_queue = max_queue
@@ -92,6 +97,8 @@ class McapRecorder:
         self._bulk_in = 0
         self._bulk_out = 0
         self._closing = threading.Event()
+        self._wake = threading.Event()  # set by close, or by a lossless caller that waits
+        self._drained = threading.Condition()
         self._failed = False
         self._thread = threading.Thread(target=self._run, name=f"mcap {path.name}", daemon=True)
         self._thread.start()
@@ -108,6 +115,8 @@ class McapRecorder:
         self, messages: tuple[tuple[str, bytes], ...], seconds: float, *, droppable: bool = True
     ) -> bool:
         """Queue messages that belong together (a scan and its output): all or none."""
+        if droppable and self.lossless:
+            self._wait_for_room()
         if (
             self._closing.is_set()
             or self._failed
@@ -126,9 +135,22 @@ class McapRecorder:
         self.stats.queued += len(messages)
         return True
 
+    def _wait_for_room(self) -> None:
+        """Block until the backlog is below the bound (lossless only: a simulated clock)."""
+        with self._drained:
+            while (
+                self._bulk_in - self._bulk_out >= self._max_queue
+                and not self._closing.is_set()
+                and not self._failed
+                and self._thread.is_alive()
+            ):
+                self._wake.set()
+                self._drained.wait(self._poll)
+
     def stop(self) -> None:
         """Ask the thread to drain, write the summary and close; returns at once."""
         self._closing.set()
+        self._wake.set()
 
     def close(self, timeout: float = 10.0) -> RecorderStats:
         """Stop and wait for the file to be complete (blocks: not from the control loop)."""
@@ -151,7 +173,9 @@ class McapRecorder:
             channels = self._start(writer)
             next_flush = time.monotonic() + self._flush_interval
             while True:
-                closing = self._closing.wait(self._poll)
+                self._wake.wait(self._poll)
+                self._wake.clear()
+                closing = self._closing.is_set()
                 self._drain(writer, channels)
                 now = time.monotonic()
                 if closing:
@@ -166,6 +190,9 @@ class McapRecorder:
             self.stats.problem = self.stats.problem or f"{type(exc).__name__}: {exc}"
             log.error("recording %s stopped: %s", self.path, self.stats.problem)
         finally:
+            if self.lossless:
+                with self._drained:
+                    self._drained.notify_all()  # a waiting caller sees the failure
             if stream is not None:
                 try:
                     stream.close()
@@ -198,6 +225,9 @@ class McapRecorder:
             )
             self.stats.written += 1
             self.stats.bytes += len(payload)
+        if self.lossless:
+            with self._drained:
+                self._drained.notify_all()
 
     def _flush(self, writer: Writer) -> None:
         writer.flush()  # type: ignore[no-untyped-call]

@@ -103,7 +103,7 @@ class FastStack:
             self.telemetry = TelemetrySink(config, opts.telemetry, opts.started)
             self.pilot.on_tick_done = self._sample
         if opts.record is not None:
-            self.recorder = RunRecorder(config, store, lambda: world.time)
+            self.recorder = RunRecorder(config, store, lambda: world.time, lossless=True)
             self.recorder.driver_fresh = lambda: self.core.stepper.steps_since_reset == 0
             self.core.observers.append(self.recorder)
             self.recorder.start(opts.record)
