@@ -52,7 +52,7 @@ def measure(track: str, trials: int, workers: int, laps: int, folder: Path) -> d
         t0 = time.perf_counter()
         result = search.optimise(client, spec, study, trials, Progress(trials, out=io.StringIO()))
         wall = time.perf_counter() - t0
-    recs = [r for r in result.records if r.state == "COMPLETE"]
+    recs = [r for r in result.records if r.state is engine.TaskOutcome.COMPLETE]
     sim = statistics.fmean(r.sim_s for r in recs)
     task = statistics.fmean(r.task_s for r in recs)
     return {

@@ -54,7 +54,7 @@ def test_a_crash_prunes_the_trial_with_the_reason(tmp_path: Path) -> None:
     spec = _spec(tmp_path, engine.SamplerKind.TPE, {"wall_following.max_steering_angle": 0.0})
     study = engine.open_study(spec, create=True, resume=False, attrs={})
     rec = engine.run_trial(spec, 0)
-    assert rec.state == "PRUNED" and ("crash" in rec.error or "trip" in rec.error)
+    assert rec.state is engine.TaskOutcome.PRUNED and ("crash" in rec.error or "trip" in rec.error)
     (trial,) = study.get_trials()
     assert trial.state is TrialState.PRUNED and trial.user_attrs["outcomes"]
     # The crashed trial's interrupted defaults are not re-enqueued: it finished (pruned).
@@ -79,7 +79,8 @@ def test_a_trial_another_worker_finished_first_is_a_duplicate_not_an_error(
 
     monkeypatch.setattr(engine, "evaluate", raced)
     rec = engine.run_trial(spec, 0)
-    assert rec.state == "DUPLICATE" and rec.number == 0 and "another worker" in rec.error
+    assert rec.state is engine.TaskOutcome.DUPLICATE and rec.number == 0
+    assert "another worker" in rec.error
     (trial,) = study.get_trials()
     assert trial.state is TrialState.COMPLETE
 

@@ -147,12 +147,21 @@ def finished(study: optuna.Study) -> list[FrozenTrial]:
     return study.get_trials(deepcopy=False, states=DONE)
 
 
+class TaskOutcome(Enum):
+    """How a trial task ended, as the command counts it."""
+
+    COMPLETE = "COMPLETE"
+    PRUNED = "PRUNED"
+    STOPPED = "STOPPED"  # Ctrl-C: not started, or stopped at a lap
+    DUPLICATE = "DUPLICATE"  # another worker drove the same enqueued trial first
+
+
 @dataclass
 class TrialRecord:
     """What a trial task hands back to the command (timings for the overhead figure)."""
 
     number: int
-    state: str
+    state: TaskOutcome
     value: float | None
     task_s: float  # inside the task, study loading and the sampler included
     sim_s: float  # inside the simulator
@@ -213,7 +222,7 @@ def run_trial(spec: SearchSpec, index: int) -> TrialRecord:
     quiet(optuna.logging.ERROR)  # a failing task raises in the command, with its traceback
     t0 = time.perf_counter()
     stopped = _stop_check(spec.stop_event)
-    record = TrialRecord(-1, "STOPPED", None, 0.0, 0.0, worker=_worker_name())
+    record = TrialRecord(-1, TaskOutcome.STOPPED, None, 0.0, 0.0, worker=_worker_name())
     if stopped():  # queued when Ctrl-C came: no trial is started
         return record
     study = optuna.load_study(
@@ -228,25 +237,25 @@ def run_trial(spec: SearchSpec, index: int) -> TrialRecord:
         try:
             value, outcomes = evaluate(trial, spec, stopped)
         except optuna.TrialPruned as exc:
-            record.state, record.error = "PRUNED", str(exc)
+            record.state, record.error = TaskOutcome.PRUNED, str(exc)
             record.sim_s = _sim_of(trial)
             raise
         record.sim_s = sum(o.wall_time_s for o in outcomes)
-        record.state, record.value = "COMPLETE", value
+        record.state, record.value = TaskOutcome.COMPLETE, value
         trial.set_user_attr("task_s", time.perf_counter() - t0)
         return value
 
     try:
         study.optimize(objective, n_trials=1, catch=(), gc_after_trial=False)
     except Stopped:  # Optuna has marked the trial FAIL
-        record.state, record.error = "STOPPED", "interrupted"
+        record.state, record.error = TaskOutcome.STOPPED, "interrupted"
     except ValueError:
         if not _finished_elsewhere(study, record.number):
             raise
         # SQLite cannot lock a row: two workers may pop the same enqueued trial (the
         # defaults, or a trial a resume re-enqueued), and the second to finish cannot tell
         # it. The same parameters gave the same runs; the first result stands.
-        record.state = "DUPLICATE"
+        record.state = TaskOutcome.DUPLICATE
         record.error = f"trial {record.number} was driven by another worker too"
     record.task_s = time.perf_counter() - t0
     return record

@@ -10,6 +10,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from enum import Enum
 from html import escape
 from typing import Any
 
@@ -22,13 +23,26 @@ _CSS = BASE_CSS + (
     "pre{background:#f6f6f6;padding:.6em;white-space:pre-wrap}\n"
 )
 _W, _H, _L, _R, _T, _B = 900, 300, 60, 14, 14, 40
-COLORS = {"COMPLETE": "#1f77b4", "PRUNED": "#bbbbbb", "best": "#d62728"}
+BEST_COLOR = "#d62728"
+
+
+class PointState(Enum):
+    """A trial's state as the study stores it (Optuna's names; the report needs no Optuna)."""
+
+    COMPLETE = "COMPLETE"
+    PRUNED = "PRUNED"
+    FAIL = "FAIL"
+    RUNNING = "RUNNING"
+    WAITING = "WAITING"
+
+
+COLORS = {PointState.COMPLETE: "#1f77b4", PointState.PRUNED: "#bbbbbb"}
 
 
 @dataclass(frozen=True)
 class TrialPoint:
     number: int
-    state: str  # COMPLETE, PRUNED, FAIL, RUNNING
+    state: PointState
     value: float | None  # the cost (PRUNED: the last reported one)
     duration_s: float | None = None
 
@@ -117,12 +131,13 @@ def history_svg(trials: Sequence[TrialPoint]) -> str:
         color = COLORS.get(t.state, "#999")
         out.append(
             f'<circle cx="{px(t.number):.1f}" cy="{py(float(t.value or 0)):.1f}" r="3" '
-            f'fill="{color}"><title>trial {t.number} {t.state}: {_fmt(t.value)} s</title></circle>'
+            f'fill="{color}"><title>trial {t.number} {t.state.value}: '
+            f"{_fmt(t.value)} s</title></circle>"
         )
     best = math.inf
     path: list[str] = []
     for t in sorted(pts, key=lambda t: t.number):
-        if t.state == "COMPLETE" and t.value is not None and t.value < best:
+        if t.state is PointState.COMPLETE and t.value is not None and t.value < best:
             if path:
                 path.append(f"H{px(t.number):.1f}")
             best = t.value
@@ -130,7 +145,7 @@ def history_svg(trials: Sequence[TrialPoint]) -> str:
     if path:
         path.append(f"H{px(x1):.1f}")
         out.append(
-            f'<path d="{"".join(path)}" fill="none" stroke="{COLORS["best"]}" stroke-width="2"/>'
+            f'<path d="{"".join(path)}" fill="none" stroke="{BEST_COLOR}" stroke-width="2"/>'
         )
     out.append(
         f'<text x="{_L + pw / 2}" y="{_H - 6}" text-anchor="middle">trial</text>'
@@ -230,8 +245,8 @@ def validation_table(rows: Sequence[CandidateRow]) -> str:
 
 
 def render(rep: TuneReport) -> str:
-    done = [t for t in rep.trials if t.state in ("COMPLETE", "PRUNED")]
-    pruned = sum(t.state == "PRUNED" for t in rep.trials)
+    done = [t for t in rep.trials if t.state in (PointState.COMPLETE, PointState.PRUNED)]
+    pruned = sum(t.state is PointState.PRUNED for t in rep.trials)
     notes = "".join(f"<li>{escape(n)}</li>" for n in rep.notes)
     space = "".join(f"<li><code>{escape(s)}</code></li>" for s in rep.space)
     parts = [
