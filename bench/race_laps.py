@@ -50,6 +50,7 @@ class Probe:
         self.inner = driver.step
         self.step_ms: dict[str, list[float]] = {}
         self.errors: list[tuple[float, float]] = []
+        self.pairs: list[tuple[np.ndarray, np.ndarray]] = []  # (estimate, truth) LiDAR poses
         self.lateral: list[float] = []
         self.phases: list[tuple[float, str]] = []
         self.remaps = 0
@@ -73,8 +74,26 @@ class Probe:
             est = se2.compose(self.origin, se2.compose(np.array(pose), mount))
             true = np.array(self.world.lidar_pose())
             self.errors.append((math.hypot(*(est[:2] - true[:2])), abs(se2.wrap(est[2] - true[2]))))
+            self.pairs.append((est, true))
             self.lateral.append(abs(float(race.get("lateral_error", 0.0))))
         return out
+
+
+def aligned_errors(pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Position and heading errors after the rigid motion that best lays the estimated
+    path on the true one (the absolute trajectory error of SLAM benchmarks): a map is
+    right up to where its frame sits, so a frame turned by the start pose's error is not
+    a localisation error."""
+    est = np.array([e[:2] for e, _ in pairs])
+    true = np.array([t[:2] for _, t in pairs])
+    me, mt = est.mean(axis=0), true.mean(axis=0)
+    u, _, vt = np.linalg.svd((est - me).T @ (true - mt))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rot = vt.T @ np.diag([1.0, d]) @ u.T
+    moved = (est - me) @ rot.T + mt
+    turn = math.atan2(rot[1, 0], rot[0, 0])
+    heading = np.array([abs(se2.wrap(float(e[2] + turn - t[2]))) for e, t in pairs])
+    return np.column_stack((np.linalg.norm(moved - true, axis=1), heading))
 
 
 def kidnap(world: World, metres: float) -> None:
@@ -138,6 +157,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         "ratio": round(float(np.mean(race_laps)) / float(limit), 3) if race_laps else None,
         "pos_err_p95_m": round(float(np.percentile(e[:, 0], 95)), 4),
         "heading_err_p95_deg": round(math.degrees(float(np.percentile(e[:, 1], 95))), 3),
+        **aligned_figures(probe.pairs),
         "lateral_mean_m": round(float(np.mean(probe.lateral)), 4) if probe.lateral else None,
         "lateral_max_m": round(float(np.max(probe.lateral)), 4) if probe.lateral else None,
         "remaps": driver.remaps,
@@ -154,6 +174,16 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         out["kidnap_at_s"] = round(kidnapped, 3)
         out["kidnap_detected_after_s"] = round(lost[0] - kidnapped, 3) if lost else None
     return out
+
+
+def aligned_figures(pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
+    if len(pairs) < 3:
+        return {}
+    a = aligned_errors(pairs)
+    return {
+        "pos_err_p95_aligned_m": round(float(np.percentile(a[:, 0], 95)), 4),
+        "heading_err_p95_aligned_deg": round(math.degrees(float(np.percentile(a[:, 1], 95))), 3),
+    }
 
 
 def main() -> None:
