@@ -287,6 +287,26 @@ def test_a_pass_level_with_the_car_that_stops_gaining_is_given_up() -> None:
     assert state.offset >= SIZE.width + P.pass_margin + 0.05 - 1e-9  # its side held
 
 
+@pytest.mark.parametrize(("ours", "kept"), [(5.0, False), (6.0, True)])
+def test_just_ahead_of_it_into_a_bend_a_pass_is_finished_only_while_gaining(
+    ours: float, kept: bool
+) -> None:
+    """Our centre 0.2 m ahead of its, a bend 2 m on that the check sees us level at: at
+    0.5 m/s or more faster the pass is finished; braking with it (a hairpin seen late,
+    Spielberg placement 11) it is given up and we drop back behind it."""
+    state = RacingState(Mode.PASS, side=1, rival=1, offset=0.5, since=10.0, best_gap=-0.8)
+    state.began = 10.0
+    level = Rival(1, -0.2, 0.0, 4.8, 0.0, True)
+    line = into_bend(2.0, bend_speed=3.0)
+    d = decide(scene([level], line=line, d=0.5, speed=ours, stamp=10.1), state, SIZE, P)
+    if kept:
+        assert mode(state) is Mode.PASS and state.why == ""
+    else:
+        assert mode(state) is Mode.ABORT and state.why == "gave up: level, not gaining"
+        assert d.guidance.speed_cap == pytest.approx(3.8)  # its speed less DROP_BACK
+        assert state.offset >= 0.5 - 1e-9  # its side held
+
+
 def test_a_pass_that_gains_slowly_ends_at_the_time_limit() -> None:
     line = straight(length=40.0)
     state = RacingState(Mode.PASS, side=1, rival=1, offset=0.6, since=10.0, best_gap=3.0)

@@ -56,6 +56,7 @@ PASS_TIME_LIMIT = 8.0  # s: a pass not done by then is given up, however it gain
 RETRY_AFTER = 1.5  # s after a pass was given up before another starts
 BEND_BRAKING = 0.6  # share of μg our car is assumed to brake with for a bend ahead
 NOISY_END = 1.5  # m at the far end of a traced line whose curvature is noise
+FINISH_GAIN = 0.5  # m/s faster than the car alongside for a blocked pass to be finished
 BLIND_HOLD = 0.2  # s a pass in hand is held as it was on scans without the driver's line
 
 
@@ -507,6 +508,12 @@ def _passing(
         # give up, holding our side (moving back in now would cut across it) and clear of
         # it if it drifts toward us, dropping back until the gap is the stop's reach again.
         _give_up(state, slow or check.why, scene.stamp)
+        state.mode = Mode.ABORT
+        return _aborting(scene, state, rival, size, p, step)
+    if scene.speed < max(0.0, rival.vs) + FINISH_GAIN:
+        # Ahead of its centre but braking for the bend as it does: finishing would be a
+        # race side by side into it (a hairpin seen late). Drop back behind it instead.
+        _give_up(state, "level, not gaining", scene.stamp)
         state.mode = Mode.ABORT
         return _aborting(scene, state, rival, size, p, step)
     # More than half past it and gaining: finishing is safer than braking across its nose.
