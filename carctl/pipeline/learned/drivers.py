@@ -120,6 +120,11 @@ class FeatureBox:
         return cls(tuple(f.min(axis=0).tolist()), tuple(f.max(axis=0).tolist()), slack)
 
 
+UNCORRECTED = frozenset({SpeedLimit.NO_WALLS, SpeedLimit.RECOVERY, SpeedLimit.STUCK})
+"""WF5 requests that go out as they are: a stop with no walls to follow, a back-off whose
+path WF5 checked clear at its own speed and steering, and the stand after the back-offs
+gave up (+1 m/s there would drive the car into the block)."""
+
 SHIELDED_LIMITS = frozenset(
     {
         SpeedLimit.STEERING,
@@ -183,8 +188,8 @@ class QlDriver:
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         req = self.base.step(scan, params, state)
-        if req.limited_by is SpeedLimit.NO_WALLS:
-            return req  # WF5 stops the car; no correction may move it
+        if req.limited_by in UNCORRECTED:
+            return req
         if self._count % self.hold == 0:
             features = extract(scan, state.speed, self.spec)
             if self.known is not None and not self.known.holds(features):
