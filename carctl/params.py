@@ -201,10 +201,9 @@ class WallFollowingParams(ParamGroup):
     )
     obstacle_recovery: bool = param(
         True,
-        "Once the car has stood 0.5 s before a block it found no way past (a box, or a wall "
-        "it was stopped at), back off up to 0.5 m at 0.5 m/s, turning the nose toward its "
-        "target, and try again (only after a stop it braked for, only while the path backed "
-        "along is clear; never with racing.enabled: a car behind is not seen)",
+        "With use_obstacle_avoidance: once the car has stood 0.5 s before a block it found no "
+        "way past, back off up to 0.5 m at 0.5 m/s, turning the nose toward its target, and "
+        "try again (only after a stop it braked for, only while the path backed along is clear)",
     )
     safety_wall_distance: float = param(
         0.3,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from carctl.config import Config
-from carctl.messages import DriveRequest, Scan, SpeedLimit
+from carctl.messages import DriveRequest, Scan
 from carctl.params import ParamStore
 from carctl.pipeline.base import VehicleEstimate
 from carctl.pipeline.recovery import (
@@ -294,19 +294,13 @@ def test_backing_stops_when_something_comes_into_the_way() -> None:
 
 
 def _drive(
-    world: World,
-    seconds: float,
-    recovery: bool = True,
-    settings: dict[str, bool] | None = None,
+    world: World, seconds: float, recovery: bool = True
 ) -> tuple[list[DriveRequest], list[tuple[float, float]], RunResult]:
-    """WF5 (with obstacle avoidance unless ``settings`` say otherwise) driving ``world``
-    for up to ``seconds``: its requests, the car's position on each scan, and the run's
-    result."""
+    """WF5 with obstacle avoidance driving ``world`` for up to ``seconds``: its requests,
+    the car's position on each scan, and the run's result."""
     store = ParamStore()
     store.set("wall_following.use_obstacle_avoidance", True)
     store.set("wall_following.obstacle_recovery", recovery)
-    for name, value in (settings or {}).items():
-        store.set(name, value)
     stack = FastStack(world, world.config, store)
     requests: list[DriveRequest] = []
     positions: list[tuple[float, float]] = []
@@ -357,36 +351,11 @@ def test_a_car_put_down_rolling_before_the_box_does_not_back_over_ground_it_neve
     assert s < 39.5 and math.hypot(world.state.vx, world.state.vy) < 0.05
 
 
-def _blocked_track() -> World:
+def test_a_track_blocked_from_wall_to_wall_gets_three_tries_then_the_car_stands() -> None:
     track = load_track("seed")
     p, t = track.point_at(6.0)  # a box 3 m wide across the first straight
     block = Box(float(p[0]), float(p[1]), 0.3, 3.0, math.atan2(float(t[1]), float(t[0])))
-    return World(track, CFG, obstacles=[block], seed=0)
-
-
-def test_without_avoidance_a_car_the_e_stop_stopped_at_a_block_backs_off_too() -> None:
-    """Plain WF5 used to press on at ``min_speed`` against the e-stop for good (a wall it
-    was stopped at, Budapest and Spielberg's hairpin); now its floor is the creep that
-    stops it short of the block, and the recovery backs it off as with avoidance."""
-    off = {"wall_following.use_obstacle_avoidance": False}
-    requests, _, result = _drive(_blocked_track(), 20.0, settings=off)
-    causes = [r.limited_by for r in requests]
-    assert result.crashes == 0 and SpeedLimit.RECOVERY in causes
-    assert causes[-1] is SpeedLimit.STUCK and requests[-1].speed == 0.0
-    assert SpeedLimit.MIN_SPEED not in causes[causes.index(SpeedLimit.RECOVERY) :]
-
-
-def test_among_other_cars_the_car_never_backs_off() -> None:
-    """With ``racing.enabled`` a car may be behind, where the LiDAR does not see."""
-    racing = {"wall_following.use_obstacle_avoidance": False, "racing.enabled": True}
-    requests, _, result = _drive(_blocked_track(), 12.0, settings=racing)
-    assert result.crashes == 0
-    assert all(r.speed >= 0.0 and r.limited_by is not SpeedLimit.RECOVERY for r in requests)
-
-
-def test_a_track_blocked_from_wall_to_wall_gets_three_tries_then_the_car_stands() -> None:
-    world = _blocked_track()
-    track = world.track
+    world = World(track, CFG, obstacles=[block], seed=0)
     requests, positions, result = _drive(world, 30.0)
     assert result.crashes == 0
     causes = [r.limited_by.split("+")[0] for r in requests]

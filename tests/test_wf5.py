@@ -345,18 +345,16 @@ def test_a_blocked_steered_arc_gives_way_to_the_nearest_clear_one() -> None:
     assert abs(blocked) == pytest.approx(bound)
 
 
-@pytest.mark.parametrize("avoidance", [False, True])
-def test_the_speed_floor_yields_to_a_return_close_ahead(avoidance: bool) -> None:
-    """With or without avoidance: plain WF5 at the floor pressed on against the e-stop with
-    its nose at a wall, and never stood still enough for the recovery to back it off."""
+def test_the_speed_floor_yields_to_a_return_close_ahead_only_with_avoidance() -> None:
     a = 0.9 * 9.81
-    p = WallFollowingParams(use_obstacle_avoidance=avoidance)
-    assert speed_floor(p, math.inf, a) == (p.min_speed, "min_speed")
-    assert speed_floor(p, 1.0, a) == (p.min_speed, "min_speed")
-    floor, why = speed_floor(p, 0.25, a)
+    plain, avoiding = WallFollowingParams(), WallFollowingParams(use_obstacle_avoidance=True)
+    assert speed_floor(plain, 0.25, a) == (plain.min_speed, "min_speed")
+    assert speed_floor(avoiding, math.inf, a) == (avoiding.min_speed, "min_speed")
+    assert speed_floor(avoiding, 1.0, a) == (avoiding.min_speed, "min_speed")
+    floor, why = speed_floor(avoiding, 0.25, a)
     assert why == "free_distance"
     assert floor == pytest.approx(math.sqrt(2 * a * (0.25 - FREE_DISTANCE_MARGIN)))
-    assert speed_floor(p, 0.1, a) == (0.0, "free_distance")
+    assert speed_floor(avoiding, 0.1, a) == (0.0, "free_distance")
 
 
 def test_single_wall_keeps_its_distance() -> None:

@@ -280,14 +280,13 @@ def clear_steering(
 
 
 def speed_floor(p: WallFollowingParams, free: float, a: float) -> tuple[float, SpeedLimit]:
-    """``min_speed`` and its name, or the speed that stops the car ``FREE_DISTANCE_MARGIN``
-    short of the first return ``free`` m along its steered path where that is lower: at
-    the floor the car ran into a box it was steering round too slowly to clear, and, with
-    no box, pressed on at the floor against the e-stop with its nose at a wall, which kept
-    it from ever standing still enough to back off. Only that close: the braking margin on
-    top would stop the car for good before every box it passes near."""
+    """``min_speed`` and its name, or with obstacle avoidance on the speed that stops the
+    car ``FREE_DISTANCE_MARGIN`` short of the first return ``free`` m along its steered
+    path where that is lower: at the floor the car ran into a box it was steering round
+    too slowly to clear. Only that close: the braking margin on top would stop the car for
+    good before every box it passes near, and a stopped car stays stuck."""
     floor = min(p.min_speed, p.max_speed)
-    if math.isfinite(free):
+    if p.use_obstacle_avoidance and math.isfinite(free):
         creep = math.sqrt(2.0 * a * max(0.0, free - FREE_DISTANCE_MARGIN))
         if creep < floor:
             return creep, SpeedLimit.FREE_DISTANCE
@@ -523,8 +522,7 @@ class Wf5Driver:
             debug,
             decision.adjusted,
         )
-        # Not among other cars: the LiDAR does not see behind, and one may be there.
-        if p.obstacle_recovery and not params.racing.enabled:
+        if p.use_obstacle_avoidance and p.obstacle_recovery:
             request = self._recover(scan, state, request, aim)
         self.probe.mark("debug")
         return request
