@@ -190,9 +190,7 @@ class McapRecorder:
             self.stats.problem = self.stats.problem or f"{type(exc).__name__}: {exc}"
             log.error("recording %s stopped: %s", self.path, self.stats.problem)
         finally:
-            if self.lossless:
-                with self._drained:
-                    self._drained.notify_all()  # a waiting caller sees the failure
+            self._room_made()  # a waiting caller sees the failure
             if stream is not None:
                 try:
                     stream.close()
@@ -225,6 +223,10 @@ class McapRecorder:
             )
             self.stats.written += 1
             self.stats.bytes += len(payload)
+        self._room_made()
+
+    def _room_made(self) -> None:
+        """Wake a lossless caller waiting in :meth:`_wait_for_room`."""
         if self.lossless:
             with self._drained:
                 self._drained.notify_all()
