@@ -118,7 +118,9 @@ def test_wall_distance_finds_the_nearest_of_many_and_caps_far_ones() -> None:
 
 
 def test_the_report_renders_offline_with_or_without_validation() -> None:
-    from carctl.tune.report import CandidateRow, PointState, TrialPoint, TuneReport, render
+    from optuna.trial import TrialState
+
+    from carctl.tune.report import CandidateRow, TrialPoint, TuneReport, render
 
     rep = TuneReport(
         study="s",
@@ -126,7 +128,7 @@ def test_the_report_renders_offline_with_or_without_validation() -> None:
         driver="wf5",
         space=["wall_following.max_speed in [6, 16] step 0.1"],
         search_runs="seed; seeds [1]; μ [0.9]; 1 laps each",
-        trials=[TrialPoint(0, PointState.COMPLETE, 20.0), TrialPoint(1, PointState.PRUNED, 80.0)],
+        trials=[TrialPoint(0, TrialState.COMPLETE, 20.0), TrialPoint(1, TrialState.PRUNED, 80.0)],
         importances={"wall_following.max_speed": 1.0},
         defaults={"wall_following.max_speed": 9.0},
         best={"wall_following.max_speed": 9.0},

@@ -10,9 +10,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from enum import Enum
 from html import escape
 from typing import Any
+
+from optuna.trial import TrialState
 
 from carctl.report.style import BASE_CSS
 from carctl.tune.objective import RunOutcome
@@ -26,23 +27,13 @@ _W, _H, _L, _R, _T, _B = 900, 300, 60, 14, 14, 40
 BEST_COLOR = "#d62728"
 
 
-class PointState(Enum):
-    """A trial's state as the study stores it (Optuna's names; the report needs no Optuna)."""
-
-    COMPLETE = "COMPLETE"
-    PRUNED = "PRUNED"
-    FAIL = "FAIL"
-    RUNNING = "RUNNING"
-    WAITING = "WAITING"
-
-
-COLORS = {PointState.COMPLETE: "#1f77b4", PointState.PRUNED: "#bbbbbb"}
+COLORS = {TrialState.COMPLETE: "#1f77b4", TrialState.PRUNED: "#bbbbbb"}
 
 
 @dataclass(frozen=True)
 class TrialPoint:
     number: int
-    state: PointState
+    state: TrialState
     value: float | None  # the cost (PRUNED: the last reported one)
     duration_s: float | None = None
 
@@ -131,13 +122,13 @@ def history_svg(trials: Sequence[TrialPoint]) -> str:
         color = COLORS.get(t.state, "#999")
         out.append(
             f'<circle cx="{px(t.number):.1f}" cy="{py(float(t.value or 0)):.1f}" r="3" '
-            f'fill="{color}"><title>trial {t.number} {t.state.value}: '
+            f'fill="{color}"><title>trial {t.number} {t.state.name}: '
             f"{_fmt(t.value)} s</title></circle>"
         )
     best = math.inf
     path: list[str] = []
     for t in sorted(pts, key=lambda t: t.number):
-        if t.state is PointState.COMPLETE and t.value is not None and t.value < best:
+        if t.state is TrialState.COMPLETE and t.value is not None and t.value < best:
             if path:
                 path.append(f"H{px(t.number):.1f}")
             best = t.value
@@ -245,8 +236,8 @@ def validation_table(rows: Sequence[CandidateRow]) -> str:
 
 
 def render(rep: TuneReport) -> str:
-    done = [t for t in rep.trials if t.state in (PointState.COMPLETE, PointState.PRUNED)]
-    pruned = sum(t.state is PointState.PRUNED for t in rep.trials)
+    done = [t for t in rep.trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    pruned = sum(t.state is TrialState.PRUNED for t in rep.trials)
     notes = "".join(f"<li>{escape(n)}</li>" for n in rep.notes)
     space = "".join(f"<li><code>{escape(s)}</code></li>" for s in rep.space)
     parts = [

@@ -8,7 +8,7 @@ import optuna
 from optuna.trial import TrialState
 
 from carctl.tune import engine
-from carctl.tune.report import CandidateRow, PointState, TrialPoint, TuneReport
+from carctl.tune.report import CandidateRow, TrialPoint, TuneReport
 from carctl.tune.search import Candidate
 from carctl.tune.space import defaults
 
@@ -20,7 +20,7 @@ def trial_points(study: optuna.Study) -> list[TrialPoint]:
         if t.state is TrialState.PRUNED and t.intermediate_values:
             value = t.intermediate_values[max(t.intermediate_values)]
         duration = t.duration.total_seconds() if t.duration is not None else None
-        out.append(TrialPoint(t.number, PointState[t.state.name], value, duration))
+        out.append(TrialPoint(t.number, t.state, value, duration))
     return out
 
 
