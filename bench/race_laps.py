@@ -49,7 +49,6 @@ class Probe:
         self.driver, self.world, self.origin = driver, world, origin
         self.inner = driver.step
         self.step_ms: dict[str, list[float]] = {}
-        self.errors: list[tuple[float, float]] = []
         self.pairs: list[tuple[np.ndarray, np.ndarray]] = []  # (estimate, truth) LiDAR poses
         self.lateral: list[float] = []
         self.phases: list[tuple[float, str]] = []
@@ -73,27 +72,28 @@ class Probe:
             mount = se2.pose(self.world.config.lidar.mount_x, 0.0, 0.0)
             est = se2.compose(self.origin, se2.compose(np.array(pose), mount))
             true = np.array(self.world.lidar_pose())
-            self.errors.append((math.hypot(*(est[:2] - true[:2])), abs(se2.wrap(est[2] - true[2]))))
             self.pairs.append((est, true))
             self.lateral.append(abs(float(race.get("lateral_error", 0.0))))
         return out
 
 
-def aligned_errors(pairs: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-    """Position and heading errors after the rigid motion that best lays the estimated
-    path on the true one (the absolute trajectory error of SLAM benchmarks): a map is
-    right up to where its frame sits, so a frame turned by the start pose's error is not
-    a localisation error."""
-    est = np.array([e[:2] for e, _ in pairs])
-    true = np.array([t[:2] for _, t in pairs])
-    me, mt = est.mean(axis=0), true.mean(axis=0)
-    u, _, vt = np.linalg.svd((est - me).T @ (true - mt))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, d]) @ u.T
-    moved = (est - me) @ rot.T + mt
-    turn = math.atan2(rot[1, 0], rot[0, 0])
-    heading = np.array([abs(se2.wrap(float(e[2] + turn - t[2]))) for e, t in pairs])
-    return np.column_stack((np.linalg.norm(moved - true, axis=1), heading))
+def pose_errors(pairs: list[tuple[np.ndarray, np.ndarray]], aligned: bool = False) -> np.ndarray:
+    """Position and heading error of each (estimate, truth) pair; ``aligned``: after the
+    rigid motion that best lays the estimated path on the true one (the absolute
+    trajectory error of SLAM benchmarks). A map is right up to where its frame sits, so a
+    frame turned by the start pose's error is not a localisation error."""
+    est = np.array([e for e, _ in pairs])
+    true = np.array([t for _, t in pairs])
+    xy, turn = est[:, :2], 0.0
+    if aligned:
+        me, mt = xy.mean(axis=0), true[:, :2].mean(axis=0)
+        u, _, vt = np.linalg.svd((xy - me).T @ (true[:, :2] - mt))
+        d = np.sign(np.linalg.det(vt.T @ u.T))
+        rot = vt.T @ np.diag([1.0, d]) @ u.T
+        xy = (xy - me) @ rot.T + mt
+        turn = math.atan2(rot[1, 0], rot[0, 0])
+    heading = np.abs((est[:, 2] + turn - true[:, 2] + math.pi) % (2.0 * math.pi) - math.pi)
+    return np.column_stack((np.hypot(*(xy - true[:, :2]).T), heading))
 
 
 def kidnap(world: World, metres: float) -> None:
@@ -136,7 +136,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     res = stack.finish(session.result())
     limit = raceline_figures(track, args.mu, config)["raceline_lap_s"]
     race_laps = res.laps[1:]
-    e = np.array(probe.errors) if probe.errors else np.zeros((1, 2))
+    e = pose_errors(probe.pairs) if probe.pairs else np.zeros((1, 2))
     out: dict[str, Any] = {
         "track": track.name,
         "seed": seed,
@@ -179,7 +179,7 @@ def run(name: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
 def aligned_figures(pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
     if len(pairs) < 3:
         return {}
-    a = aligned_errors(pairs)
+    a = pose_errors(pairs, aligned=True)
     return {
         "pos_err_p95_aligned_m": round(float(np.percentile(a[:, 0], 95)), 4),
         "heading_err_p95_aligned_deg": round(math.degrees(float(np.percentile(a[:, 1], 95))), 3),
