@@ -503,17 +503,15 @@ def _passing(
         notes: dict[str, float | str] = {"closing": round(check.closing, 2)}
         guidance = _pass_guidance(scene, state, size, p)
         return Decision(guidance, rival, gap, tau, notes)
-    if slow or ahead_of_it < 0.0:
-        # Not gaining (wherever we are), or behind its centre with the way ahead shut:
-        # give up, holding our side (moving back in now would cut across it) and clear of
-        # it if it drifts toward us, dropping back until the gap is the stop's reach again.
-        _give_up(state, slow or check.why, scene.stamp)
-        state.mode = Mode.ABORT
-        return _aborting(scene, state, rival, size, p, step)
-    if scene.speed < max(0.0, rival.vs) + FINISH_GAIN:
-        # Ahead of its centre but braking for the bend as it does: finishing would be a
-        # race side by side into it (a hairpin seen late). Drop back behind it instead.
-        _give_up(state, "level, not gaining", scene.stamp)
+    # Not gaining (wherever we are), behind its centre with the way ahead shut, or ahead
+    # of its centre but braking for the bend as it does (finishing would be a race side by
+    # side into it, a hairpin seen late): give up, holding our side (moving back in now
+    # would cut across it) and clear of it if it drifts toward us, dropping back until the
+    # gap is the stop's reach again.
+    level = scene.speed < max(0.0, rival.vs) + FINISH_GAIN
+    if slow or ahead_of_it < 0.0 or level:
+        why = slow or (check.why if ahead_of_it < 0.0 else "level, not gaining")
+        _give_up(state, why, scene.stamp)
         state.mode = Mode.ABORT
         return _aborting(scene, state, rival, size, p, step)
     # More than half past it and gaining: finishing is safer than braking across its nose.
