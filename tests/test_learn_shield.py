@@ -54,7 +54,7 @@ class _Backing:
         self.request = DriveRequest(speed, 0.52, 1.0, speed, limited_by)
 
     def reset(self) -> None:
-        pass
+        """It keeps no state between scans: nothing to forget."""
 
     def step(self, scan: Scan, params: LiveParams, state: VehicleEstimate) -> DriveRequest:
         return self.request
